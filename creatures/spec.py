@@ -1,0 +1,330 @@
+"""Frozen creature specifications: the morphology of one spring-mass creature, in SI units, y up.
+
+A spec is pure data. It is produced by :class:`~crawlies.creatures.builder.CreatureBuilder` or by
+:func:`~crawlies.creatures.format.load_creature`, validated by :func:`validate_spec`, and compiled by
+``crawlies.kernels`` into device arrays.
+
+Actuation channels: every controller writes one command per *channel*. The channels of a creature are,
+in this order, its muscles, its actuated angular springs, then its claws. Muscle and angular channels
+take a command in [-1, 1]; claw channels are closed when their command is > 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+class CreatureFormatError(ValueError):
+    """A creature (file or builder input) is malformed; the message names source, element and field."""
+
+
+@dataclass(frozen=True)
+class Node:
+    """A point mass.
+
+    Attributes:
+        position: Rest position [m], (x, y, z); z is 0 for a 2D creature.
+        mass: Mass [kg].
+        radius: Contact radius [m]: the node touches the ground when y - radius < ground height.
+        friction: Coulomb friction coefficient with the ground [-].
+        name: Optional unique name.
+    """
+
+    position: tuple[float, float, float]
+    mass: float = 1.0
+    radius: float = 0.05
+    friction: float = 0.8
+    name: str | None = None
+
+
+@dataclass(frozen=True)
+class Bone:
+    """A stiff, length-preserving link between nodes ``a`` and ``b``.
+
+    Attributes:
+        a, b: Node indices.
+        rest_length: Natural length [m].
+        stiffness: Axial stiffness [N/m].
+        damping: Axial damping [N s/m].
+    """
+
+    a: int
+    b: int
+    rest_length: float
+    stiffness: float
+    damping: float
+
+
+@dataclass(frozen=True)
+class Muscle:
+    """A spring whose natural length the controller commands within [min_ratio, max_ratio] × rest_length.
+
+    A command u in [-1, 1] sets the target natural length: u = -1 → ``min_ratio`` (contracted),
+    u = 0 → rest, u = +1 → ``max_ratio`` (extended). The natural length follows the target with a
+    first-order lag of time constant ``time_constant``.
+
+    Attributes:
+        a, b: Node indices.
+        rest_length: Natural length at zero command [m].
+        stiffness: Axial stiffness [N/m].
+        damping: Axial damping [N s/m].
+        min_ratio: Fully contracted natural length / rest_length [-].
+        max_ratio: Fully extended natural length / rest_length [-].
+        time_constant: Activation time constant [s].
+        name: Optional unique name.
+    """
+
+    a: int
+    b: int
+    rest_length: float
+    stiffness: float
+    damping: float
+    min_ratio: float = 0.6
+    max_ratio: float = 1.4
+    time_constant: float = 0.05
+    name: str | None = None
+
+
+@dataclass(frozen=True)
+class AngularSpring:
+    """A torsional spring on the angle at node ``b`` between links b→a and b→c.
+
+    In 2D the angle is signed, measured counter-clockwise from b→a to b→c in [0, 2π); in 3D it is the
+    unsigned angle in [0, π]. An actuated spring's target angle is ``target + u * range`` for a
+    command u in [-1, 1].
+
+    Attributes:
+        a, b, c: Node indices; ``b`` is the vertex.
+        target: Target angle [rad].
+        stiffness: Torsional stiffness [N m/rad].
+        damping: Torsional damping [N m s/rad].
+        actuated: Whether a controller channel drives the target.
+        range: Maximum target offset of an actuated spring [rad].
+    """
+
+    a: int
+    b: int
+    c: int
+    target: float
+    stiffness: float
+    damping: float
+    actuated: bool = False
+    range: float = 0.6
+
+
+@dataclass(frozen=True)
+class Claw:
+    """A node that grips the ground when closed and touching it.
+
+    Attributes:
+        node: Node index.
+        strength: Largest grip force [N] before the grip slips.
+        stiffness: Anchor spring stiffness [N/m] holding the node to its grip point.
+        damping: Anchor damping [N s/m].
+    """
+
+    node: int
+    strength: float
+    stiffness: float
+    damping: float
+
+
+@dataclass(frozen=True)
+class CreatureSpec:
+    """One creature's morphology.
+
+    Attributes:
+        name: Creature name, e.g. ``"quadruped-3d"``.
+        dims: 2 (lives in the x–y plane) or 3.
+        nodes, bones, muscles, angular_springs, claws: The elements.
+        description: One line for humans.
+    """
+
+    name: str
+    dims: int
+    nodes: tuple[Node, ...]
+    bones: tuple[Bone, ...] = ()
+    muscles: tuple[Muscle, ...] = ()
+    angular_springs: tuple[AngularSpring, ...] = ()
+    claws: tuple[Claw, ...] = ()
+    description: str = ""
+
+    @property
+    def node_count(self) -> int:
+        return len(self.nodes)
+
+    @property
+    def spring_count(self) -> int:
+        """Bones plus muscles (the linear springs the simulator integrates)."""
+        return len(self.bones) + len(self.muscles)
+
+    @property
+    def actuator_count(self) -> int:
+        """Channels taking a command in [-1, 1]: muscles, then actuated angular springs."""
+        return len(self.muscles) + sum(1 for s in self.angular_springs if s.actuated)
+
+    @property
+    def channel_count(self) -> int:
+        """All controller channels: actuators, then claws."""
+        return self.actuator_count + len(self.claws)
+
+    @property
+    def rest_positions(self) -> np.ndarray:
+        """Rest positions [m], shape (node_count, 3)."""
+        return np.array([n.position for n in self.nodes], dtype=np.float64).reshape(-1, 3)
+
+    @property
+    def masses(self) -> np.ndarray:
+        """Node masses [kg], shape (node_count,)."""
+        return np.array([n.mass for n in self.nodes], dtype=np.float64)
+
+    @property
+    def total_mass(self) -> float:
+        return float(self.masses.sum())
+
+    @property
+    def body_length(self) -> float:
+        """Horizontal extent of the rest pose [m]: the unit of distances reported in body lengths."""
+        p = self.rest_positions
+        extent = p.max(axis=0) - p.min(axis=0)
+        return float(max(extent[0], extent[2], 1e-3))
+
+    @property
+    def rest_com(self) -> np.ndarray:
+        """Centre of mass of the rest pose [m], shape (3,)."""
+        m = self.masses
+        return (self.rest_positions * m[:, None]).sum(axis=0) / m.sum()
+
+
+def _finite(value: float) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureSpec:
+    """Check a spec's invariants; raise :class:`CreatureFormatError` naming source, element and field.
+
+    Returns the spec unchanged so it can be used inline.
+    """
+
+    def fail(element: str, fld: str, expected: str, actual: object) -> None:
+        raise CreatureFormatError(f"{source}: {element}: field '{fld}': expected {expected}, got {actual!r}")
+
+    if spec.dims not in (2, 3):
+        fail("creature", "dims", "2 or 3", spec.dims)
+    if not isinstance(spec.name, str) or not spec.name:
+        fail("creature", "name", "a non-empty string", spec.name)
+    n = len(spec.nodes)
+    if n < 1:
+        fail("creature", "nodes", "at least one node", n)
+
+    names: dict[str, str] = {}
+
+    def check_name(element: str, name: str | None) -> None:
+        if name is None:
+            return
+        if not isinstance(name, str) or not name:
+            fail(element, "name", "a non-empty string", name)
+        if name in names:
+            fail(element, "name", f"a unique name (already used by {names[name]})", name)
+        names[name] = element
+
+    def positive(element: str, fld: str, value: object, *, allow_zero: bool = False) -> None:
+        if not _finite(value):  # type: ignore[arg-type]
+            fail(element, fld, "a finite number", value)
+        if value < 0 or (value == 0 and not allow_zero):  # type: ignore[operator]
+            fail(element, fld, "a number >= 0" if allow_zero else "a positive number", value)
+
+    def index(element: str, fld: str, value: object) -> None:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < n:
+            fail(element, fld, f"a node index in [0, {n - 1}]", value)
+
+    for k, node in enumerate(spec.nodes):
+        el = f"node {k}" + (f" ({node.name!r})" if node.name else "")
+        pos = node.position
+        if len(pos) != 3 or not all(_finite(c) for c in pos):
+            fail(el, "position", "three finite numbers", pos)
+        if spec.dims == 2 and pos[2] != 0.0:
+            fail(el, "position", "z == 0 for a 2D creature", pos[2])
+        positive(el, "mass", node.mass)
+        positive(el, "radius", node.radius)
+        positive(el, "friction", node.friction, allow_zero=True)
+        check_name(el, node.name)
+
+    rest = spec.rest_positions
+    # Coincident nodes make every spring direction between them undefined.
+    for k in range(n):
+        d = np.linalg.norm(rest[k + 1 :] - rest[k], axis=1)
+        close = np.nonzero(d < 1e-6)[0]
+        if close.size:
+            fail(f"node {k + 1 + int(close[0])}", "position", f"a position distinct from node {k}", tuple(rest[k]))
+
+    edges: list[tuple[int, int]] = []
+    for kind, items in (("bone", spec.bones), ("muscle", spec.muscles)):
+        for k, s in enumerate(items):
+            el = f"{kind} {k}" + (f" ({s.name!r})" if getattr(s, "name", None) else "")
+            index(el, "a", s.a)
+            index(el, "b", s.b)
+            if s.a == s.b:
+                fail(el, "b", f"a node other than a={s.a}", s.b)
+            positive(el, "rest_length", s.rest_length)
+            positive(el, "stiffness", s.stiffness)
+            positive(el, "damping", s.damping, allow_zero=True)
+            edges.append((s.a, s.b))
+            if kind == "muscle":
+                positive(el, "min_ratio", s.min_ratio)
+                positive(el, "max_ratio", s.max_ratio)
+                if not s.min_ratio <= 1.0 <= s.max_ratio:
+                    fail(el, "min_ratio/max_ratio", "min_ratio <= 1 <= max_ratio", (s.min_ratio, s.max_ratio))
+                positive(el, "time_constant", s.time_constant)
+                check_name(el, s.name)
+
+    for k, s in enumerate(spec.angular_springs):
+        el = f"angular_spring {k}"
+        for fld in ("a", "b", "c"):
+            index(el, fld, getattr(s, fld))
+        if len({s.a, s.b, s.c}) != 3:
+            fail(el, "a/b/c", "three distinct nodes", (s.a, s.b, s.c))
+        if not _finite(s.target):
+            fail(el, "target", "a finite angle in radians", s.target)
+        positive(el, "stiffness", s.stiffness)
+        positive(el, "damping", s.damping, allow_zero=True)
+        positive(el, "range", s.range, allow_zero=True)
+        edges.extend([(s.a, s.b), (s.b, s.c)])
+
+    claw_nodes: set[int] = set()
+    for k, c in enumerate(spec.claws):
+        el = f"claw {k}"
+        index(el, "node", c.node)
+        if c.node in claw_nodes:
+            fail(el, "node", "a node without another claw", c.node)
+        claw_nodes.add(c.node)
+        positive(el, "strength", c.strength)
+        positive(el, "stiffness", c.stiffness)
+        positive(el, "damping", c.damping, allow_zero=True)
+
+    _check_connected(spec, edges, fail)
+    return spec
+
+
+def _check_connected(spec: CreatureSpec, edges: list[tuple[int, int]], fail) -> None:
+    n = len(spec.nodes)
+    parent = list(range(n))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a, b in edges:
+        parent[find(a)] = find(b)
+    roots = {find(i) for i in range(n)}
+    if len(roots) > 1:
+        lonely = next(i for i in range(n) if find(i) != find(0))
+        fail(f"node {lonely}", "connectivity", "a body connected through bones, muscles or angular springs",
+             f"{len(roots)} separate parts")
