@@ -1,0 +1,372 @@
+"""Controllers executed on the device: one struct holds every world's compiled controller.
+
+:func:`compile_control` turns host programs (see :mod:`crawlies.kernels.controllers`) or command
+tables into flat arrays; :func:`eval_controller` writes ``State.channel_command`` for one world.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import warp as wp
+
+from crawlies.kernels.controllers import CpgProgram, OpcodeProgram, TreeConfig, TreeProgram
+from crawlies.kernels.model import CompiledModel, Model
+from crawlies.kernels.physics import TWO_PI, SimParams, State, penetration
+
+CONTROL_NONE, CONTROL_TABLE, CONTROL_CPG, CONTROL_OPCODES, CONTROL_TREES = range(5)
+
+
+@wp.struct
+class Control:
+    kind: int
+    # table: world w's commands for frame f, channel c at table_value[table_world_start[w] + f * C_w + c]
+    table_value: wp.array(dtype=wp.float32)
+    table_world_start: wp.array(dtype=wp.int32)
+    table_frame_count: int
+    table_frame_dt: float  # [s]
+    # cpg: per global channel
+    cpg_frequency: wp.array(dtype=wp.float32)  # [Hz]
+    cpg_amplitude: wp.array(dtype=wp.float32)
+    cpg_phase: wp.array(dtype=wp.float32)  # [rad]
+    cpg_offset: wp.array(dtype=wp.float32)
+    # opcodes: slots of world w are op_world_start[w]:op_world_start[w+1]; command tables are
+    # (slot, channel) row-major starting at op_table_start[w]
+    op_world_start: wp.array(dtype=wp.int32)
+    op_period: wp.array(dtype=wp.float32)  # loop period [s] per world
+    op_slot_start: wp.array(dtype=wp.float32)  # slot start within the loop [s]
+    op_table_start: wp.array(dtype=wp.int32)
+    op_first: wp.array(dtype=wp.float32)  # commands during the first loop
+    op_steady: wp.array(dtype=wp.float32)  # commands in every later loop
+    # trees: channel c's bytecode is tree_op/tree_value[tree_code_start[c]:tree_code_start[c+1]]
+    tree_code_start: wp.array(dtype=wp.int32)
+    tree_op: wp.array(dtype=wp.int32)
+    tree_value: wp.array(dtype=wp.float32)
+    tree_stack: wp.array(dtype=wp.float32)  # scratch, stack_size per world
+    tree_stack_size: int
+
+
+# -- device evaluation ---------------------------------------------------------------------------------
+@wp.func
+def _opcode_commands(m: Model, c: Control, s: State, w: int, t: float):
+    k0 = c.op_world_start[w]
+    k1 = c.op_world_start[w + 1]
+    chan0 = m.world_channel_start[w]
+    nch = m.world_channel_start[w + 1] - chan0
+    period = c.op_period[w]
+    loop = wp.floor(t / period)
+    phase = t - loop * period
+    k = k0
+    for j in range(k0 + 1, k1):
+        if c.op_slot_start[j] <= phase:
+            k = j
+    row = c.op_table_start[w] + (k - k0) * nch
+    for ch in range(nch):
+        if loop < 1.0:
+            s.channel_command[chan0 + ch] = c.op_first[row + ch]
+        else:
+            s.channel_command[chan0 + ch] = c.op_steady[row + ch]
+
+
+@wp.func
+def body_sensors(m: Model, s: State, w: int):
+    """Centre-of-mass height above its rest height [m] and body tilt relative to rest [rad]."""
+    com_y = float(0.0)
+    for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
+        com_y += m.node_mass[i] * s.node_q[i][1]
+    height = com_y / m.world_mass[w] - m.world_rest_com[w][1]
+    d = s.node_q[m.world_head_node[w]] - s.node_q[m.world_tail_node[w]]
+    tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
+    return height, tilt
+
+
+@wp.func
+def channel_sensors(m: Model, s: State, p: SimParams, gch: int):
+    """(length ratio, contact) sensors of global channel gch."""
+    kind = m.channel_kind[gch]
+    e = m.channel_element[gch]
+    ratio = float(1.0)
+    contact = float(0.0)
+    if kind == 0:
+        a = m.spring_a[e]
+        b = m.spring_b[e]
+        ratio = wp.length(s.node_q[b] - s.node_q[a]) / m.spring_rest_length[e]
+        from_a = penetration(p, s.node_q[a], m.node_radius[a])
+        from_b = penetration(p, s.node_q[b], m.node_radius[b])
+        if wp.max(from_a, from_b) > 0.0:
+            contact = 1.0
+    elif kind == 1:
+        a = m.angular_a[e]
+        b = m.angular_b[e]
+        c = m.angular_c[e]
+        ratio = wp.length(s.node_q[a] - s.node_q[c]) / wp.length(m.node_rest[a] - m.node_rest[c])
+    else:
+        node = m.claw_node[e]
+        if penetration(p, s.node_q[node], m.node_radius[node]) > -p.claw_contact_margin:
+            contact = 1.0
+        if s.claw_grip[e] != 0:
+            ratio = 0.0
+    return ratio, contact
+
+
+@wp.func
+def _tree_value(c: Control, w: int, gch: int, t: float, ratio: float, contact: float, height: float, tilt: float):
+    base = w * c.tree_stack_size
+    sp = 0
+    for pc in range(c.tree_code_start[gch], c.tree_code_start[gch + 1]):
+        op = c.tree_op[pc]
+        if op < 10:
+            v = c.tree_value[pc]
+            if op == 1:
+                v = t
+            elif op == 2:
+                v = ratio
+            elif op == 3:
+                v = contact
+            elif op == 4:
+                v = height
+            elif op == 5:
+                v = tilt
+            c.tree_stack[base + sp] = v
+            sp += 1
+        elif op < 20:
+            y = c.tree_stack[base + sp - 1]
+            x = c.tree_stack[base + sp - 2]
+            r = float(0.0)
+            if op == 10:
+                r = x + y
+            elif op == 11:
+                r = x - y
+            elif op == 12:
+                r = x * y
+            elif op == 13:
+                r = 1.0
+                if wp.abs(y) > 1.0e-3:
+                    r = x / y
+            elif op == 14:
+                r = wp.min(x, y)
+            else:
+                r = wp.max(x, y)
+            sp -= 1
+            c.tree_stack[base + sp - 1] = r
+        elif op < 30:
+            x = c.tree_stack[base + sp - 1]
+            r = -x
+            if op == 20:
+                r = wp.sin(x)
+            elif op == 21:
+                r = wp.cos(x)
+            elif op == 23:
+                r = wp.abs(x)
+            c.tree_stack[base + sp - 1] = r
+        else:
+            z = c.tree_stack[base + sp - 1]
+            y = c.tree_stack[base + sp - 2]
+            x = c.tree_stack[base + sp - 3]
+            r = z
+            if x > 0.0:
+                r = y
+            sp -= 2
+            c.tree_stack[base + sp - 1] = r
+    out = c.tree_stack[base]
+    if not wp.isfinite(out):
+        out = 0.0
+    return out
+
+
+@wp.func
+def eval_controller(m: Model, c: Control, s: State, p: SimParams, w: int, t: float):
+    """Write world w's channel commands for time t [s]."""
+    chan0 = m.world_channel_start[w]
+    chan1 = m.world_channel_start[w + 1]
+    if c.kind == 1:
+        frame = wp.min(int(t / c.table_frame_dt), c.table_frame_count - 1)
+        row = c.table_world_start[w] + frame * (chan1 - chan0)
+        for ch in range(chan1 - chan0):
+            s.channel_command[chan0 + ch] = c.table_value[row + ch]
+    elif c.kind == 2:
+        for g in range(chan0, chan1):
+            u = c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g])
+            s.channel_command[g] = wp.clamp(u, -1.0, 1.0)
+    elif c.kind == 3:
+        _opcode_commands(m, c, s, w, t)
+    elif c.kind == 4:
+        height, tilt = body_sensors(m, s, w)
+        for g in range(chan0, chan1):
+            ratio, contact = channel_sensors(m, s, p, g)
+            s.channel_command[g] = wp.clamp(_tree_value(c, w, g, t, ratio, contact, height, tilt), -1.0, 1.0)
+
+
+# -- host compilation ----------------------------------------------------------------------------------
+def _empty_control(device: str) -> Control:
+    c = Control()
+    c.kind = CONTROL_NONE
+    zf = wp.zeros(1, dtype=wp.float32, device=device)
+    zi = wp.zeros(2, dtype=wp.int32, device=device)
+    c.table_value = zf
+    c.table_world_start = zi
+    c.table_frame_count = 1
+    c.table_frame_dt = 1.0
+    c.cpg_frequency = c.cpg_amplitude = c.cpg_phase = c.cpg_offset = zf
+    c.op_world_start = zi
+    c.op_period = zf
+    c.op_slot_start = zf
+    c.op_table_start = zi
+    c.op_first = c.op_steady = zf
+    c.tree_code_start = zi
+    c.tree_op = zi
+    c.tree_value = zf
+    c.tree_stack = zf
+    c.tree_stack_size = 1
+    return c
+
+
+def _f32(x, device):
+    return wp.array(np.ascontiguousarray(x, dtype=np.float32).ravel(), dtype=wp.float32, device=device)
+
+
+def _i32(x, device):
+    return wp.array(np.ascontiguousarray(x, dtype=np.int32).ravel(), dtype=wp.int32, device=device)
+
+
+def compile_table(cm: CompiledModel, tables: Sequence[np.ndarray], seconds: float) -> Control:
+    """Command tables, one (frames, channel_count) array per world, each row held for seconds / frames."""
+    c = _empty_control(cm.device)
+    if len(tables) != cm.world_count:
+        raise ValueError(f"controls: expected one command table per world ({cm.world_count}), got {len(tables)}")
+    frames = {np.shape(t)[0] for t in tables}
+    if len(frames) != 1:
+        raise ValueError(f"controls: expected the same number of frames in every world's table, got {sorted(frames)}")
+    f = frames.pop()
+    rows = []
+    for w, (t, spec) in enumerate(zip(tables, cm.specs, strict=True)):
+        t = np.asarray(t, dtype=np.float64)
+        if t.ndim != 2 or f < 1:
+            raise ValueError(f"controls: world {w}: expected shape (frames >= 1, channels), got {t.shape}")
+        if t.shape[1] == len(spec.muscles) and t.shape[1] < spec.channel_count:
+            t = np.concatenate([t, np.zeros((f, spec.channel_count - t.shape[1]))], axis=1)
+        if t.shape[1] != spec.channel_count:
+            raise ValueError(
+                f"controls: world {w} ({spec.name}): expected {spec.channel_count} channels "
+                f"(muscles, actuated angular springs, claws) or {len(spec.muscles)} muscles, got {t.shape[1]}"
+            )
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"controls: world {w}: commands must be finite")
+        rows.append(np.clip(t, -1.0, 1.0).ravel())
+    c.kind = CONTROL_TABLE
+    c.table_value = _f32(np.concatenate(rows), cm.device)
+    c.table_world_start = _i32(np.concatenate([[0], np.cumsum([len(r) for r in rows])[:-1]]), cm.device)
+    c.table_frame_count = int(f)
+    c.table_frame_dt = float(seconds) / f if seconds > 0 else 1.0
+    return c
+
+
+def compile_cpg(cm: CompiledModel, programs: Sequence[CpgProgram]) -> Control:
+    c = _empty_control(cm.device)
+    c.kind = CONTROL_CPG
+    cols = {k: [] for k in ("frequency", "amplitude", "phase", "offset")}
+    for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
+        if len(prog.amplitude) != spec.channel_count:
+            raise ValueError(f"cpg: world {w}: expected {spec.channel_count} channels, got {len(prog.amplitude)}")
+        for k in cols:
+            cols[k].append(np.asarray(getattr(prog, k), dtype=np.float64))
+    c.cpg_frequency, c.cpg_amplitude, c.cpg_phase, c.cpg_offset = (
+        _f32(np.concatenate(cols[k]), cm.device) for k in ("frequency", "amplitude", "phase", "offset")
+    )
+    return c
+
+
+def opcode_tables(prog: OpcodeProgram, actuator_count: int, claw_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(first-loop, later-loop) command tables of shape (slot_count, channel_count)."""
+    n_ch = actuator_count + claw_count
+    cmd = np.zeros(n_ch)
+    first = np.zeros((len(prog.ops), n_ch))
+    for k, op in enumerate(prog.ops):
+        prog.apply(op, cmd, actuator_count)
+        first[k] = cmd
+    steady = np.zeros_like(first)
+    for k, op in enumerate(prog.ops):
+        prog.apply(op, cmd, actuator_count)
+        steady[k] = cmd
+    return first, steady
+
+
+def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeProgram]) -> Control:
+    c = _empty_control(cm.device)
+    c.kind = CONTROL_OPCODES
+    counts, period, starts, first, steady = [], [], [], [], []
+    for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
+        try:
+            prog.validate(spec.actuator_count, len(spec.claws), _loose_opcode_config())
+        except ValueError as exc:
+            raise ValueError(f"world {w}: {exc}") from exc
+        f, s = opcode_tables(prog, spec.actuator_count, len(spec.claws))
+        counts.append(len(prog.ops))
+        period.append(prog.period)
+        starts.append(prog.slot_starts())
+        first.append(f.ravel())
+        steady.append(s.ravel())
+    c.op_world_start = _i32(np.concatenate([[0], np.cumsum(counts)]), cm.device)
+    c.op_period = _f32(period, cm.device)
+    c.op_slot_start = _f32(np.concatenate(starts), cm.device)
+    c.op_table_start = _i32(np.concatenate([[0], np.cumsum([len(f) for f in first])[:-1]]), cm.device)
+    c.op_first = _f32(np.concatenate(first), cm.device)
+    c.op_steady = _f32(np.concatenate(steady), cm.device)
+    return c
+
+
+def _loose_opcode_config():
+    from crawlies.kernels.controllers import OpcodeConfig
+
+    # The device accepts any well-formed program; length bounds are the optimizer's business.
+    return OpcodeConfig(min_ops=1, max_ops=10_000, min_duration=1e-9, max_duration=1e9)
+
+
+def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: TreeConfig | None = None) -> Control:
+    config = config or TreeConfig()
+    c = _empty_control(cm.device)
+    c.kind = CONTROL_TREES
+    ops, vals, lengths = [], [], []
+    for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
+        try:
+            prog.validate(spec.channel_count, config)
+        except ValueError as exc:
+            raise ValueError(f"world {w}: {exc}") from exc
+        for tree in prog.trees:
+            code = tree.postfix()
+            ops.extend(op for op, _ in code)
+            vals.extend(v for _, v in code)
+            lengths.append(len(code))
+    c.tree_code_start = _i32(np.concatenate([[0], np.cumsum(lengths)]), cm.device)
+    c.tree_op = _i32(ops, cm.device)
+    c.tree_value = _f32(vals, cm.device)
+    c.tree_stack_size = int(config.stack_size)
+    c.tree_stack = wp.zeros(cm.world_count * config.stack_size, dtype=wp.float32, device=cm.device)
+    return c
+
+
+def compile_control(cm: CompiledModel, controls, seconds: float) -> Control:
+    """Dispatch on what the user passed: None, command tables, or a list of programs (one per world)."""
+    if controls is None:
+        return _empty_control(cm.device)
+    if isinstance(controls, np.ndarray) and controls.ndim == 3:
+        items = list(controls)
+    else:
+        items = list(controls) if isinstance(controls, (list, tuple)) else [controls]
+    if len(items) == 1 and cm.world_count > 1:
+        items = items * cm.world_count
+    if len(items) != cm.world_count:
+        raise ValueError(f"controls: expected one entry per world ({cm.world_count}), got {len(items)}")
+    first = items[0]
+    if not all(type(x) is type(first) for x in items):
+        raise TypeError("controls: every world must use the same kind of controller")
+    if isinstance(first, OpcodeProgram):
+        return compile_opcodes(cm, items)
+    if isinstance(first, TreeProgram):
+        return compile_trees(cm, items)
+    if isinstance(first, CpgProgram):
+        return compile_cpg(cm, items)
+    if isinstance(first, np.ndarray) or isinstance(first, (list, tuple)):
+        return compile_table(cm, [np.asarray(x) for x in items], seconds)
+    raise TypeError(f"controls: expected None, command arrays or controller programs, got {type(first).__name__}")

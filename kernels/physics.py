@@ -1,0 +1,306 @@
+"""Spring-mass physics as ``@wp.func`` building blocks, shared by every rollout path.
+
+One call of :func:`step_world` advances one world by one semi-implicit Euler step:
+forces (springs, angular springs, ground contact with regularised Coulomb friction, claws, gravity,
+air drag) → velocities → positions, then the failure check. A thread owns its world, so forces are
+accumulated without contention (``wp.atomic_add`` keeps the adjoint correct for the taped path).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from crawlies.kernels.model import Model
+from crawlies.kernels.options import TERRAIN_KINDS, SimOptions
+
+TWO_PI = wp.constant(6.283185307179586)
+
+
+@wp.struct
+class SimParams:
+    """Device copy of :class:`~crawlies.kernels.options.SimOptions` (same units)."""
+
+    dt: float
+    gravity: float
+    air_damping: float
+    ground_stiffness: float
+    ground_damping: float
+    ground_friction: float
+    friction_velocity: float
+    claw_contact_margin: float
+    max_distance: float
+    max_speed: float
+    control_every: int
+    terrain_kind: int  # index into TERRAIN_KINDS
+    terrain_angle: float
+    terrain_height: float
+    terrain_position: float
+    terrain_width: float
+
+
+def sim_params(options: SimOptions) -> SimParams:
+    p = SimParams()
+    for name in (
+        "dt",
+        "gravity",
+        "air_damping",
+        "ground_stiffness",
+        "ground_damping",
+        "ground_friction",
+        "friction_velocity",
+        "claw_contact_margin",
+        "max_distance",
+        "max_speed",
+    ):
+        setattr(p, name, float(getattr(options, name)))
+    p.control_every = int(options.control_every)
+    t = options.terrain
+    p.terrain_kind = TERRAIN_KINDS.index(t.kind)
+    p.terrain_angle = float(t.angle)
+    p.terrain_height = float(t.height)
+    p.terrain_position = float(t.position)
+    p.terrain_width = float(t.width)
+    return p
+
+
+@wp.struct
+class State:
+    """Mutable per-world buffers (flat over worlds like the model)."""
+
+    node_q: wp.array(dtype=wp.vec3)  # position [m]
+    node_qd: wp.array(dtype=wp.vec3)  # velocity [m/s]
+    node_f: wp.array(dtype=wp.vec3)  # force accumulator [N]
+    spring_natural: wp.array(dtype=wp.float32)  # current natural length [m]
+    claw_anchor: wp.array(dtype=wp.vec3)  # grip point [m]
+    claw_grip: wp.array(dtype=wp.int32)  # 1 while gripping
+    channel_command: wp.array(dtype=wp.float32)  # current command per channel
+    world_failed: wp.array(dtype=wp.int32)
+    world_failed_step: wp.array(dtype=wp.int32)
+    world_work: wp.array(dtype=wp.float32)  # positive mechanical work of actuators [J]
+    world_com_max_y: wp.array(dtype=wp.float32)  # peak centre-of-mass height [m]
+
+
+# -- ground --------------------------------------------------------------------------------------------
+@wp.func
+def ground_height(p: SimParams, x: float):
+    if p.terrain_kind == 1:
+        return wp.tan(p.terrain_angle) * wp.max(x, 0.0)
+    if p.terrain_kind == 2:
+        return p.terrain_height / (1.0 + wp.exp(-(x - p.terrain_position) / p.terrain_width))
+    return 0.0
+
+
+@wp.func
+def ground_slope(p: SimParams, x: float):
+    """dh/dx of :func:`ground_height`."""
+    if p.terrain_kind == 1:
+        if x > 0.0:
+            return wp.tan(p.terrain_angle)
+        return 0.0
+    if p.terrain_kind == 2:
+        s = 1.0 / (1.0 + wp.exp(-(x - p.terrain_position) / p.terrain_width))
+        return p.terrain_height * s * (1.0 - s) / p.terrain_width
+    return 0.0
+
+
+@wp.func
+def ground_normal(p: SimParams, x: float):
+    return wp.normalize(wp.vec3(-ground_slope(p, x), 1.0, 0.0))
+
+
+@wp.func
+def penetration(p: SimParams, q: wp.vec3, radius: float):
+    """Depth [m] of a node sphere below the ground, measured along the normal (negative = clear)."""
+    n = ground_normal(p, q[0])
+    return (ground_height(p, q[0]) + radius - q[1]) * n[1]
+
+
+# -- forces ------------------------------------------------------------------------------------------
+@wp.func
+def muscle_target_ratio(command: float, min_ratio: float, max_ratio: float):
+    u = wp.clamp(command, -1.0, 1.0)
+    if u >= 0.0:
+        return 1.0 + u * (max_ratio - 1.0)
+    return 1.0 + u * (1.0 - min_ratio)
+
+
+@wp.func
+def spring_forces(m: Model, s: State, i: int, chan0: int):
+    """Accumulate spring i's force on its two nodes; return the actuator power magnitude [W]."""
+    a = m.spring_a[i]
+    b = m.spring_b[i]
+    d = s.node_q[b] - s.node_q[a]
+    length = wp.length(d)
+    direction = d / wp.max(length, 1.0e-9)
+    rel_v = wp.dot(s.node_qd[b] - s.node_qd[a], direction)
+    f = m.spring_stiffness[i] * (length - s.spring_natural[i]) + m.spring_damping[i] * rel_v
+    wp.atomic_add(s.node_f, a, f * direction)
+    wp.atomic_sub(s.node_f, b, f * direction)
+    if m.spring_channel[i] >= 0:
+        return wp.abs(f * rel_v)
+    return 0.0
+
+
+@wp.func
+def angle_and_gradients_3d(u: wp.vec3, v: wp.vec3):
+    """Unsigned angle between u and v and its gradients d(angle)/du, d(angle)/dv."""
+    lu = wp.length(u)
+    lv = wp.length(v)
+    uh = u / lu
+    vh = v / lv
+    c = wp.clamp(wp.dot(uh, vh), -1.0, 1.0)
+    theta = wp.acos(c)
+    sn = wp.sqrt(wp.max(1.0 - c * c, 0.0))
+    gu = wp.vec3(0.0)
+    gv = wp.vec3(0.0)
+    if sn > 1.0e-6:
+        gu = (uh * c - vh) / (lu * sn)
+        gv = (vh * c - uh) / (lv * sn)
+    return theta, gu, gv
+
+
+@wp.func
+def angular_forces(m: Model, s: State, i: int, dims: int, chan0: int):
+    """Accumulate angular spring i's forces; return the actuator power magnitude [W]."""
+    a = m.angular_a[i]
+    b = m.angular_b[i]
+    c = m.angular_c[i]
+    u = s.node_q[a] - s.node_q[b]
+    v = s.node_q[c] - s.node_q[b]
+    theta = float(0.0)
+    gu = wp.vec3(0.0)
+    gv = wp.vec3(0.0)
+    if dims == 2:
+        lu2 = wp.max(u[0] * u[0] + u[1] * u[1], 1.0e-12)
+        lv2 = wp.max(v[0] * v[0] + v[1] * v[1], 1.0e-12)
+        theta = wp.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])
+        if theta < 0.0:
+            theta = theta + TWO_PI
+        gu = wp.vec3(u[1] / lu2, -u[0] / lu2, 0.0)
+        gv = wp.vec3(-v[1] / lv2, v[0] / lv2, 0.0)
+    else:
+        theta, gu, gv = angle_and_gradients_3d(u, v)
+    target = m.angular_target[i]
+    ch = m.angular_channel[i]
+    if ch >= 0:
+        target = target + wp.clamp(s.channel_command[chan0 + ch], -1.0, 1.0) * m.angular_range[i]
+    theta_dot = wp.dot(gu, s.node_qd[a] - s.node_qd[b]) + wp.dot(gv, s.node_qd[c] - s.node_qd[b])
+    torque = -m.angular_stiffness[i] * (theta - target) - m.angular_damping[i] * theta_dot
+    fa = gu * torque
+    fc = gv * torque
+    wp.atomic_add(s.node_f, a, fa)
+    wp.atomic_add(s.node_f, c, fc)
+    wp.atomic_sub(s.node_f, b, fa + fc)
+    if ch >= 0:
+        return wp.abs(torque * theta_dot)
+    return 0.0
+
+
+@wp.func
+def contact_force(p: SimParams, q: wp.vec3, qd: wp.vec3, mass: float, radius: float, mu: float):
+    """Penalty normal force with damping plus regularised Coulomb friction [N]."""
+    depth = penetration(p, q, radius)
+    if depth <= 0.0:
+        return wp.vec3(0.0)
+    n = ground_normal(p, q[0])
+    vn = wp.dot(qd, n)
+    fn = wp.max(mass * (p.ground_stiffness * depth - p.ground_damping * vn), 0.0)
+    vt = qd - n * vn
+    speed = wp.length(vt)
+    ft_mag = mu * p.ground_friction * fn * speed / wp.sqrt(speed * speed + p.friction_velocity * p.friction_velocity)
+    # Friction may stop a node within a step but never reverse it (keeps small regularisation stable).
+    ft_mag = wp.min(ft_mag, mass * speed / p.dt)
+    ft = wp.vec3(0.0)
+    if speed > 0.0:
+        ft = -vt * (ft_mag / speed)
+    return n * fn + ft
+
+
+@wp.func
+def claw_update(m: Model, s: State, p: SimParams, k: int, chan0: int):
+    """Grip, hold or release claw k; accumulate its anchor force."""
+    node = m.claw_node[k]
+    q = s.node_q[node]
+    closed = s.channel_command[chan0 + m.claw_channel[k]] > 0.0
+    if not closed:
+        s.claw_grip[k] = 0
+        return
+    if s.claw_grip[k] == 0:
+        if penetration(p, q, m.node_radius[node]) > -p.claw_contact_margin:
+            s.claw_grip[k] = 1
+            s.claw_anchor[k] = q
+        else:
+            return
+    stretch = q - s.claw_anchor[k]
+    f = -stretch * m.claw_stiffness[k] - s.node_qd[node] * m.claw_damping[k]
+    fmag = wp.length(f)
+    limit = m.claw_strength[k]
+    if fmag > limit:
+        # Slip: the grip point is dragged so the anchor spring carries exactly the strength.
+        f = f * (limit / fmag)
+        sl = wp.length(stretch)
+        if sl > 0.0:
+            s.claw_anchor[k] = q - stretch * (wp.min(sl, limit / m.claw_stiffness[k]) / sl)
+    wp.atomic_add(s.node_f, node, f)
+
+
+# -- step --------------------------------------------------------------------------------------------
+@wp.func
+def update_muscles(m: Model, s: State, p: SimParams, w: int):
+    chan0 = m.world_channel_start[w]
+    for i in range(m.world_spring_start[w], m.world_spring_start[w + 1]):
+        ch = m.spring_channel[i]
+        if ch >= 0:
+            ratio = muscle_target_ratio(s.channel_command[chan0 + ch], m.spring_min_ratio[i], m.spring_max_ratio[i])
+            alpha = 1.0 - wp.exp(-p.dt / m.spring_time_constant[i])
+            natural = s.spring_natural[i]
+            s.spring_natural[i] = natural + alpha * (ratio * m.spring_rest_length[i] - natural)
+
+
+@wp.func
+def step_world(m: Model, s: State, p: SimParams, w: int, step: int):
+    """Advance world w by one step (no-op once it has failed)."""
+    if s.world_failed[w] != 0:
+        return
+    n0 = m.world_node_start[w]
+    n1 = m.world_node_start[w + 1]
+    chan0 = m.world_channel_start[w]
+    dims = m.world_dims[w]
+    update_muscles(m, s, p, w)
+    for i in range(n0, n1):
+        s.node_f[i] = wp.vec3(0.0)
+    power = float(0.0)
+    for i in range(m.world_spring_start[w], m.world_spring_start[w + 1]):
+        power += spring_forces(m, s, i, chan0)
+    for i in range(m.world_angular_start[w], m.world_angular_start[w + 1]):
+        power += angular_forces(m, s, i, dims, chan0)
+    for k in range(m.world_claw_start[w], m.world_claw_start[w + 1]):
+        claw_update(m, s, p, k, chan0)
+    s.world_work[w] = s.world_work[w] + power * p.dt
+
+    failed = 0
+    com_y = float(0.0)
+    for i in range(n0, n1):
+        mass = m.node_mass[i]
+        q = s.node_q[i]
+        qd = s.node_qd[i]
+        f = s.node_f[i] + contact_force(p, q, qd, mass, m.node_radius[i], m.node_friction[i])
+        f = f + wp.vec3(0.0, -p.gravity * mass, 0.0) - qd * (p.air_damping * mass)
+        qd_new = qd + f * (p.dt / mass)
+        if dims == 2:
+            qd_new = wp.vec3(qd_new[0], qd_new[1], 0.0)
+        q_new = q + qd_new * p.dt
+        ok = wp.isfinite(q_new) and wp.isfinite(qd_new)
+        if ok:
+            ok = wp.length(q_new) < p.max_distance and wp.length(qd_new) < p.max_speed
+        if ok:
+            s.node_q[i] = q_new
+            s.node_qd[i] = qd_new
+            com_y += mass * q_new[1]
+        else:
+            failed = 1
+    if failed != 0:
+        s.world_failed[w] = 1
+        s.world_failed_step[w] = step
+    else:
+        s.world_com_max_y[w] = wp.max(s.world_com_max_y[w], com_y / m.world_mass[w])

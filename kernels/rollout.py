@@ -1,0 +1,149 @@
+"""Rollouts: the fused forward kernel (one thread per world looping over all steps) and the simple
+per-step path (one launch per step), both built from the same ``@wp.func`` physics.
+
+The fused kernel is the product: no per-step Python, no per-step launch. The per-step path is the
+reference it is tested against and the baseline benchmarks compare it with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from crawlies.kernels.control import Control, eval_controller
+from crawlies.kernels.model import CompiledModel, Model
+from crawlies.kernels.physics import SimParams, State, step_world
+
+
+@wp.struct
+class Recorder:
+    """Frame buffers: frame f holds the state after f * every steps (frame 0 = initial state)."""
+
+    every: int  # 0 disables recording
+    node_q: wp.array2d(dtype=wp.vec3)  # (frames, node_count)
+    spring_length: wp.array2d(dtype=wp.float32)  # (frames, spring_count), length / rest length
+    channel_command: wp.array2d(dtype=wp.float32)  # (frames, channel_count)
+    claw_grip: wp.array2d(dtype=wp.float32)  # (frames, claw_count)
+
+
+@wp.func
+def record_world(m: Model, s: State, r: Recorder, w: int, frame: int):
+    for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
+        r.node_q[frame, i] = s.node_q[i]
+    for i in range(m.world_spring_start[w], m.world_spring_start[w + 1]):
+        d = s.node_q[m.spring_b[i]] - s.node_q[m.spring_a[i]]
+        r.spring_length[frame, i] = wp.length(d) / m.spring_rest_length[i]
+    for g in range(m.world_channel_start[w], m.world_channel_start[w + 1]):
+        r.channel_command[frame, g] = s.channel_command[g]
+    for k in range(m.world_claw_start[w], m.world_claw_start[w + 1]):
+        r.claw_grip[frame, k] = float(s.claw_grip[k])
+
+
+@wp.func
+def advance_world(m: Model, c: Control, s: State, p: SimParams, r: Recorder, w: int, step: int):
+    """Controller (on its schedule), one physics step, then recording (on its schedule)."""
+    if step % p.control_every == 0:
+        eval_controller(m, c, s, p, w, float(step) * p.dt)
+    step_world(m, s, p, w, step)
+    if r.every > 0:
+        if (step + 1) % r.every == 0:
+            record_world(m, s, r, w, (step + 1) / r.every)
+
+
+@wp.kernel
+def _rollout_fused(m: Model, c: Control, s: State, p: SimParams, r: Recorder, step0: int, steps: int):
+    w = wp.tid()
+    if r.every > 0 and step0 == 0:
+        eval_controller(m, c, s, p, w, 0.0)
+        record_world(m, s, r, w, 0)
+    for k in range(steps):
+        if s.world_failed[w] != 0:
+            break
+        advance_world(m, c, s, p, r, w, step0 + k)
+    # A failed world is frozen: its remaining frames repeat the last good state.
+    if r.every > 0 and s.world_failed[w] != 0:
+        first = (s.world_failed_step[w] + r.every) / r.every
+        for f in range(first, r.node_q.shape[0]):
+            record_world(m, s, r, w, f)
+
+
+@wp.kernel
+def _step_once(m: Model, c: Control, s: State, p: SimParams, r: Recorder, step: int):
+    w = wp.tid()
+    if r.every > 0 and step == 0:
+        eval_controller(m, c, s, p, w, 0.0)
+        record_world(m, s, r, w, 0)
+    if s.world_failed[w] == 0:
+        advance_world(m, c, s, p, r, w, step)
+    elif r.every > 0 and (step + 1) % r.every == 0:
+        record_world(m, s, r, w, (step + 1) / r.every)
+
+
+def new_state(cm: CompiledModel) -> State:
+    """Rest pose, zero velocity, natural lengths at rest, claws open, all worlds alive."""
+    d = cm.device
+    s = State()
+    s.node_q = wp.clone(cm.model.node_rest)
+    s.node_qd = wp.zeros(cm.node_count, dtype=wp.vec3, device=d)
+    s.node_f = wp.zeros(cm.node_count, dtype=wp.vec3, device=d)
+    s.spring_natural = wp.clone(cm.model.spring_rest_length)
+    s.claw_anchor = wp.zeros(max(cm.claw_count, 1), dtype=wp.vec3, device=d)
+    s.claw_grip = wp.zeros(max(cm.claw_count, 1), dtype=wp.int32, device=d)
+    s.channel_command = wp.zeros(max(cm.channel_count, 1), dtype=wp.float32, device=d)
+    s.world_failed = wp.zeros(cm.world_count, dtype=wp.int32, device=d)
+    s.world_failed_step = wp.full(cm.world_count, -1, dtype=wp.int32, device=d)
+    s.world_work = wp.zeros(cm.world_count, dtype=wp.float32, device=d)
+    rest_com_y = np.array([spec.rest_com[1] for spec in cm.specs], dtype=np.float32)
+    s.world_com_max_y = wp.array(rest_com_y, dtype=wp.float32, device=d)
+    return s
+
+
+def new_recorder(cm: CompiledModel, steps: int, every: int) -> Recorder:
+    r = Recorder()
+    r.every = int(every)
+    frames = steps // every + 1 if every > 0 else 1
+    d = cm.device
+    r.node_q = wp.zeros((frames, max(cm.node_count, 1)), dtype=wp.vec3, device=d)
+    r.spring_length = wp.zeros((frames, max(cm.spring_count, 1)), dtype=wp.float32, device=d)
+    r.channel_command = wp.zeros((frames, max(cm.channel_count, 1)), dtype=wp.float32, device=d)
+    r.claw_grip = wp.zeros((frames, max(cm.claw_count, 1)), dtype=wp.float32, device=d)
+    if every <= 0:
+        r.every = 0
+    return r
+
+
+@dataclass
+class RolloutResult:
+    """Device buffers after a rollout (host copies are made on demand)."""
+
+    model: CompiledModel
+    state: State
+    recorder: Recorder
+    steps: int
+
+
+def rollout(
+    cm: CompiledModel,
+    control: Control,
+    params: SimParams,
+    steps: int,
+    *,
+    record_every: int = 0,
+    fused: bool = True,
+    state: State | None = None,
+) -> RolloutResult:
+    """Run ``steps`` steps for every world; ``fused=False`` uses the per-step reference path."""
+    if steps < 0:
+        raise ValueError(f"steps: expected >= 0, got {steps}")
+    state = state or new_state(cm)
+    rec = new_recorder(cm, steps, record_every)
+    inputs = [cm.model, control, state, params, rec]
+    with wp.ScopedDevice(cm.device):
+        if fused:
+            wp.launch(_rollout_fused, dim=cm.world_count, inputs=[*inputs, 0, steps])
+        else:
+            for k in range(steps):
+                wp.launch(_step_once, dim=cm.world_count, inputs=[*inputs, k])
+    return RolloutResult(cm, state, rec, steps)

@@ -1,0 +1,142 @@
+"""``simulate``: the public entry point that turns creatures (+ controls) into recorded trajectories."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+import warp as wp
+
+from crawlies.creatures.spec import CreatureSpec
+from crawlies.creatures.trajectory import Trajectory
+from crawlies.kernels.control import compile_control
+from crawlies.kernels.model import CompiledModel, compile_model
+from crawlies.kernels.options import SimOptions
+from crawlies.kernels.physics import sim_params
+from crawlies.kernels.rollout import RolloutResult, new_state, rollout
+
+log = logging.getLogger(__name__)
+_initialized = False
+
+
+def init_warp() -> None:
+    """Initialise Warp once, quietly (library code never prints)."""
+    global _initialized
+    if not _initialized:
+        wp.config.quiet = True
+        wp.init()
+        _initialized = True
+
+
+def resolve_device(device: str | None) -> str:
+    """``None`` → ``cuda:0`` when CUDA is present, else ``cpu``; otherwise validate the name."""
+    init_warp()
+    if device is None:
+        return "cuda:0" if wp.is_cuda_available() else "cpu"
+    device = str(device)
+    if device == "cuda":
+        device = "cuda:0"
+    try:
+        wp.get_device(device)
+    except (RuntimeError, ValueError) as exc:
+        available = [str(d) for d in wp.get_devices()]
+        raise ValueError(f"device: expected one of {available}, got {device!r}") from exc
+    return device
+
+
+def trajectories_from(result: RolloutResult, options: SimOptions, record_every: int) -> list[Trajectory]:
+    """Host copies of a recorded rollout, one :class:`Trajectory` per world."""
+    cm = result.model
+    q = result.recorder.node_q.numpy().astype(np.float64)
+    lengths = result.recorder.spring_length.numpy().astype(np.float64)
+    cmd = result.recorder.channel_command.numpy().astype(np.float64)
+    grip = result.recorder.claw_grip.numpy().astype(np.float64)
+    failed = result.state.world_failed.numpy()
+    failed_step = result.state.world_failed_step.numpy()
+    times = np.arange(q.shape[0]) * (record_every * options.dt)
+    out = []
+    for w, spec in enumerate(cm.specs):
+        springs = cm.world_slice("spring", w)
+        muscles = slice(springs.start + len(spec.bones), springs.stop)
+        chans = cm.world_slice("channel", w)
+        out.append(
+            Trajectory(
+                times=times,
+                positions=q[:, cm.world_slice("node", w)],
+                muscle_length=lengths[:, muscles],
+                muscle_command=cmd[:, chans.start : chans.start + len(spec.muscles)],
+                claw_grip=grip[:, cm.world_slice("claw", w)],
+                failed=bool(failed[w]),
+                failed_step=int(failed_step[w]),
+                creature=spec,
+            )
+        )
+    return out
+
+
+def simulate(
+    creatures: CreatureSpec | Sequence[CreatureSpec],
+    *,
+    controls=None,
+    seconds: float = 10.0,
+    options: SimOptions | None = None,
+    device: str | None = None,
+    record_every: int = 1,
+    fused: bool = True,
+    initial_velocities=None,
+) -> list[Trajectory]:
+    """Simulate one world per creature from its rest pose and return one :class:`Trajectory` each.
+
+    Args:
+        creatures: One spec or a list (one world each; morphologies may differ).
+        controls: ``None`` (muscles relaxed, claws open); a command array per world of shape
+            (frames, channel_count) — or (frames, muscle_count) — with values in [-1, 1], row f held for
+            ``seconds / frames``; or one controller program per world (or one for all).
+        seconds: Simulated duration [s].
+        options: Physics settings (defaults to :class:`SimOptions`).
+        device: ``"cpu"``, ``"cuda:0"``; ``None`` picks CUDA when present.
+        record_every: Record a frame every this many steps (frame 0 is the initial state).
+        fused: Use the fused rollout kernel (``False``: the per-step reference path).
+        initial_velocities: Optional node velocities [m/s] at t = 0: one (node_count, 3) array per
+            world (or one for all); the default is rest.
+    """
+    options = options or SimOptions()
+    if not isinstance(record_every, int) or record_every < 1:
+        raise ValueError(f"record_every: expected an integer >= 1, got {record_every!r}")
+    cm = compile_model(creatures, resolve_device(device))
+    steps = options.steps_for(seconds)
+    control = compile_control(cm, controls, seconds)
+    state = new_state(cm)
+    if initial_velocities is not None:
+        state.node_qd = wp.array(_stack_velocities(cm, initial_velocities), dtype=wp.vec3, device=cm.device)
+    result = rollout(cm, control, sim_params(options), steps, record_every=record_every, fused=fused, state=state)
+    trajs = trajectories_from(result, options, record_every)
+    for w, t in enumerate(trajs):
+        if t.failed:
+            log.warning("world %d (%s) failed at step %d", w, t.creature.name, t.failed_step)
+    return trajs
+
+
+def compile_population(creatures, device: str | None = None) -> CompiledModel:
+    """Compile creatures once for repeated evaluation (see ``crawlies.kernels.evaluate``)."""
+    return compile_model(creatures, resolve_device(device))
+
+
+def _stack_velocities(cm: CompiledModel, velocities) -> np.ndarray:
+    items = [velocities] if isinstance(velocities, np.ndarray) and velocities.ndim == 2 else list(velocities)
+    if len(items) == 1:
+        items = items * cm.world_count
+    if len(items) != cm.world_count:
+        raise ValueError(f"initial_velocities: expected one array per world ({cm.world_count}), got {len(items)}")
+    out = []
+    for w, (v, spec) in enumerate(zip(items, cm.specs, strict=True)):
+        v = np.asarray(v, dtype=np.float64)
+        if v.shape != (spec.node_count, 3) or not np.all(np.isfinite(v)):
+            raise ValueError(
+                f"initial_velocities: world {w}: expected finite shape ({spec.node_count}, 3), got {v.shape}"
+            )
+        if spec.dims == 2:
+            v = v * np.array([1.0, 1.0, 0.0])
+        out.append(v)
+    return np.concatenate(out).astype(np.float32)

@@ -1,0 +1,34 @@
+"""Shared fixtures: the device list (cpu always, cuda:0 when present)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def _devices() -> list[str]:
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    return ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
+
+
+DEVICES = _devices()
+
+
+@pytest.fixture(params=DEVICES)
+def device(request) -> str:
+    """Every available Warp device."""
+    return request.param
+
+
+@pytest.fixture
+def cuda_device() -> str:
+    """The CUDA device, skipping the test when none is present."""
+    if "cuda:0" not in DEVICES:
+        pytest.skip("no CUDA device")
+    return "cuda:0"

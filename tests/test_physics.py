@@ -1,0 +1,224 @@
+"""Physics against independent truth: analytic solutions, conservation, and a NumPy reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from crawlies.creatures import CreatureBuilder
+from crawlies.kernels.options import SimOptions, Terrain
+from crawlies.kernels.reference import ReferenceSim
+from crawlies.kernels.simulate import simulate
+
+FREE = SimOptions(gravity=0.0, max_distance=1e4)
+
+
+def _single(y: float = 10.0, *, radius: float = 0.05, friction: float = 0.8, dims: int = 3):
+    b = CreatureBuilder(dims, "point")
+    b.node((0.0, y, 0.0), mass=0.7, radius=radius, friction=friction)
+    return b.build()
+
+
+def test_free_fall_matches_discrete_and_continuous_solutions(device):
+    """A falling node follows the symplectic-Euler closed form exactly and ½gt² to O(dt)."""
+    opts = SimOptions()
+    traj = simulate(_single(), seconds=1.0, device=device, options=opts, record_every=10)[0]
+    n = np.arange(traj.frame_count) * 10
+    discrete = 10.0 - opts.gravity * opts.dt**2 * n * (n + 1) / 2
+    np.testing.assert_allclose(traj.positions[:, 0, 1], discrete, rtol=0, atol=2e-5)
+    continuous = 10.0 - 0.5 * opts.gravity * traj.times**2
+    np.testing.assert_allclose(traj.positions[:, 0, 1], continuous, atol=opts.gravity * opts.dt * 1.0 + 1e-5)
+
+
+def test_two_node_spring_period_within_one_percent(device):
+    """A free-floating stretched spring oscillates with period 2π√(μ/k) (< 1 % error at dt = 1 ms)."""
+    b = CreatureBuilder(3, "dumbbell")
+    i = b.node((0.0, 1.0, 0.0), mass=1.0)
+    j = b.node((0.5, 1.0, 0.0), mass=0.5)
+    k = 400.0
+    b.muscle(i, j, stiffness=k, damping=0.0, rest_length=0.4)
+    traj = simulate(b.build(), seconds=3.0, device=device, options=FREE)[0]
+    length = np.linalg.norm(traj.positions[:, 1] - traj.positions[:, 0], axis=1) - 0.4
+    crossings = traj.times[1:][(length[:-1] > 0) & (length[1:] <= 0)]
+    measured = np.diff(crossings).mean()
+    expected = 2 * math.pi * math.sqrt((1.0 * 0.5 / 1.5) / k)
+    assert abs(measured - expected) / expected < 0.01
+
+
+def test_sliding_stopping_distance_within_three_percent(device):
+    """A node sliding on flat ground stops after v²/(2μg)."""
+    mu, v0 = 0.5, 2.0
+    spec = _single(0.05, friction=mu)
+    traj = simulate(spec, seconds=1.5, device=device, initial_velocities=np.array([[v0, 0.0, 0.0]]))[0]
+    distance = traj.positions[-1, 0, 0] - traj.positions[0, 0, 0]
+    expected = v0**2 / (2 * mu * 9.81)
+    assert abs(distance - expected) / expected < 0.03
+    assert abs(traj.positions[-1, 0, 0] - traj.positions[-100, 0, 0]) < 1e-4
+
+
+def _wobbly(dims: int):
+    b = CreatureBuilder(dims, "wobbly")
+    z = 0.0 if dims == 2 else 0.1
+    p = [b.node((0.0, 1.0, 0.0)), b.node((0.3, 1.1, z), mass=0.5), b.node((0.5, 1.4, 0.0)), b.node((0.1, 1.5, -z))]
+    b.bone(p[0], p[1])
+    b.muscle(p[1], p[2], stiffness=300.0, damping=0.0, rest_length=0.25)
+    b.muscle(p[2], p[3], stiffness=500.0, damping=0.0)
+    b.bone(p[3], p[0], damping=0.0)
+    b.angular_spring(p[0], p[1], p[2], stiffness=2.0, damping=0.0)
+    return b.build()
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_energy_never_grows_without_actuation(device, dims):
+    """Unactuated, undamped motion with ground impacts never gains mechanical energy."""
+    spec = _wobbly(dims)
+    rng = np.random.default_rng(1)
+    v0 = rng.normal(0, 1.0, (spec.node_count, 3))
+    traj = simulate(spec, seconds=3.0, device=device, initial_velocities=v0, record_every=1)[0]
+    assert not traj.failed
+    ref = ReferenceSim(spec)
+    q = traj.positions
+    qd = np.gradient(q, traj.times, axis=0)
+    st = ref.initial_state()
+    energies = []
+    for f in range(0, traj.frame_count, 20):
+        st.q, st.qd = q[f][None], qd[f][None]
+        energies.append(ref.energy(st)[0] + _angular_energy(spec, q[f]))
+    energies = np.array(energies)
+    assert energies.max() <= energies[0] * 1.0 + abs(energies[0]) * 0.02 + 0.05
+    assert energies[-1] < energies[0]
+
+
+def _angular_energy(spec, q):
+    from crawlies.creatures.builder import rest_angle
+
+    return sum(
+        0.5 * s.stiffness * (rest_angle(q[s.a], q[s.b], q[s.c], spec.dims) - s.target) ** 2
+        for s in spec.angular_springs
+    )
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_angular_spring_returns_to_target(device, dims):
+    """A bent joint relaxes to its angular spring's target angle."""
+    from crawlies.creatures.builder import rest_angle
+
+    b = CreatureBuilder(dims, "elbow")
+    i = b.node((0.0, 1.0, 0.0), mass=0.2)
+    j = b.node((0.3, 1.0, 0.0), mass=0.2)
+    k = b.node((0.3, 1.3, 0.0), mass=0.2)
+    b.bone(i, j)
+    b.bone(j, k)
+    target = 2.2 if dims == 3 else 4.0
+    b.angular_spring(i, j, k, target=target, stiffness=3.0)
+    traj = simulate(b.build(), seconds=3.0, device=device, options=FREE, record_every=100)[0]
+    q = traj.positions[-1]
+    assert rest_angle(q[0], q[1], q[2], dims) == pytest.approx(target, abs=1e-3)
+
+
+def test_warp_step_matches_numpy_reference(device):
+    """200 actuated steps with contact agree with the independent NumPy reference to float32 tolerance."""
+    spec = _wobbly(3)
+    spec_ground = _lowered(spec)
+    rng = np.random.default_rng(3)
+    steps = 200
+    # Commands held for 50 steps each: per-step random flips make float32 and float64 part ways at contact
+    # switches, which says nothing about the step's correctness.
+    commands = np.repeat(rng.uniform(-1, 1, (4, spec_ground.actuator_count)), 50, axis=0)
+    opts = SimOptions()
+    traj = simulate(spec_ground, controls=commands, seconds=steps * opts.dt, device=device, options=opts)[0]
+    ref = ReferenceSim(spec_ground, 1, opts)
+    st = ref.initial_state()
+    for k in range(steps):
+        st = ref.step(st, commands[k][None])
+        np.testing.assert_allclose(traj.positions[k + 1], st.q[0], atol=5e-6, err_msg=f"step {k}")
+
+
+def _lowered(spec):
+    """The same creature with its lowest node touching the ground (so the reference exercises contact)."""
+    from dataclasses import replace
+
+    drop = min(n.position[1] - n.radius for n in spec.nodes) + 0.002
+    nodes = tuple(replace(n, position=(n.position[0], n.position[1] - drop, n.position[2])) for n in spec.nodes)
+    return replace(spec, nodes=nodes)
+
+
+def test_mixed_batch_equals_separate_runs(device):
+    """Two morphologies simulated in one population give the trajectories each gives alone."""
+    a, b = _lowered(_wobbly(3)), _lowered(_wobbly(2))
+    rng = np.random.default_rng(4)
+    ca, cb = rng.uniform(-1, 1, (50, a.channel_count)), rng.uniform(-1, 1, (50, b.channel_count))
+    together = simulate([a, b, a], controls=[ca, cb, ca], seconds=0.5, device=device)
+    alone_a = simulate(a, controls=ca, seconds=0.5, device=device)[0]
+    alone_b = simulate(b, controls=cb, seconds=0.5, device=device)[0]
+    np.testing.assert_array_equal(together[0].positions, alone_a.positions)
+    np.testing.assert_array_equal(together[2].positions, alone_a.positions)
+    np.testing.assert_array_equal(together[1].positions, alone_b.positions)
+
+
+def test_same_inputs_bit_identical_on_cpu():
+    """Two identical CPU rollouts are bit-for-bit equal."""
+    spec = _lowered(_wobbly(3))
+    c = np.random.default_rng(5).uniform(-1, 1, (100, spec.channel_count))
+    t1 = simulate(spec, controls=c, seconds=1.0, device="cpu")[0]
+    t2 = simulate(spec, controls=c, seconds=1.0, device="cpu")[0]
+    np.testing.assert_array_equal(t1.positions, t2.positions)
+
+
+def test_fused_and_per_step_paths_agree(device):
+    """The fused rollout kernel and the one-launch-per-step reference produce the same trajectory."""
+    spec = _lowered(_wobbly(3))
+    c = np.random.default_rng(6).uniform(-1, 1, (30, spec.channel_count))
+    fused = simulate(spec, controls=c, seconds=0.3, device=device, record_every=7)[0]
+    stepped = simulate(spec, controls=c, seconds=0.3, device=device, record_every=7, fused=False)[0]
+    np.testing.assert_array_equal(fused.positions, stepped.positions)
+
+
+def test_cpu_and_cuda_agree(cuda_device):
+    """CPU and CUDA trajectories agree to float tolerance."""
+    spec = _lowered(_wobbly(3))
+    c = np.random.default_rng(7).uniform(-1, 1, (50, spec.channel_count))
+    cpu = simulate(spec, controls=c, seconds=0.5, device="cpu")[0]
+    gpu = simulate(spec, controls=c, seconds=0.5, device=cuda_device)[0]
+    np.testing.assert_allclose(cpu.positions, gpu.positions, atol=1e-4)
+
+
+def test_unstable_world_is_flagged_and_isolated(device):
+    """A world that blows up is flagged and frozen; its neighbours are unaffected."""
+    good = _lowered(_wobbly(3))
+    b = CreatureBuilder(3, "unstable")
+    i, j = b.node((0.0, 0.5, 0.0), mass=0.01), b.node((0.2, 0.5, 0.0), mass=0.01)
+    b.bone(i, j, stiffness=1e7, rest_length=0.1)
+    bad = b.build()
+    trajs = simulate([good, bad], seconds=1.0, device=device, record_every=10)
+    alone = simulate(good, seconds=1.0, device=device, record_every=10)[0]
+    assert trajs[1].failed and trajs[1].failed_step >= 0
+    assert np.all(np.isfinite(trajs[1].positions))
+    assert not trajs[0].failed
+    np.testing.assert_array_equal(trajs[0].positions, alone.positions)
+
+
+def test_closed_claw_holds_load_and_slides_when_open(device):
+    """On a frictionless slope a closed claw holds (slip < 1 mm/s); an open one slides down."""
+    angle, radius, mass = 0.3, 0.03, 0.5
+    terrain = Terrain(kind="slope", angle=angle)
+    opts = SimOptions(terrain=terrain)
+    b = CreatureBuilder(3, "gripper")
+    x = 1.0
+    b.node((x, math.tan(angle) * x + radius / math.cos(angle), 0.0), mass=mass, radius=radius, friction=0.0)
+    b.claw(0, strength=3.0 * mass * 9.81)
+    spec = b.build()
+    closed = simulate(spec, controls=np.ones((1, 1)), seconds=3.0, device=device, options=opts)[0]
+    late = closed.positions[-1001:, 0]
+    slip_speed = np.linalg.norm(late[-1] - late[0]) / 1.0
+    assert slip_speed < 1e-3
+    assert closed.claw_grip[-1, 0] == 1.0
+    opened = simulate(spec, controls=-np.ones((1, 1)), seconds=1.0, device=device, options=opts)[0]
+    assert opened.positions[-1, 0, 0] < x - 0.5 * 9.81 * math.sin(angle) * math.cos(angle) * 0.8
+    weak = CreatureBuilder(3, "weak")
+    weak.node(spec.nodes[0].position, mass=mass, radius=radius, friction=0.0)
+    weak.claw(0, strength=0.3 * mass * 9.81 * math.sin(angle))
+    slipping = simulate(weak.build(), controls=np.ones((1, 1)), seconds=1.0, device=device, options=opts)[0]
+    assert slipping.positions[-1, 0, 0] < x - 0.2
