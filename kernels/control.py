@@ -113,7 +113,7 @@ def channel_sensors(m: Model, s: State, p: SimParams, gch: int):
 @wp.func
 def _tree_value(c: Control, w: int, gch: int, t: float, ratio: float, contact: float, height: float, tilt: float):
     base = w * c.tree_stack_size
-    sp = 0
+    sp = int(0)
     for pc in range(c.tree_code_start[gch], c.tree_code_start[gch + 1]):
         op = c.tree_op[pc]
         if op < 10:

@@ -105,12 +105,16 @@ def ground_slope(p: SimParams, x: float):
 
 @wp.func
 def ground_normal(p: SimParams, x: float):
+    if p.terrain_kind == 0:
+        return wp.vec3(0.0, 1.0, 0.0)
     return wp.normalize(wp.vec3(-ground_slope(p, x), 1.0, 0.0))
 
 
 @wp.func
 def penetration(p: SimParams, q: wp.vec3, radius: float):
     """Depth [m] of a node sphere below the ground, measured along the normal (negative = clear)."""
+    if p.terrain_kind == 0:
+        return radius - q[1]
     n = ground_normal(p, q[0])
     return (ground_height(p, q[0]) + radius - q[1]) * n[1]
 
@@ -125,18 +129,26 @@ def muscle_target_ratio(command: float, min_ratio: float, max_ratio: float):
 
 
 @wp.func
-def spring_forces(m: Model, s: State, i: int, chan0: int):
-    """Accumulate spring i's force on its two nodes; return the actuator power magnitude [W]."""
+def spring_forces(m: Model, s: State, p: SimParams, i: int, chan0: int):
+    """Advance muscle i's activation, accumulate spring i's force; return the actuator power [W]."""
     a = m.spring_a[i]
     b = m.spring_b[i]
+    ch = m.spring_channel[i]
+    natural = s.spring_natural[i]
+    if ch >= 0:
+        ratio = muscle_target_ratio(s.channel_command[chan0 + ch], m.spring_min_ratio[i], m.spring_max_ratio[i])
+        # Backward-Euler discretisation of the first-order activation lag (stable for any dt, no exp).
+        alpha = p.dt / (m.spring_time_constant[i] + p.dt)
+        natural = natural + alpha * (ratio * m.spring_rest_length[i] - natural)
+        s.spring_natural[i] = natural
     d = s.node_q[b] - s.node_q[a]
     length = wp.length(d)
     direction = d / wp.max(length, 1.0e-9)
     rel_v = wp.dot(s.node_qd[b] - s.node_qd[a], direction)
-    f = m.spring_stiffness[i] * (length - s.spring_natural[i]) + m.spring_damping[i] * rel_v
+    f = m.spring_stiffness[i] * (length - natural) + m.spring_damping[i] * rel_v
     wp.atomic_add(s.node_f, a, f * direction)
     wp.atomic_sub(s.node_f, b, f * direction)
-    if m.spring_channel[i] >= 0:
+    if ch >= 0:
         return wp.abs(f * rel_v)
     return 0.0
 
@@ -246,41 +258,31 @@ def claw_update(m: Model, s: State, p: SimParams, k: int, chan0: int):
 
 # -- step --------------------------------------------------------------------------------------------
 @wp.func
-def update_muscles(m: Model, s: State, p: SimParams, w: int):
-    chan0 = m.world_channel_start[w]
-    for i in range(m.world_spring_start[w], m.world_spring_start[w + 1]):
-        ch = m.spring_channel[i]
-        if ch >= 0:
-            ratio = muscle_target_ratio(s.channel_command[chan0 + ch], m.spring_min_ratio[i], m.spring_max_ratio[i])
-            alpha = 1.0 - wp.exp(-p.dt / m.spring_time_constant[i])
-            natural = s.spring_natural[i]
-            s.spring_natural[i] = natural + alpha * (ratio * m.spring_rest_length[i] - natural)
-
-
-@wp.func
-def step_world(m: Model, s: State, p: SimParams, w: int, step: int):
-    """Advance world w by one step (no-op once it has failed)."""
-    if s.world_failed[w] != 0:
-        return
-    n0 = m.world_node_start[w]
-    n1 = m.world_node_start[w + 1]
+def accumulate_forces(m: Model, s: State, p: SimParams, w: int):
+    """Zero, then accumulate every internal force of world w; return the actuator power [W]."""
     chan0 = m.world_channel_start[w]
     dims = m.world_dims[w]
-    update_muscles(m, s, p, w)
-    for i in range(n0, n1):
+    for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
         s.node_f[i] = wp.vec3(0.0)
     power = float(0.0)
     for i in range(m.world_spring_start[w], m.world_spring_start[w + 1]):
-        power += spring_forces(m, s, i, chan0)
+        power += spring_forces(m, s, p, i, chan0)
     for i in range(m.world_angular_start[w], m.world_angular_start[w + 1]):
         power += angular_forces(m, s, i, dims, chan0)
     for k in range(m.world_claw_start[w], m.world_claw_start[w + 1]):
         claw_update(m, s, p, k, chan0)
-    s.world_work[w] = s.world_work[w] + power * p.dt
+    return power
 
-    failed = 0
+
+@wp.func
+def integrate_nodes(m: Model, s: State, p: SimParams, w: int):
+    """Contact, gravity and drag, then the semi-implicit Euler update; return (failed, COM height)."""
+    dims = m.world_dims[w]
+    max_d2 = p.max_distance * p.max_distance
+    max_v2 = p.max_speed * p.max_speed
+    failed = int(0)
     com_y = float(0.0)
-    for i in range(n0, n1):
+    for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
         mass = m.node_mass[i]
         q = s.node_q[i]
         qd = s.node_qd[i]
@@ -290,17 +292,28 @@ def step_world(m: Model, s: State, p: SimParams, w: int, step: int):
         if dims == 2:
             qd_new = wp.vec3(qd_new[0], qd_new[1], 0.0)
         q_new = q + qd_new * p.dt
-        ok = wp.isfinite(q_new) and wp.isfinite(qd_new)
-        if ok:
-            ok = wp.length(q_new) < p.max_distance and wp.length(qd_new) < p.max_speed
-        if ok:
+        # A NaN fails both comparisons; the finite check on the sum below backs that up under fast-math.
+        if wp.dot(q_new, q_new) < max_d2 and wp.dot(qd_new, qd_new) < max_v2:
             s.node_q[i] = q_new
             s.node_qd[i] = qd_new
             com_y += mass * q_new[1]
         else:
             failed = 1
+    if not wp.isfinite(com_y):
+        failed = 1
+    return failed, com_y / m.world_mass[w]
+
+
+@wp.func
+def step_world(m: Model, s: State, p: SimParams, w: int, step: int):
+    """Advance world w by one step (no-op once it has failed)."""
+    if s.world_failed[w] != 0:
+        return
+    power = accumulate_forces(m, s, p, w)
+    s.world_work[w] = s.world_work[w] + power * p.dt
+    failed, com_y = integrate_nodes(m, s, p, w)
     if failed != 0:
         s.world_failed[w] = 1
         s.world_failed_step[w] = step
     else:
-        s.world_com_max_y[w] = wp.max(s.world_com_max_y[w], com_y / m.world_mass[w])
+        s.world_com_max_y[w] = wp.max(s.world_com_max_y[w], com_y)

@@ -59,7 +59,7 @@ class ReferenceSim:
         u = np.zeros((self.world_count, len(self.rest)))
         u[:, self.is_muscle] = commands[:, :nm]
         ratio = np.where(u >= 0, 1.0 + u * (self.max_ratio - 1.0), 1.0 + u * (1.0 - self.min_ratio))
-        alpha = 1.0 - np.exp(-o.dt / self.tau)
+        alpha = o.dt / (self.tau + o.dt)
         natural = np.where(self.is_muscle, st.natural + alpha * (ratio * self.rest - st.natural), st.natural)
 
         f = np.zeros_like(st.q)

@@ -41,27 +41,24 @@ def record_world(m: Model, s: State, r: Recorder, w: int, frame: int):
         r.claw_grip[frame, k] = float(s.claw_grip[k])
 
 
-@wp.func
-def advance_world(m: Model, c: Control, s: State, p: SimParams, r: Recorder, w: int, step: int):
-    """Controller (on its schedule), one physics step, then recording (on its schedule)."""
-    if step % p.control_every == 0:
-        eval_controller(m, c, s, p, w, float(step) * p.dt)
-    step_world(m, s, p, w, step)
-    if r.every > 0:
-        if (step + 1) % r.every == 0:
-            record_world(m, s, r, w, (step + 1) / r.every)
-
-
 @wp.kernel
 def _rollout_fused(m: Model, c: Control, s: State, p: SimParams, r: Recorder, step0: int, steps: int):
+    # The step body is spelled out here (not wrapped in one more @wp.func): on the CPU a wrapper that
+    # takes the model, control and recorder structs by value costs more than the physics itself.
     w = wp.tid()
     if r.every > 0 and step0 == 0:
-        eval_controller(m, c, s, p, w, 0.0)
+        if c.kind != 0:
+            eval_controller(m, c, s, p, w, 0.0)
         record_world(m, s, r, w, 0)
     for k in range(steps):
+        step = step0 + k
+        if c.kind != 0 and step % p.control_every == 0:
+            eval_controller(m, c, s, p, w, float(step) * p.dt)
+        step_world(m, s, p, w, step)
         if s.world_failed[w] != 0:
             break
-        advance_world(m, c, s, p, r, w, step0 + k)
+        if r.every > 0 and (step + 1) % r.every == 0:
+            record_world(m, s, r, w, (step + 1) / r.every)
     # A failed world is frozen: its remaining frames repeat the last good state.
     if r.every > 0 and s.world_failed[w] != 0:
         first = (s.world_failed_step[w] + r.every) / r.every
@@ -72,12 +69,13 @@ def _rollout_fused(m: Model, c: Control, s: State, p: SimParams, r: Recorder, st
 @wp.kernel
 def _step_once(m: Model, c: Control, s: State, p: SimParams, r: Recorder, step: int):
     w = wp.tid()
-    if r.every > 0 and step == 0:
-        eval_controller(m, c, s, p, w, 0.0)
-        record_world(m, s, r, w, 0)
     if s.world_failed[w] == 0:
-        advance_world(m, c, s, p, r, w, step)
-    elif r.every > 0 and (step + 1) % r.every == 0:
+        if c.kind != 0 and step % p.control_every == 0:
+            eval_controller(m, c, s, p, w, float(step) * p.dt)
+        if r.every > 0 and step == 0:
+            record_world(m, s, r, w, 0)
+        step_world(m, s, p, w, step)
+    if r.every > 0 and (step + 1) % r.every == 0:
         record_world(m, s, r, w, (step + 1) / r.every)
 
 

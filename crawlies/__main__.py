@@ -1,0 +1,5 @@
+import sys
+
+from crawlies.cli import main
+
+sys.exit(main())
