@@ -6,8 +6,11 @@ accumulators the kernel keeps (peak COM height, actuator work) and the final sta
 
 from __future__ import annotations
 
+import itertools
+import os
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +42,9 @@ class Evaluator:
         options: Physics settings (the task may add terrain).
         seconds: Evaluation duration [s].
         device: Warp device (``None``: CUDA if present).
+        threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
+            on one core; launches release the GIL). ``None``: one per core. Results are identical
+            to one thread, since worlds never interact.
     """
 
     def __init__(
@@ -49,6 +55,7 @@ class Evaluator:
         options: SimOptions | None = None,
         seconds: float = 10.0,
         device: str | None = None,
+        threads: int | None = None,
     ) -> None:
         self.creature = creature
         self.task = task
@@ -60,6 +67,12 @@ class Evaluator:
         self._models: dict[int, CompiledModel] = {}
         self.rollouts = 0
         self.last = EvaluationStats(0, 0.0)
+        if threads is None:
+            threads = os.cpu_count() or 1
+        if not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads: expected an integer >= 1, got {threads!r}")
+        self.threads = 1 if self.device.startswith("cuda") else threads
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
 
     def _model(self, count: int) -> CompiledModel:
         if count not in self._models:
@@ -71,25 +84,37 @@ class Evaluator:
         if len(programs) == 0:
             raise ValueError("evaluate: expected at least one program, got none")
         start = time.perf_counter()
+        programs = list(programs)
+        shards = min(self.threads, max(1, len(programs) // 8))
+        bounds = np.linspace(0, len(programs), shards + 1).round().astype(int)
+        parts = [programs[a:b] for a, b in itertools.pairwise(bounds)]
+        for p in parts:
+            self._model(len(p))  # compile serially; the threads only read the cache
+        if self._pool is None or shards == 1:
+            results = [self._run(p) for p in parts]
+        else:
+            results = list(self._pool.map(self._run, parts))
+        final_com, com_max_y, work, failed = (np.concatenate(x) for x in zip(*results, strict=True))
+        out = score(self.task, self.creature, final_com, com_max_y, work, failed)
+        self.rollouts += len(programs)
+        self.last = EvaluationStats(len(programs), time.perf_counter() - start)
+        return out
+
+    def _run(self, programs: list[Program]):
         cm = self._model(len(programs))
-        control = compile_control(cm, list(programs), self.seconds)
+        control = compile_control(cm, programs, self.seconds)
         result = rollout(cm, control, self.params, self.steps, record_every=0)
         wp.synchronize_device(self.device)
         n = self.creature.node_count
         q = result.state.node_q.numpy().astype(np.float64).reshape(len(programs), n, 3)
         m = self.creature.masses
         final_com = (q * m[None, :, None]).sum(axis=1) / m.sum()
-        out = score(
-            self.task,
-            self.creature,
+        return (
             final_com,
             result.state.world_com_max_y.numpy().astype(np.float64),
             result.state.world_work.numpy().astype(np.float64),
             result.state.world_failed.numpy() != 0,
         )
-        self.rollouts += len(programs)
-        self.last = EvaluationStats(len(programs), time.perf_counter() - start)
-        return out
 
     def replay(self, program: Program, *, record_every: int = 10):
         """Re-simulate one program with recording; returns (trajectory, score) — the score matches evaluate."""

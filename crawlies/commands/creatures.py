@@ -1,0 +1,62 @@
+"""``crawlies creatures list | show NAME | validate FILE``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("creatures", help="list, inspect and validate creatures",
+                       description="List the built-in creatures, show one, or validate a creature file.")
+    actions = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    actions.add_parser("list", help="list built-in creatures").set_defaults(func=_list)
+    show = actions.add_parser("show", help="print a creature's elements and sizes")
+    show.add_argument("name", help="built-in name or creature file (.toml/.json)")
+    show.set_defaults(func=_show)
+    val = actions.add_parser("validate", help="validate a creature file; exit 0 when valid")
+    val.add_argument("file", help="creature file (.toml/.json)")
+    val.set_defaults(func=_validate)
+
+
+def _list(args) -> int:
+    from crawlies.creatures.format import list_creatures, load_creature
+
+    entries = list_creatures()
+    width = max(len(e.name) for e in entries)
+    print(f"{'name':<{width}}  dims  nodes  springs  muscles  claws  description")
+    for e in entries:
+        s = load_creature(e.name)
+        print(f"{e.name:<{width}}  {s.dims:>4}  {s.node_count:>5}  {s.spring_count:>7}  {len(s.muscles):>7}  "
+              f"{len(s.claws):>5}  {e.description}")
+    return 0
+
+
+def describe(spec) -> str:
+    """A short human-readable summary of a spec."""
+    rest = spec.rest_positions
+    size = rest.max(axis=0) - rest.min(axis=0)
+    lines = [
+        f"{spec.name} ({spec.dims}D): {spec.description}",
+        f"  nodes {spec.node_count}, bones {len(spec.bones)}, muscles {len(spec.muscles)}, "
+        f"angular springs {len(spec.angular_springs)} ({sum(a.actuated for a in spec.angular_springs)} actuated), "
+        f"claws {len(spec.claws)}",
+        f"  controller channels {spec.channel_count} (actuators {spec.actuator_count}, claws {len(spec.claws)})",
+        f"  mass {spec.total_mass:.3g} kg, size {size[0]:.3g} × {size[1]:.3g} × {size[2]:.3g} m, "
+        f"body length {spec.body_length:.3g} m",
+    ]
+    return "\n".join(lines)
+
+
+def _show(args) -> int:
+    from crawlies.creatures.format import load_creature
+
+    print(describe(load_creature(args.name)))
+    return 0
+
+
+def _validate(args) -> int:
+    from crawlies.creatures.format import load_creature
+
+    spec = load_creature(args.file)
+    print(f"{args.file}: valid ({spec.name}, {spec.dims}D, {spec.node_count} nodes, {spec.spring_count} springs)")
+    return 0

@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Set up crawlies on a fresh Debian/Ubuntu machine: system libraries for headless OpenGL (EGL/Mesa),
+# a virtual environment in .venv, and crawlies installed into it (editable). Idempotent and quiet when
+# everything is already there. Usage: bash scripts/setup.sh [--test]   (--test adds the test tools)
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$root"
+extras=""
+[ "${1:-}" = "--test" ] && extras="[test]"
+
+bash scripts/install_system_deps.sh
+
+python=${PYTHON:-python3}
+if ! "$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+  echo "crawlies needs Python >= 3.11 (found: $("$python" --version 2>&1)); set PYTHON=/path/to/python3.11" >&2
+  exit 1
+fi
+if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv" >&2
+  "$python" -m venv .venv
+fi
+stamp=.venv/.crawlies-installed$extras
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+  echo "setup: installing crawlies$extras into .venv (first time: a few minutes)" >&2
+  .venv/bin/python -m pip install -q --upgrade pip >/dev/null
+  .venv/bin/python -m pip install -q -e ".$extras"
+  touch "$stamp"
+fi

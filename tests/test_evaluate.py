@@ -1,0 +1,87 @@
+"""Batch evaluation: sharding, batch independence, failure scoring, tasks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crawlies.creatures import CreatureBuilder
+from crawlies.kernels.controllers import CpgConfig, CpgProgram
+from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.tasks import FAILED_FITNESS, TASK_NAMES, Task
+
+
+def _walker():
+    b = CreatureBuilder(2, "walker")
+    r = 0.03
+    feet = [b.node((0.0, r)), b.node((0.4, r))]
+    hip = [b.node((0.05, 0.25)), b.node((0.35, 0.25))]
+    b.bone(hip[0], hip[1])
+    for f, h in zip(feet, hip, strict=True):
+        b.bone(f, h)
+    b.muscle(feet[0], hip[1], stiffness=1500.0)
+    b.muscle(feet[1], hip[0], stiffness=1500.0)
+    return b.build()
+
+
+def _programs(spec, n, seed=0):
+    rng = np.random.default_rng(seed)
+    cfg = CpgConfig()
+    return [CpgProgram.from_vector(rng.random(cfg.dimension(spec.channel_count)), spec.channel_count) for _ in range(n)]
+
+
+def test_threads_give_identical_fitness():
+    """Sharding a CPU batch over two threads gives bit-identical scores to one thread."""
+    spec = _walker()
+    progs = _programs(spec, 40)
+    one = Evaluator(spec, Task("walk"), seconds=1.0, device="cpu", threads=1).evaluate(progs)
+    two = Evaluator(spec, Task("walk"), seconds=1.0, device="cpu", threads=2).evaluate(progs)
+    np.testing.assert_array_equal(one.fitness, two.fitness)
+
+
+def test_fitness_independent_of_batch_composition():
+    """A program scores the same alone and inside a larger batch (worlds never interact)."""
+    spec = _walker()
+    progs = _programs(spec, 17, seed=1)
+    ev = Evaluator(spec, Task("walk"), seconds=1.0, device="cpu")
+    batch = ev.evaluate(progs).fitness
+    alone = ev.evaluate([progs[5]]).fitness
+    assert batch[5] == alone[0]
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_every_task_scores_finite(task):
+    """Every task gives finite fitness for live worlds and reports body lengths and work."""
+    spec = _walker()
+    s = Evaluator(spec, Task(task), seconds=1.0, device="cpu").evaluate(_programs(spec, 6))
+    assert np.all(np.isfinite(s.fitness)) and not s.failed.any()
+    np.testing.assert_allclose(s.body_lengths, s.distance / spec.body_length)
+    assert np.all(s.work > 0)
+
+
+def test_failed_world_scores_penalty_never_best():
+    """A world that blows up is flagged and scores FAILED_FITNESS, below every live world."""
+    b = CreatureBuilder(2, "unstable")
+    i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
+    b.muscle(i, j, stiffness=1e7, rest_length=0.1)
+    spec = b.build()
+    s = Evaluator(spec, Task("walk"), seconds=0.5, device="cpu").evaluate(_programs(spec, 3))
+    assert s.failed.all() and np.all(s.fitness == FAILED_FITNESS)
+
+
+def test_walk_distance_matches_replayed_trajectory():
+    """The evaluator's distance equals the COM displacement of the recorded replay."""
+    spec = _walker()
+    prog = _programs(spec, 1, seed=3)[0]
+    ev = Evaluator(spec, Task("walk"), seconds=1.0, device="cpu")
+    traj, s = ev.replay(prog, record_every=1)
+    com = traj.com
+    assert s.distance[0] == pytest.approx(com[-1, 0] - spec.rest_com[0], abs=1e-5)
+
+
+def test_climb_task_builds_a_step_in_front():
+    """The climb task simulates on a step terrain placed ahead of the creature."""
+    spec = _walker()
+    opts = Task("climb", step_height=0.05).sim_options(spec, Evaluator(spec, Task()).options)
+    assert opts.terrain.kind == "step" and opts.terrain.height == 0.05
+    assert opts.terrain.position > spec.rest_positions[:, 0].max()
