@@ -129,56 +129,31 @@ def muscle_target_ratio(command: float, min_ratio: float, max_ratio: float):
 
 
 @wp.func
-def spring_forces(m: Model, s: State, p: SimParams, i: int, chan0: int):
-    """Advance muscle i's activation, accumulate spring i's force; return the actuator power [W]."""
-    a = m.spring_a[i]
-    b = m.spring_b[i]
-    ch = m.spring_channel[i]
-    natural = s.spring_natural[i]
-    if ch >= 0:
-        ratio = muscle_target_ratio(s.channel_command[chan0 + ch], m.spring_min_ratio[i], m.spring_max_ratio[i])
-        # Backward-Euler discretisation of the first-order activation lag (stable for any dt, no exp).
-        alpha = p.dt / (m.spring_time_constant[i] + p.dt)
-        natural = natural + alpha * (ratio * m.spring_rest_length[i] - natural)
-        s.spring_natural[i] = natural
-    d = s.node_q[b] - s.node_q[a]
+def muscle_natural_next(
+    natural: float, command: float, rest: float, min_ratio: float, max_ratio: float, time_constant: float, dt: float
+):
+    """Natural length [m] after one step of first-order activation toward the commanded length.
+
+    Backward-Euler discretisation of the lag: stable for any dt and free of exp.
+    """
+    target = muscle_target_ratio(command, min_ratio, max_ratio) * rest
+    return natural + (dt / (time_constant + dt)) * (target - natural)
+
+
+@wp.func
+def spring_force(qa: wp.vec3, qb: wp.vec3, va: wp.vec3, vb: wp.vec3, natural: float, stiffness: float, damping: float):
+    """Force on node a [N] (node b gets the opposite) and the rate of length change [m/s]."""
+    d = qb - qa
     length = wp.length(d)
     direction = d / wp.max(length, 1.0e-9)
-    rel_v = wp.dot(s.node_qd[b] - s.node_qd[a], direction)
-    f = m.spring_stiffness[i] * (length - natural) + m.spring_damping[i] * rel_v
-    wp.atomic_add(s.node_f, a, f * direction)
-    wp.atomic_sub(s.node_f, b, f * direction)
-    if ch >= 0:
-        return wp.abs(f * rel_v)
-    return 0.0
+    rel_v = wp.dot(vb - va, direction)
+    f = stiffness * (length - natural) + damping * rel_v
+    return direction * f, rel_v
 
 
 @wp.func
-def angle_and_gradients_3d(u: wp.vec3, v: wp.vec3):
-    """Unsigned angle between u and v and its gradients d(angle)/du, d(angle)/dv."""
-    lu = wp.length(u)
-    lv = wp.length(v)
-    uh = u / lu
-    vh = v / lv
-    c = wp.clamp(wp.dot(uh, vh), -1.0, 1.0)
-    theta = wp.acos(c)
-    sn = wp.sqrt(wp.max(1.0 - c * c, 0.0))
-    gu = wp.vec3(0.0)
-    gv = wp.vec3(0.0)
-    if sn > 1.0e-6:
-        gu = (uh * c - vh) / (lu * sn)
-        gv = (vh * c - uh) / (lv * sn)
-    return theta, gu, gv
-
-
-@wp.func
-def angular_forces(m: Model, s: State, i: int, dims: int, chan0: int):
-    """Accumulate angular spring i's forces; return the actuator power magnitude [W]."""
-    a = m.angular_a[i]
-    b = m.angular_b[i]
-    c = m.angular_c[i]
-    u = s.node_q[a] - s.node_q[b]
-    v = s.node_q[c] - s.node_q[b]
+def joint_angle(u: wp.vec3, v: wp.vec3, dims: int):
+    """Angle between arms u and v (2D: signed in [0, 2π); 3D: unsigned) and its gradients."""
     theta = float(0.0)
     gu = wp.vec3(0.0)
     gv = wp.vec3(0.0)
@@ -191,20 +166,94 @@ def angular_forces(m: Model, s: State, i: int, dims: int, chan0: int):
         gu = wp.vec3(u[1] / lu2, -u[0] / lu2, 0.0)
         gv = wp.vec3(-v[1] / lv2, v[0] / lv2, 0.0)
     else:
-        theta, gu, gv = angle_and_gradients_3d(u, v)
+        lu = wp.length(u)
+        lv = wp.length(v)
+        uh = u / lu
+        vh = v / lv
+        c = wp.clamp(wp.dot(uh, vh), -1.0, 1.0)
+        theta = wp.acos(c)
+        sn = wp.sqrt(wp.max(1.0 - c * c, 0.0))
+        if sn > 1.0e-6:
+            gu = (uh * c - vh) / (lu * sn)
+            gv = (vh * c - uh) / (lv * sn)
+    return theta, gu, gv
+
+
+@wp.func
+def angular_force(
+    qa: wp.vec3,
+    qb: wp.vec3,
+    qc: wp.vec3,
+    va: wp.vec3,
+    vb: wp.vec3,
+    vc: wp.vec3,
+    target: float,
+    stiffness: float,
+    damping: float,
+    dims: int,
+):
+    """Forces [N] on the arm ends a and c (the vertex b gets minus their sum) and the torque power [W]."""
+    theta, gu, gv = joint_angle(qa - qb, qc - qb, dims)
+    theta_dot = wp.dot(gu, va - vb) + wp.dot(gv, vc - vb)
+    torque = -stiffness * (theta - target) - damping * theta_dot
+    return gu * torque, gv * torque, torque * theta_dot
+
+
+@wp.func
+def spring_forces(m: Model, s: State, p: SimParams, i: int, chan0: int):
+    """Advance muscle i's activation, accumulate spring i's force; return the actuator power [W]."""
+    a = m.spring_a[i]
+    b = m.spring_b[i]
+    ch = m.spring_channel[i]
+    natural = s.spring_natural[i]
+    if ch >= 0:
+        natural = muscle_natural_next(
+            natural,
+            s.channel_command[chan0 + ch],
+            m.spring_rest_length[i],
+            m.spring_min_ratio[i],
+            m.spring_max_ratio[i],
+            m.spring_time_constant[i],
+            p.dt,
+        )
+        s.spring_natural[i] = natural
+    fa, rel_v = spring_force(
+        s.node_q[a], s.node_q[b], s.node_qd[a], s.node_qd[b], natural, m.spring_stiffness[i], m.spring_damping[i]
+    )
+    wp.atomic_add(s.node_f, a, fa)
+    wp.atomic_sub(s.node_f, b, fa)
+    if ch >= 0:
+        return wp.abs(wp.length(fa) * rel_v)
+    return 0.0
+
+
+@wp.func
+def angular_forces(m: Model, s: State, i: int, dims: int, chan0: int):
+    """Accumulate angular spring i's forces; return the actuator power magnitude [W]."""
+    a = m.angular_a[i]
+    b = m.angular_b[i]
+    c = m.angular_c[i]
     target = m.angular_target[i]
     ch = m.angular_channel[i]
     if ch >= 0:
         target = target + wp.clamp(s.channel_command[chan0 + ch], -1.0, 1.0) * m.angular_range[i]
-    theta_dot = wp.dot(gu, s.node_qd[a] - s.node_qd[b]) + wp.dot(gv, s.node_qd[c] - s.node_qd[b])
-    torque = -m.angular_stiffness[i] * (theta - target) - m.angular_damping[i] * theta_dot
-    fa = gu * torque
-    fc = gv * torque
+    fa, fc, power = angular_force(
+        s.node_q[a],
+        s.node_q[b],
+        s.node_q[c],
+        s.node_qd[a],
+        s.node_qd[b],
+        s.node_qd[c],
+        target,
+        m.angular_stiffness[i],
+        m.angular_damping[i],
+        dims,
+    )
     wp.atomic_add(s.node_f, a, fa)
     wp.atomic_add(s.node_f, c, fc)
     wp.atomic_sub(s.node_f, b, fa + fc)
     if ch >= 0:
-        return wp.abs(torque * theta_dot)
+        return wp.abs(power)
     return 0.0
 
 
@@ -275,6 +324,19 @@ def accumulate_forces(m: Model, s: State, p: SimParams, w: int):
 
 
 @wp.func
+def integrate_node(
+    p: SimParams, q: wp.vec3, qd: wp.vec3, f_internal: wp.vec3, mass: float, radius: float, friction: float, dims: int
+):
+    """Add contact, gravity and drag to a node's internal force; return its semi-implicit Euler update."""
+    f = f_internal + contact_force(p, q, qd, mass, radius, friction)
+    f = f + wp.vec3(0.0, -p.gravity * mass, 0.0) - qd * (p.air_damping * mass)
+    qd_new = qd + f * (p.dt / mass)
+    if dims == 2:
+        qd_new = wp.vec3(qd_new[0], qd_new[1], 0.0)
+    return qd_new * p.dt + q, qd_new
+
+
+@wp.func
 def integrate_nodes(m: Model, s: State, p: SimParams, w: int):
     """Contact, gravity and drag, then the semi-implicit Euler update; return (failed, COM height)."""
     dims = m.world_dims[w]
@@ -284,14 +346,9 @@ def integrate_nodes(m: Model, s: State, p: SimParams, w: int):
     com_y = float(0.0)
     for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
         mass = m.node_mass[i]
-        q = s.node_q[i]
-        qd = s.node_qd[i]
-        f = s.node_f[i] + contact_force(p, q, qd, mass, m.node_radius[i], m.node_friction[i])
-        f = f + wp.vec3(0.0, -p.gravity * mass, 0.0) - qd * (p.air_damping * mass)
-        qd_new = qd + f * (p.dt / mass)
-        if dims == 2:
-            qd_new = wp.vec3(qd_new[0], qd_new[1], 0.0)
-        q_new = q + qd_new * p.dt
+        q_new, qd_new = integrate_node(
+            p, s.node_q[i], s.node_qd[i], s.node_f[i], mass, m.node_radius[i], m.node_friction[i], dims
+        )
         # A NaN fails both comparisons; the finite check on the sum below backs that up under fast-math.
         if wp.dot(q_new, q_new) < max_d2 and wp.dot(qd_new, qd_new) < max_v2:
             s.node_q[i] = q_new
