@@ -43,30 +43,23 @@ class Control:
     tree_code_start: wp.array(dtype=wp.int32)
     tree_op: wp.array(dtype=wp.int32)
     tree_value: wp.array(dtype=wp.float32)
-    tree_stack: wp.array(dtype=wp.float32)  # scratch, stack_size per world
+    tree_stack: wp.array(dtype=wp.float32)  # scratch, tree_stack_size per channel
     tree_stack_size: int
 
 
 # -- device evaluation ---------------------------------------------------------------------------------
 @wp.func
-def _opcode_commands(m: Model, c: Control, s: State, w: int, t: float):
+def opcode_slot(c: Control, w: int, t: float):
+    """Row of world w's op-code command tables active at time t (first-loop rows, or later-loop rows)."""
     k0 = c.op_world_start[w]
-    k1 = c.op_world_start[w + 1]
-    chan0 = m.world_channel_start[w]
-    nch = m.world_channel_start[w + 1] - chan0
     period = c.op_period[w]
     loop = wp.floor(t / period)
     phase = t - loop * period
     k = k0
-    for j in range(k0 + 1, k1):
+    for j in range(k0 + 1, c.op_world_start[w + 1]):
         if c.op_slot_start[j] <= phase:
             k = j
-    row = c.op_table_start[w] + (k - k0) * nch
-    for ch in range(nch):
-        if loop < 1.0:
-            s.channel_command[chan0 + ch] = c.op_first[row + ch]
-        else:
-            s.channel_command[chan0 + ch] = c.op_steady[row + ch]
+    return k - k0, loop >= 1.0
 
 
 @wp.func
@@ -111,8 +104,9 @@ def channel_sensors(m: Model, s: State, p: SimParams, gch: int):
 
 
 @wp.func
-def _tree_value(c: Control, w: int, gch: int, t: float, ratio: float, contact: float, height: float, tilt: float):
-    base = w * c.tree_stack_size
+def tree_value(c: Control, gch: int, t: float, ratio: float, contact: float, height: float, tilt: float):
+    """Interpret channel gch's postfix bytecode with the given terminal values."""
+    base = gch * c.tree_stack_size
     sp = int(0)
     for pc in range(c.tree_code_start[gch], c.tree_code_start[gch + 1]):
         op = c.tree_op[pc]
@@ -176,26 +170,45 @@ def _tree_value(c: Control, w: int, gch: int, t: float, ratio: float, contact: f
 
 
 @wp.func
-def eval_controller(m: Model, c: Control, s: State, p: SimParams, w: int, t: float):
-    """Write world w's channel commands for time t [s]."""
+def channel_command(m: Model, c: Control, w: int, g: int, t: float, slot: int, later_loop: bool, ratio: float,
+                    contact: float, height: float, tilt: float):
+    """Command of global channel g of world w at time t; sensors are only read by expression trees."""
     chan0 = m.world_channel_start[w]
-    chan1 = m.world_channel_start[w + 1]
+    nch = m.world_channel_start[w + 1] - chan0
+    u = float(0.0)
     if c.kind == 1:
         frame = wp.min(int(t / c.table_frame_dt), c.table_frame_count - 1)
-        row = c.table_world_start[w] + frame * (chan1 - chan0)
-        for ch in range(chan1 - chan0):
-            s.channel_command[chan0 + ch] = c.table_value[row + ch]
+        u = c.table_value[c.table_world_start[w] + frame * nch + (g - chan0)]
     elif c.kind == 2:
-        for g in range(chan0, chan1):
-            u = c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g])
-            s.channel_command[g] = wp.clamp(u, -1.0, 1.0)
+        u = c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g])
     elif c.kind == 3:
-        _opcode_commands(m, c, s, w, t)
+        row = c.op_table_start[w] + slot * nch + (g - chan0)
+        if later_loop:
+            u = c.op_steady[row]
+        else:
+            u = c.op_first[row]
     elif c.kind == 4:
+        u = tree_value(c, g, t, ratio, contact, height, tilt)
+    return wp.clamp(u, -1.0, 1.0)
+
+
+@wp.func
+def eval_controller(m: Model, c: Control, s: State, p: SimParams, w: int, t: float):
+    """Write world w's channel commands for time t [s]."""
+    slot = int(0)
+    later = False
+    height = float(0.0)
+    tilt = float(0.0)
+    if c.kind == 3:
+        slot, later = opcode_slot(c, w, t)
+    if c.kind == 4:
         height, tilt = body_sensors(m, s, w)
-        for g in range(chan0, chan1):
+    for g in range(m.world_channel_start[w], m.world_channel_start[w + 1]):
+        ratio = float(1.0)
+        contact = float(0.0)
+        if c.kind == 4:
             ratio, contact = channel_sensors(m, s, p, g)
-            s.channel_command[g] = wp.clamp(_tree_value(c, w, g, t, ratio, contact, height, tilt), -1.0, 1.0)
+        s.channel_command[g] = channel_command(m, c, w, g, t, slot, later, ratio, contact, height, tilt)
 
 
 # -- host compilation ----------------------------------------------------------------------------------
@@ -342,7 +355,7 @@ def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: Tr
     c.tree_op = _i32(ops, cm.device)
     c.tree_value = _f32(vals, cm.device)
     c.tree_stack_size = int(config.stack_size)
-    c.tree_stack = wp.zeros(cm.world_count * config.stack_size, dtype=wp.float32, device=cm.device)
+    c.tree_stack = wp.zeros(max(cm.channel_count, 1) * config.stack_size, dtype=wp.float32, device=cm.device)
     return c
 
 

@@ -16,6 +16,9 @@ from crawlies.kernels.control import Control, eval_controller
 from crawlies.kernels.model import CompiledModel, Model
 from crawlies.kernels.physics import SimParams, State, step_world
 
+# Forward rollouts overwrite state in place and are never taped: skip generating adjoints (halves compile time).
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.struct
 class Recorder:
