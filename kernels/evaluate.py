@@ -22,7 +22,7 @@ from crawlies.kernels.controllers import Program
 from crawlies.kernels.model import CompiledModel, compile_model
 from crawlies.kernels.options import SimOptions
 from crawlies.kernels.physics import sim_params
-from crawlies.kernels.rollout import rollout
+from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.simulate import resolve_device, simulate
 from crawlies.kernels.tasks import Score, Task, score
 
@@ -42,6 +42,8 @@ class Evaluator:
         options: Physics settings (the task may add terrain).
         seconds: Evaluation duration [s].
         device: Warp device (``None``: CUDA if present).
+        path: ``"auto"`` (block-per-world tiled kernel on CUDA, fused kernel on the CPU), ``"fused"``,
+            ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
         threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
             on one core; launches release the GIL). ``None``: one per core. Results are identical
             to one thread, since worlds never interact.
@@ -56,6 +58,7 @@ class Evaluator:
         seconds: float = 10.0,
         device: str | None = None,
         threads: int | None = None,
+        path: str = "auto",
     ) -> None:
         self.creature = creature
         self.task = task
@@ -64,7 +67,11 @@ class Evaluator:
         self.steps = self.options.steps_for(seconds)
         self.device = resolve_device(device)
         self.params = sim_params(self.options)
+        if path not in ("auto", "fused", "tiled", "per-step"):
+            raise ValueError(f"path: expected auto, fused, tiled or per-step, got {path!r}")
+        self.path = ("tiled" if self.device.startswith("cuda") else "fused") if path == "auto" else path
         self._models: dict[int, CompiledModel] = {}
+        self._tiled: dict[int, object] = {}
         self.rollouts = 0
         self.last = EvaluationStats(0, 0.0)
         if threads is None:
@@ -103,17 +110,24 @@ class Evaluator:
     def _run(self, programs: list[Program]):
         cm = self._model(len(programs))
         control = compile_control(cm, programs, self.seconds)
-        result = rollout(cm, control, self.params, self.steps, record_every=0)
+        if self.path == "tiled":
+            from crawlies.kernels.tiled import build_incidence, rollout_tiled
+
+            if len(programs) not in self._tiled:
+                self._tiled[len(programs)] = build_incidence(cm)
+            state = rollout_tiled(self._tiled[len(programs)], control, self.params, new_state(cm), self.steps)
+        else:
+            state = rollout(cm, control, self.params, self.steps, fused=self.path == "fused").state
         wp.synchronize_device(self.device)
         n = self.creature.node_count
-        q = result.state.node_q.numpy().astype(np.float64).reshape(len(programs), n, 3)
+        q = state.node_q.numpy().astype(np.float64).reshape(len(programs), n, 3)
         m = self.creature.masses
         final_com = (q * m[None, :, None]).sum(axis=1) / m.sum()
         return (
             final_com,
-            result.state.world_com_max_y.numpy().astype(np.float64),
-            result.state.world_work.numpy().astype(np.float64),
-            result.state.world_failed.numpy() != 0,
+            state.world_com_max_y.numpy().astype(np.float64),
+            state.world_work.numpy().astype(np.float64),
+            state.world_failed.numpy() != 0,
         )
 
     def replay(self, program: Program, *, record_every: int = 10):

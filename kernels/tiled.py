@@ -1,0 +1,282 @@
+"""GPU-native forward rollout: one thread block per world, one thread per node.
+
+Each step, the block shares its nodes' positions and velocities through tiles (shared memory); every
+thread then *gathers* the springs and angular springs incident to its node and sums their forces on it
+— each spring is evaluated by both its end threads, so no atomics are needed — and integrates its own
+node. Channel commands are computed by one thread per channel and shared the same way. One block-wide
+reduction per step gives the COM height (fitness) and the failure count, so a failed world stops as a
+whole. State stays in registers for the whole rollout; only the final state is written back.
+
+The physics is the same ``@wp.func`` force laws the fused CPU kernel uses; a test checks both give the
+same final state. On the CPU, Warp runs one thread per block, so this path is CUDA-only (the CPU keeps
+:mod:`crawlies.kernels.rollout`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from crawlies.kernels.control import Control, channel_command, opcode_slot
+from crawlies.kernels.model import CompiledModel, Model
+from crawlies.kernels.physics import (
+    SimParams,
+    State,
+    angular_force,
+    integrate_node,
+    muscle_natural_next,
+    penetration,
+    spring_force,
+)
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class Incidence:
+    """Per-node gather lists (CSR over global nodes) and per-entry muscle state."""
+
+    spring_start: wp.array(dtype=wp.int32)  # (node_count + 1,)
+    spring_index: wp.array(dtype=wp.int32)  # global spring
+    spring_sign: wp.array(dtype=wp.float32)  # +1: this node is the spring's a end, -1: its b end
+    spring_natural: wp.array(dtype=wp.float32)  # this entry's copy of the natural length [m]
+    angular_start: wp.array(dtype=wp.int32)  # (node_count + 1,)
+    angular_index: wp.array(dtype=wp.int32)
+    angular_role: wp.array(dtype=wp.int32)  # 0: arm end a, 1: vertex b, 2: arm end c
+    node_claw: wp.array(dtype=wp.int32)  # claw on this node, -1 if none
+
+
+@dataclass
+class TiledModel:
+    cm: CompiledModel
+    incidence: Incidence
+    block_dim: int
+    rest_natural: wp.array  # initial value of incidence.spring_natural, restored before every rollout
+
+
+def build_incidence(cm: CompiledModel) -> TiledModel:
+    """Gather lists for every node, and the block size (nodes and channels must fit one block)."""
+    m, d = cm.model, cm.device
+    a, b = m.spring_a.numpy(), m.spring_b.numpy()
+    rest = m.spring_rest_length.numpy()
+    ends = np.concatenate([a, b])
+    order = np.argsort(ends, kind="stable")
+    spring_index = np.concatenate([np.arange(len(a)), np.arange(len(b))])[order]
+    sign = np.concatenate([np.ones(len(a)), -np.ones(len(b))])[order]
+    spring_start = np.concatenate([[0], np.cumsum(np.bincount(ends, minlength=cm.node_count))])
+    aa, ab, ac = m.angular_a.numpy(), m.angular_b.numpy(), m.angular_c.numpy()
+    aends = np.concatenate([aa, ab, ac])
+    aorder = np.argsort(aends, kind="stable")
+    na = len(aa)
+    angular_index = np.tile(np.arange(na), 3)[aorder]
+    role = np.repeat(np.arange(3), na)[aorder]
+    angular_start = np.concatenate([[0], np.cumsum(np.bincount(aends, minlength=cm.node_count))])
+    node_claw = np.full(cm.node_count, -1)
+    node_claw[m.claw_node.numpy()[: cm.claw_count]] = np.arange(cm.claw_count)
+
+    inc = Incidence()
+    inc.spring_start = wp.array(spring_start.astype(np.int32), dtype=wp.int32, device=d)
+    inc.spring_index = wp.array(spring_index.astype(np.int32), dtype=wp.int32, device=d)
+    inc.spring_sign = wp.array(sign.astype(np.float32), dtype=wp.float32, device=d)
+    inc.spring_natural = wp.array(rest[spring_index].astype(np.float32), dtype=wp.float32, device=d)
+    inc.angular_start = wp.array(angular_start.astype(np.int32), dtype=wp.int32, device=d)
+    inc.angular_index = wp.array(np.maximum(angular_index, 0).astype(np.int32), dtype=wp.int32, device=d)
+    inc.angular_role = wp.array(role.astype(np.int32), dtype=wp.int32, device=d)
+    inc.node_claw = wp.array(node_claw.astype(np.int32), dtype=wp.int32, device=d)
+    widest = max(max(s.node_count, s.channel_count) for s in cm.specs)
+    return TiledModel(cm, inc, 32 * -(-widest // 32), wp.clone(inc.spring_natural))
+
+
+@wp.kernel
+def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence, steps: int):
+    w, lane = wp.tid()
+    n0 = m.world_node_start[w]
+    nn = m.world_node_start[w + 1] - n0
+    chan0 = m.world_channel_start[w]
+    nch = m.world_channel_start[w + 1] - chan0
+    dims = m.world_dims[w]
+    active = lane < nn
+    node = n0 + wp.min(lane, nn - 1)
+    q = s.node_q[node]
+    qd = s.node_qd[node]
+    mass = m.node_mass[node]
+    claw = inc.node_claw[node]
+    anchor = wp.vec3(0.0)
+    grip = int(0)
+    power = float(0.0)
+    com_max = s.world_com_max_y[w]
+    height = float(0.0)
+    command = float(0.0)
+    failed = int(0)
+    failed_step = int(-1)
+    for step in range(steps):
+        tq = wp.tile(q, preserve_type=True)
+        tqd = wp.tile(qd, preserve_type=True)
+        tgrip = wp.tile(grip)
+        # Channels: thread `lane` owns channel chan0 + lane.
+        if step % p.control_every == 0 and c.kind != 0 and lane < nch:
+            t = float(step) * p.dt
+            slot = int(0)
+            later = False
+            if c.kind == 3:
+                slot, later = opcode_slot(c, w, t)
+            ratio = float(1.0)
+            contact = float(0.0)
+            tilt = float(0.0)
+            if c.kind == 4:
+                g = chan0 + lane
+                e = m.channel_element[g]
+                kind = m.channel_kind[g]
+                if kind == 0:
+                    qa = tq[m.spring_a[e] - n0]
+                    qb = tq[m.spring_b[e] - n0]
+                    ratio = wp.length(qb - qa) / m.spring_rest_length[e]
+                    if (
+                        wp.max(
+                            penetration(p, qa, m.node_radius[m.spring_a[e]]),
+                            penetration(p, qb, m.node_radius[m.spring_b[e]]),
+                        )
+                        > 0.0
+                    ):
+                        contact = 1.0
+                elif kind == 1:
+                    qa = tq[m.angular_a[e] - n0]
+                    qc = tq[m.angular_c[e] - n0]
+                    rest = m.node_rest[m.angular_a[e]] - m.node_rest[m.angular_c[e]]
+                    ratio = wp.length(qa - qc) / wp.length(rest)
+                else:
+                    cn = m.claw_node[e]
+                    if penetration(p, tq[cn - n0], m.node_radius[cn]) > -p.claw_contact_margin:
+                        contact = 1.0
+                    if tgrip[cn - n0] != 0:
+                        ratio = 0.0
+                d = tq[m.world_head_node[w] - n0] - tq[m.world_tail_node[w] - n0]
+                tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
+            command = channel_command(m, c, w, chan0 + lane, t, slot, later, ratio, contact, height, tilt)
+        tcmd = wp.tile(command)
+
+        f = wp.vec3(0.0)
+        if active:
+            for k in range(inc.spring_start[node], inc.spring_start[node + 1]):
+                i = inc.spring_index[k]
+                sign = inc.spring_sign[k]
+                natural = inc.spring_natural[k]
+                ch = m.spring_channel[i]
+                if ch >= 0:
+                    natural = muscle_natural_next(
+                        natural,
+                        tcmd[ch],
+                        m.spring_rest_length[i],
+                        m.spring_min_ratio[i],
+                        m.spring_max_ratio[i],
+                        m.spring_time_constant[i],
+                        p.dt,
+                    )
+                    inc.spring_natural[k] = natural
+                la = m.spring_a[i] - n0
+                lb = m.spring_b[i] - n0
+                fa, rel_v = spring_force(
+                    tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i]
+                )
+                f = f + fa * sign
+                if ch >= 0:
+                    power += 0.5 * wp.abs(wp.length(fa) * rel_v)
+            for k in range(inc.angular_start[node], inc.angular_start[node + 1]):
+                i = inc.angular_index[k]
+                role = inc.angular_role[k]
+                target = m.angular_target[i]
+                ch = m.angular_channel[i]
+                if ch >= 0:
+                    target = target + tcmd[ch] * m.angular_range[i]
+                la = m.angular_a[i] - n0
+                lb = m.angular_b[i] - n0
+                lc = m.angular_c[i] - n0
+                fa, fc, pw = angular_force(
+                    tq[la],
+                    tq[lb],
+                    tq[lc],
+                    tqd[la],
+                    tqd[lb],
+                    tqd[lc],
+                    target,
+                    m.angular_stiffness[i],
+                    m.angular_damping[i],
+                    dims,
+                )
+                if role == 0:
+                    f = f + fa
+                elif role == 1:
+                    f = f - fa - fc
+                else:
+                    f = f + fc
+                if ch >= 0:
+                    power += wp.abs(pw) / 3.0
+            if claw >= 0:
+                if tcmd[m.claw_channel[claw]] > 0.0:
+                    if grip == 0 and penetration(p, q, m.node_radius[node]) > -p.claw_contact_margin:
+                        grip = 1
+                        anchor = q
+                    if grip != 0:
+                        stretch = q - anchor
+                        fc = -stretch * m.claw_stiffness[claw] - qd * m.claw_damping[claw]
+                        fmag = wp.length(fc)
+                        limit = m.claw_strength[claw]
+                        if fmag > limit:
+                            fc = fc * (limit / fmag)
+                            sl = wp.length(stretch)
+                            if sl > 0.0:
+                                anchor = q - stretch * (wp.min(sl, limit / m.claw_stiffness[claw]) / sl)
+                        f = f + fc
+                else:
+                    grip = 0
+        q_new, qd_new = integrate_node(p, q, qd, f, mass, m.node_radius[node], m.node_friction[node], dims)
+        bad = float(0.0)
+        if active:
+            if not (
+                wp.dot(q_new, q_new) < p.max_distance * p.max_distance
+                and wp.dot(qd_new, qd_new) < p.max_speed * p.max_speed
+            ):
+                bad = 1.0
+        my = float(0.0)
+        if active:
+            my = mass * q_new[1]
+        totals = wp.tile_sum(wp.tile(wp.vec2(my, bad), preserve_type=True))
+        tot = totals[0]
+        if tot[1] > 0.0 or not wp.isfinite(tot[0]):
+            failed = 1
+            failed_step = step
+            break
+        q = q_new
+        qd = qd_new
+        com_y = tot[0] / m.world_mass[w]
+        com_max = wp.max(com_max, com_y)
+        height = com_y - m.world_rest_com[w][1]
+
+    work = wp.tile_sum(wp.tile(power))
+    if active:
+        s.node_q[node] = q
+        s.node_qd[node] = qd
+        if claw >= 0:
+            s.claw_grip[claw] = grip
+            s.claw_anchor[claw] = anchor
+    if lane == 0:
+        s.world_work[w] = s.world_work[w] + work[0] * p.dt
+        s.world_com_max_y[w] = com_max
+        if failed != 0:
+            s.world_failed[w] = 1
+            s.world_failed_step[w] = failed_step
+
+
+def rollout_tiled(tm: TiledModel, control: Control, params: SimParams, state: State, steps: int) -> State:
+    """Run ``steps`` steps of every world from ``state`` with the block-per-world kernel (CUDA)."""
+    wp.copy(tm.incidence.spring_natural, tm.rest_natural)
+    wp.launch_tiled(
+        _rollout_tiled,
+        dim=[tm.cm.world_count],
+        inputs=[tm.cm.model, control, state, params, tm.incidence, steps],
+        block_dim=tm.block_dim,
+        device=tm.cm.device,
+    )
+    return state

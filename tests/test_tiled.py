@@ -1,0 +1,71 @@
+"""The block-per-world (tiled) rollout agrees with the fused rollout.
+
+It is the CUDA product path; on the CPU it runs through Warp's experimental cooperative CPU blocks,
+so these tests check its logic here and on the GPU when one is present.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from crawlies.creatures.format import load_creature
+from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeProgram, TreeNode, TreeProgram
+from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.tasks import Task
+
+
+@pytest.fixture(autouse=True)
+def cpu_blocks():
+    old = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    yield
+    wp.config.enable_cpu_blocks = old
+
+
+def _programs(kind, spec, n, rng):
+    if kind == "cpg":
+        cfg = CpgConfig()
+        return [CpgProgram.from_vector(rng.random(cfg.dimension(spec.channel_count)), spec.channel_count)
+                for _ in range(n)]
+    if kind == "opcodes":
+        return [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(n)]
+    # Open-loop trees (time and constants only): sensor feedback would amplify float rounding.
+    return [TreeProgram(tuple(TreeNode.from_list(["sin", ["mul", float(rng.uniform(1, 9)), "time"]])
+                              for _ in range(spec.channel_count))) for _ in range(n)]
+
+
+@pytest.mark.parametrize("name", ["quadruped-3d", "inchworm-2d", "crab-3d"])
+@pytest.mark.parametrize("kind", ["cpg", "opcodes", "trees"])
+def test_tiled_matches_fused(device, name, kind):
+    """Fitness, work and failure flags from the tiled kernel match the fused kernel's."""
+    spec = load_creature(name)
+    progs = _programs(kind, spec, 6, np.random.default_rng(0))
+    fused = Evaluator(spec, Task("walk"), seconds=1.0, device=device, path="fused", threads=1).evaluate(progs)
+    tiled = Evaluator(spec, Task("walk"), seconds=1.0, device=device, path="tiled").evaluate(progs)
+    np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=2e-4)
+    np.testing.assert_allclose(tiled.height_gain, fused.height_gain, atol=2e-4)
+    np.testing.assert_allclose(tiled.work, fused.work, rtol=1e-3, atol=1e-3)
+    np.testing.assert_array_equal(tiled.failed, fused.failed)
+
+
+def test_tiled_repeat_evaluations_are_identical(device):
+    """Muscle state is reset between rollouts: evaluating twice gives the same scores."""
+    spec = load_creature("quadruped-3d")
+    progs = _programs("cpg", spec, 4, np.random.default_rng(1))
+    ev = Evaluator(spec, Task("walk"), seconds=0.5, device=device, path="tiled")
+    np.testing.assert_array_equal(ev.evaluate(progs).fitness, ev.evaluate(progs).fitness)
+
+
+def test_tiled_flags_failed_worlds(device):
+    """A world that blows up is flagged by the tiled kernel as by the fused one."""
+    from crawlies.creatures import CreatureBuilder
+
+    b = CreatureBuilder(2, "unstable")
+    i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
+    b.muscle(i, j, stiffness=1e7, rest_length=0.1)
+    spec = b.build()
+    progs = _programs("cpg", spec, 3, np.random.default_rng(2))
+    s = Evaluator(spec, Task("walk"), seconds=0.5, device=device, path="tiled").evaluate(progs)
+    assert s.failed.all()
