@@ -31,7 +31,16 @@ DAMPING_RATIO = 0.3
 
 
 def _reduced_mass(m1: float, m2: float) -> float:
+    # NaN for invalid masses, so validate_spec reports the node instead of a ZeroDivisionError here.
+    if not (m1 > 0.0 and m2 > 0.0):
+        return math.nan
     return m1 * m2 / (m1 + m2)
+
+
+def _default_damping(stiffness: float, mass: float) -> float:
+    """``DAMPING_RATIO`` of critical damping [N s/m]; NaN (reported by validate_spec) for invalid inputs."""
+    product = float(stiffness) * float(mass)
+    return 2.0 * DAMPING_RATIO * math.sqrt(product) if product >= 0.0 else math.nan
 
 
 class CreatureBuilder:
@@ -109,7 +118,7 @@ class CreatureBuilder:
         actuated: bool = False,
         *,
         damping: float | None = None,
-        range: float = 0.6,  # noqa: A002 - the physical name
+        range: float = 0.6,  # the physical name, though it shadows the builtin
     ) -> int:
         """Add a torsional spring on the angle at node j between j→i and j→k; return its index.
 
@@ -125,7 +134,7 @@ class CreatureBuilder:
         if stiffness is None:
             stiffness = 0.1 * BONE_STIFFNESS_PER_KG * m * arm * arm
         if damping is None:
-            damping = 2.0 * DAMPING_RATIO * math.sqrt(float(stiffness) * m * arm * arm)
+            damping = _default_damping(stiffness, m * arm * arm)
         self._angular.append(
             AngularSpring(i, j, k, float(target), float(stiffness), float(damping), bool(actuated), float(range))
         )
@@ -138,13 +147,17 @@ class CreatureBuilder:
         if stiffness is None:
             stiffness = BONE_STIFFNESS_PER_KG * 0.2 * m
         if damping is None:
-            damping = 2.0 * DAMPING_RATIO * math.sqrt(stiffness * m)
+            damping = _default_damping(stiffness, m)
         self._claws.append(Claw(i, float(strength), float(stiffness), float(damping)))
         return len(self._claws) - 1
 
     # -- building -------------------------------------------------------------------------------------
-    def build(self) -> CreatureSpec:
-        """Return the validated spec; raises :class:`CreatureFormatError` naming the bad element."""
+    def build(self, *, source: str | None = None) -> CreatureSpec:
+        """Return the validated spec; raises :class:`CreatureFormatError` naming the bad element.
+
+        Args:
+            source: What errors name as the origin (a file path when loading); default ``builder '<name>'``.
+        """
         spec = CreatureSpec(
             name=self.name,
             dims=self.dims,
@@ -155,7 +168,7 @@ class CreatureBuilder:
             claws=tuple(self._claws),
             description=self.description,
         )
-        return validate_spec(spec, source=f"builder {self.name!r}")
+        return validate_spec(spec, source=source or f"builder {self.name!r}")
 
     # -- helpers --------------------------------------------------------------------------------------
     def _check_index(self, *indices: int) -> None:
@@ -169,15 +182,18 @@ class CreatureBuilder:
         length = float(np.linalg.norm(pi - pj)) if rest_length is None else float(rest_length)
         m = _reduced_mass(self._nodes[i].mass, self._nodes[j].mass)
         k = fraction * BONE_STIFFNESS_PER_KG * m if stiffness is None else float(stiffness)
-        c = 2.0 * DAMPING_RATIO * math.sqrt(k * m) if damping is None else float(damping)
+        c = _default_damping(k, m) if damping is None else float(damping)
         return k, c, length
 
 
 def rest_angle(pa: np.ndarray, pb: np.ndarray, pc: np.ndarray, dims: int) -> float:
     """Angle at ``pb`` between pb→pa and pb→pc [rad], with the simulator's convention (see AngularSpring)."""
     u, v = np.asarray(pa, float) - pb, np.asarray(pc, float) - pb
+    norms = float(np.linalg.norm(u) * np.linalg.norm(v))
+    if not norms > 0.0:
+        return math.nan  # coincident nodes: validate_spec names them
     if dims == 2:
         ang = math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])
         return ang % (2.0 * math.pi)
-    cos = float(np.dot(u, v) / (np.linalg.norm(u) * np.linalg.norm(v)))
+    cos = float(np.dot(u, v)) / norms
     return math.acos(max(-1.0, min(1.0, cos)))

@@ -261,7 +261,8 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
         d = np.linalg.norm(rest[k + 1 :] - rest[k], axis=1)
         close = np.nonzero(d < 1e-6)[0]
         if close.size:
-            fail(f"node {k + 1 + int(close[0])}", "position", f"a position distinct from node {k}", tuple(rest[k]))
+            other = k + 1 + int(close[0])
+            fail(f"node {other}", "position", f"a position distinct from node {k}", tuple(rest[other].tolist()))
 
     edges: list[tuple[int, int]] = []
     for kind, items in (("bone", spec.bones), ("muscle", spec.muscles)):
@@ -278,8 +279,10 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
             if kind == "muscle":
                 positive(el, "min_ratio", s.min_ratio)
                 positive(el, "max_ratio", s.max_ratio)
-                if not s.min_ratio <= 1.0 <= s.max_ratio:
-                    fail(el, "min_ratio/max_ratio", "min_ratio <= 1 <= max_ratio", (s.min_ratio, s.max_ratio))
+                if s.min_ratio > 1.0:
+                    fail(el, "min_ratio", "a ratio <= 1 (contracted natural length / rest_length)", s.min_ratio)
+                if s.max_ratio < 1.0:
+                    fail(el, "max_ratio", "a ratio >= 1 (extended natural length / rest_length)", s.max_ratio)
                 positive(el, "time_constant", s.time_constant)
                 check_name(el, s.name)
 

@@ -2,4 +2,5 @@
 
 import warp as _wp
 
-_wp.config.quiet = True
+# Library code stays quiet: no greeting or per-module compile lines on stdout.
+_wp.config.log_level = _wp.LOG_WARNING

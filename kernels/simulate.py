@@ -24,7 +24,7 @@ def init_warp() -> None:
     """Initialise Warp once, quietly (library code never prints)."""
     global _initialized
     if not _initialized:
-        wp.config.quiet = True
+        wp.config.log_level = wp.LOG_WARNING
         wp.init()
         _initialized = True
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import platform
 import sys
 import time
@@ -30,8 +31,12 @@ def _controls(spec, count: int, seed: int):
             range(count)]
 
 
-def bench_warp(spec, count: int, steps: int, device: str, *, fused: bool, repeats: int = 1) -> float:
-    """Best wall time [s] of ``steps`` steps for ``count`` worlds (compile and warm-up excluded)."""
+def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats: int = 1) -> float:
+    """Best wall time [s] of ``steps`` steps for ``count`` worlds (compile and warm-up excluded).
+
+    ``path``: ``fused`` (one thread per world), ``per-step`` (one launch per step) or ``tiled``
+    (one block per world; CUDA).
+    """
     import warp as wp
 
     from crawlies.kernels.control import compile_control
@@ -39,21 +44,40 @@ def bench_warp(spec, count: int, steps: int, device: str, *, fused: bool, repeat
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
     from crawlies.kernels.rollout import new_state, rollout
+    from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
     cm = compile_model([spec] * count, device)
     control = compile_control(cm, _controls(spec, count, 0), steps * 1e-3)
     params = sim_params(SimOptions())
-    rollout(cm, control, params, 2, fused=fused)
-    wp.synchronize_device(device)
-    best = float("inf")
-    for _ in range(repeats):
+    tm = build_incidence(cm) if path == "tiled" else None
+
+    def run(n_steps):
         state = new_state(cm)
         wp.synchronize_device(device)
         t0 = time.perf_counter()
-        rollout(cm, control, params, steps, fused=fused, state=state)
+        if tm is not None:
+            rollout_tiled(tm, control, params, state, n_steps)
+        else:
+            rollout(cm, control, params, n_steps, fused=path == "fused", state=state)
         wp.synchronize_device(device)
-        best = min(best, time.perf_counter() - t0)
-    return best
+        return time.perf_counter() - t0
+
+    run(2)
+    return min(run(steps) for _ in range(repeats))
+
+
+def bench_generation(spec, population: int, device: str, seconds: float = 10.0) -> float:
+    """Wall time [s] of one GA generation's evaluation: ``population`` op-code genomes × ``seconds``."""
+    from crawlies.kernels.controllers import OpcodeProgram
+    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.tasks import Task
+
+    rng = np.random.default_rng(0)
+    progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(population)]
+    ev = Evaluator(spec, Task("walk"), seconds=seconds, device=device)
+    ev.evaluate(progs[:2])
+    ev.evaluate(progs)
+    return ev.last.seconds
 
 
 def bench_numpy(spec, count: int, steps: int) -> float:
@@ -68,12 +92,40 @@ def bench_numpy(spec, count: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
+def bench_sharded(spec, count: int, steps: int, threads: int) -> float:
+    """CPU: the fused kernel over ``threads`` shards launched from as many Python threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import warp as wp
+
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.physics import sim_params
+    from crawlies.kernels.rollout import rollout
+
+    bounds = np.linspace(0, count, threads + 1).round().astype(int)
+    params = sim_params(SimOptions())
+    shards = []
+    for a, b in itertools.pairwise(bounds):
+        cm = compile_model([spec] * int(b - a), "cpu")
+        shards.append((cm, compile_control(cm, _controls(spec, int(b - a), int(a)), steps * 1e-3)))
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda sc: rollout(sc[0], sc[1], params, 2), shards))
+        t0 = time.perf_counter()
+        list(pool.map(lambda sc: rollout(sc[0], sc[1], params, steps), shards))
+        wp.synchronize_device("cpu")
+        return time.perf_counter() - t0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     parser.add_argument("--creature", default="quadruped-3d", help="built-in name or file (default: quadruped-3d)")
     parser.add_argument("--populations", default=None, help="comma-separated world counts")
     parser.add_argument("--steps", type=int, default=1000, help="steps per rollout (default: 1000 = 1 s)")
+    parser.add_argument("--generation", type=int, default=None,
+                        help="also time one GA generation of this many genomes x 10 s (default: 256 CPU, 4096 GPU)")
     parser.add_argument("--no-numpy", action="store_true", help="skip the NumPy reference")
     parser.add_argument("--no-per-step", action="store_true", help="skip the one-launch-per-step path")
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, for tests")
@@ -84,12 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     from crawlies.kernels.simulate import resolve_device
 
     device = resolve_device("cuda" if args.device == "cuda" else args.device)
+    gpu = device.startswith("cuda")
     spec = load_creature(args.creature)
     if args.populations:
         pops = [int(p) for p in args.populations.split(",")]
     elif args.smoke:
         pops = [1, 8]
-    elif device.startswith("cuda"):
+    elif gpu:
         pops = [1024, 4096, 16384, 65536, 262144]
     else:
         pops = [1, 64, 1024]
@@ -97,32 +150,43 @@ def main(argv: list[str] | None = None) -> int:
     springs = spec.spring_count
     rows = []
     for n in pops:
-        fused = bench_warp(spec, n, steps, device, fused=True, repeats=1 if args.smoke else 2)
-        per_step = None if args.no_per_step else bench_warp(spec, n, steps, device, fused=False)
-        ref = None if (args.no_numpy or n > 4096) else bench_numpy(spec, n, max(steps // 10, 5))
-        rate = lambda t, k=steps, n=n: n * k * springs / t  # noqa: E731
+        rate = lambda t, k=steps, n=n: None if t is None else n * k * springs / t  # noqa: E731
+        main_path = "tiled" if gpu else "fused"
+        t_main = bench_warp(spec, n, steps, device, path=main_path, repeats=1 if args.smoke else 2)
+        t_fused = bench_warp(spec, n, steps, device, path="fused") if gpu else None
+        t_step = None
+        if not args.no_per_step and not (gpu is False and n > 1024 and not args.smoke):
+            t_step = bench_warp(spec, n, min(steps, 200) if n >= 65536 else steps, device, path="per-step")
+            t_step = t_step * steps / (min(steps, 200) if n >= 65536 else steps)
+        t_two = bench_sharded(spec, n, steps, 2) if (not gpu and n >= 2) else None
+        ref_steps = max(steps // 10, 5)
+        t_ref = None if (args.no_numpy or n > 4096) else bench_numpy(spec, n, ref_steps)
         row = {
             "population": n,
-            "fused": rate(fused),
-            "per_step": rate(per_step) if per_step else None,
-            "numpy": rate(ref, max(steps // 10, 5)) if ref else None,
-            "world_s_per_s": n * steps * 1e-3 / fused,
+            "main": rate(t_main),
+            "fused": rate(t_fused),
+            "per_step": rate(t_step),
+            "two_threads": rate(t_two),
+            "numpy": None if t_ref is None else n * ref_steps * springs / t_ref,
+            "world_s_per_s": n * steps * 1e-3 / t_main,
+            "path": main_path,
         }
         rows.append(row)
-        print(
-            f"{n:>8} worlds  fused {row['fused'] / 1e6:9.1f} M  per-step "
-            + (f"{row['per_step'] / 1e6:9.1f} M" if per_step else "        -  ")
-            + "  numpy "
-            + (f"{row['numpy'] / 1e6:7.2f} M" if ref else "      -  ")
-            + f"  spring-steps/s   ({row['world_s_per_s']:.1f} world-s/s)",
-            flush=True,
-        )
+        print(f"{n:>8} worlds  " + "  ".join(
+            f"{k} {row[k] / 1e6:9.1f} M" for k in ("main", "fused", "per_step", "two_threads", "numpy")
+            if row[k] is not None) + f"  spring-steps/s  ({row['world_s_per_s']:.1f} world-s/s, main = {main_path})",
+            flush=True)
+    gen = None
+    if not args.smoke:
+        population = args.generation or (4096 if gpu else 256)
+        gen = (population, bench_generation(spec, population, device))
+        print(f"GA generation: {population} x {spec.name} x 10 s evaluated in {gen[1]:.3f} s", flush=True)
     if args.out:
-        _write(args, rows, spec, device, steps)
+        _write(args, rows, spec, device, steps, gen)
     return 0
 
 
-def _write(args, rows, spec, device, steps) -> None:
+def _write(args, rows, spec, device, steps, gen) -> None:
     import warp as wp
 
     name = wp.get_device(device).name if device.startswith("cuda") else platform.processor() or platform.machine()
@@ -131,16 +195,20 @@ def _write(args, rows, spec, device, steps) -> None:
         f"\n## {spec.name} ({spec.node_count} nodes, {spec.spring_count} springs) on {device} ({name})\n",
         f"- date: {datetime.date.today().isoformat()}; warp {wp.config.version}; python {platform.python_version()}",
         f"- command: `python scripts/bench_sim.py {' '.join(sys.argv[1:])}`",
-        f"- {steps} steps per rollout, random CPG actuation; M spring-steps/s (higher is better)\n",
-        "| population | fused | per-step launches | NumPy reference | fused / per-step | fused / NumPy "
-        "| world-s per s |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        f"- {steps} steps per rollout, random CPG actuation; M spring-steps/s (higher is better); "
+        f"main path = {rows[0]['path']}\n",
+        "| population | main path | fused (thread/world) | per-step launches | 2 CPU threads | NumPy reference "
+        "| main / per-step | main / NumPy | world-s per s |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        ratio_ps = f"{r['fused'] / r['per_step']:.1f}×" if r["per_step"] else "-"
-        ratio_np = f"{r['fused'] / r['numpy']:.1f}×" if r["numpy"] else "-"
-        lines.append(f"| {r['population']:,} | {fmt(r['fused'])} | {fmt(r['per_step'])} | {fmt(r['numpy'])} | "
-                     f"{ratio_ps} | {ratio_np} | {r['world_s_per_s']:,.0f} |")
+        ratio = lambda a, b, r=r: f"{r[a] / r[b]:.1f}×" if r[a] and r[b] else "-"  # noqa: E731
+        lines.append(f"| {r['population']:,} | {fmt(r['main'])} | {fmt(r['fused'])} | {fmt(r['per_step'])} | "
+                     f"{fmt(r['two_threads'])} | {fmt(r['numpy'])} | {ratio('main', 'per_step')} | "
+                     f"{ratio('main', 'numpy')} | {r['world_s_per_s']:,.0f} |")
+    if gen:
+        lines.append(f"\nOne GA generation ({gen[0]:,} op-code genomes × {spec.name} × 10 s, fitness included): "
+                     f"{gen[1]:.3f} s")
     with open(args.out, "a") as fh:
         fh.write("\n".join(lines) + "\n")
 

@@ -12,7 +12,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 def _devices() -> list[str]:
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
     return ["cpu"] + (["cuda:0"] if wp.is_cuda_available() else [])
 

@@ -1,0 +1,5 @@
+"""``python -m crawlies.creatures --write`` regenerates the shipped built-in creature files."""
+
+from crawlies.creatures.library import main
+
+raise SystemExit(main())
