@@ -53,11 +53,13 @@ class TiledModel:
     cm: CompiledModel
     incidence: Incidence
     block_dim: int
+    stride: int  # lanes per world
     rest_natural: wp.array  # initial value of incidence.spring_natural, restored before every rollout
 
 
-def build_incidence(cm: CompiledModel) -> TiledModel:
-    """Gather lists for every node, and the block size (nodes and channels must fit one block)."""
+def build_incidence(cm: CompiledModel, *, block_dim: int = 64) -> TiledModel:
+    """Gather lists for every node, and the block layout: each world gets the next power of two lanes
+    at or above max(nodes, channels), and ``block_dim / stride`` worlds share a block."""
     m, d = cm.model, cm.device
     a, b = m.spring_a.numpy(), m.spring_b.numpy()
     rest = m.spring_rest_length.numpy()
@@ -86,19 +88,27 @@ def build_incidence(cm: CompiledModel) -> TiledModel:
     inc.angular_role = wp.array(role.astype(np.int32), dtype=wp.int32, device=d)
     inc.node_claw = wp.array(node_claw.astype(np.int32), dtype=wp.int32, device=d)
     widest = max(max(s.node_count, s.channel_count) for s in cm.specs)
-    return TiledModel(cm, inc, 32 * -(-widest // 32), wp.clone(inc.spring_natural))
+    stride = 1 << max(widest - 1, 1).bit_length()  # lanes per world: the next power of two
+    block_dim = max(stride, block_dim)
+    return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural))
 
 
 @wp.kernel
-def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence, steps: int):
-    w, lane = wp.tid()
+def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence, steps: int, stride: int):
+    block, lane = wp.tid()
+    # `stride` lanes per world: a block holds block_dim / stride worlds side by side.
+    slot = lane / stride
+    local = lane - slot * stride
+    base = slot * stride  # this world's first lane in the block's tiles
+    w = wp.min(block * (wp.block_dim() / stride) + slot, m.world_node_start.shape[0] - 2)
+    live = block * (wp.block_dim() / stride) + slot < m.world_node_start.shape[0] - 1
     n0 = m.world_node_start[w]
     nn = m.world_node_start[w + 1] - n0
     chan0 = m.world_channel_start[w]
     nch = m.world_channel_start[w + 1] - chan0
     dims = m.world_dims[w]
-    active = lane < nn
-    node = n0 + wp.min(lane, nn - 1)
+    active = live and local < nn
+    node = n0 + wp.min(local, nn - 1)
     q = s.node_q[node]
     qd = s.node_qd[node]
     mass = m.node_mass[node]
@@ -109,29 +119,29 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
     com_max = s.world_com_max_y[w]
     height = float(0.0)
     command = float(0.0)
-    failed = int(0)
+    frozen = int(0)
     failed_step = int(-1)
     for step in range(steps):
         tq = wp.tile(q, preserve_type=True)
         tqd = wp.tile(qd, preserve_type=True)
         tgrip = wp.tile(grip)
-        # Channels: thread `lane` owns channel chan0 + lane.
-        if step % p.control_every == 0 and c.kind != 0 and lane < nch:
+        # Channels: lane `local` owns channel chan0 + local.
+        if step % p.control_every == 0 and c.kind != 0 and local < nch:
             t = float(step) * p.dt
-            slot = int(0)
+            oslot = int(0)
             later = False
             if c.kind == 3:
-                slot, later = opcode_slot(c, w, t)
+                oslot, later = opcode_slot(c, w, t)
             ratio = float(1.0)
             contact = float(0.0)
             tilt = float(0.0)
             if c.kind == 4:
-                g = chan0 + lane
+                g = chan0 + local
                 e = m.channel_element[g]
                 kind = m.channel_kind[g]
                 if kind == 0:
-                    qa = tq[m.spring_a[e] - n0]
-                    qb = tq[m.spring_b[e] - n0]
+                    qa = tq[base + m.spring_a[e] - n0]
+                    qb = tq[base + m.spring_b[e] - n0]
                     ratio = wp.length(qb - qa) / m.spring_rest_length[e]
                     if (
                         wp.max(
@@ -142,32 +152,31 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                     ):
                         contact = 1.0
                 elif kind == 1:
-                    qa = tq[m.angular_a[e] - n0]
-                    qc = tq[m.angular_c[e] - n0]
+                    qa = tq[base + m.angular_a[e] - n0]
+                    qc = tq[base + m.angular_c[e] - n0]
                     rest = m.node_rest[m.angular_a[e]] - m.node_rest[m.angular_c[e]]
                     ratio = wp.length(qa - qc) / wp.length(rest)
                 else:
                     cn = m.claw_node[e]
-                    if penetration(p, tq[cn - n0], m.node_radius[cn]) > -p.claw_contact_margin:
+                    if penetration(p, tq[base + cn - n0], m.node_radius[cn]) > -p.claw_contact_margin:
                         contact = 1.0
-                    if tgrip[cn - n0] != 0:
+                    if tgrip[base + cn - n0] != 0:
                         ratio = 0.0
-                d = tq[m.world_head_node[w] - n0] - tq[m.world_tail_node[w] - n0]
+                d = tq[base + m.world_head_node[w] - n0] - tq[base + m.world_tail_node[w] - n0]
                 tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
-            command = channel_command(m, c, w, chan0 + lane, t, slot, later, ratio, contact, height, tilt)
+            command = channel_command(m, c, w, chan0 + local, t, oslot, later, ratio, contact, height, tilt)
         tcmd = wp.tile(command)
 
         f = wp.vec3(0.0)
         if active:
             for k in range(inc.spring_start[node], inc.spring_start[node + 1]):
                 i = inc.spring_index[k]
-                sign = inc.spring_sign[k]
                 natural = inc.spring_natural[k]
                 ch = m.spring_channel[i]
                 if ch >= 0:
                     natural = muscle_natural_next(
                         natural,
-                        tcmd[ch],
+                        tcmd[base + ch],
                         m.spring_rest_length[i],
                         m.spring_min_ratio[i],
                         m.spring_max_ratio[i],
@@ -175,12 +184,12 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                         p.dt,
                     )
                     inc.spring_natural[k] = natural
-                la = m.spring_a[i] - n0
-                lb = m.spring_b[i] - n0
+                la = base + m.spring_a[i] - n0
+                lb = base + m.spring_b[i] - n0
                 fa, rel_v = spring_force(
                     tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i]
                 )
-                f = f + fa * sign
+                f = f + fa * inc.spring_sign[k]
                 if ch >= 0:
                     power += 0.5 * wp.abs(wp.length(fa) * rel_v)
             for k in range(inc.angular_start[node], inc.angular_start[node + 1]):
@@ -189,10 +198,10 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                 target = m.angular_target[i]
                 ch = m.angular_channel[i]
                 if ch >= 0:
-                    target = target + tcmd[ch] * m.angular_range[i]
-                la = m.angular_a[i] - n0
-                lb = m.angular_b[i] - n0
-                lc = m.angular_c[i] - n0
+                    target = target + tcmd[base + ch] * m.angular_range[i]
+                la = base + m.angular_a[i] - n0
+                lb = base + m.angular_b[i] - n0
+                lc = base + m.angular_c[i] - n0
                 fa, fc, pw = angular_force(
                     tq[la],
                     tq[lb],
@@ -214,57 +223,63 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                 if ch >= 0:
                     power += wp.abs(pw) / 3.0
             if claw >= 0:
-                if tcmd[m.claw_channel[claw]] > 0.0:
+                if tcmd[base + m.claw_channel[claw]] > 0.0:
                     if grip == 0 and penetration(p, q, m.node_radius[node]) > -p.claw_contact_margin:
                         grip = 1
                         anchor = q
                     if grip != 0:
                         stretch = q - anchor
-                        fc = -stretch * m.claw_stiffness[claw] - qd * m.claw_damping[claw]
-                        fmag = wp.length(fc)
+                        fcl = -stretch * m.claw_stiffness[claw] - qd * m.claw_damping[claw]
+                        fmag = wp.length(fcl)
                         limit = m.claw_strength[claw]
                         if fmag > limit:
-                            fc = fc * (limit / fmag)
+                            fcl = fcl * (limit / fmag)
                             sl = wp.length(stretch)
                             if sl > 0.0:
                                 anchor = q - stretch * (wp.min(sl, limit / m.claw_stiffness[claw]) / sl)
-                        f = f + fc
+                        f = f + fcl
                 else:
                     grip = 0
         q_new, qd_new = integrate_node(p, q, qd, f, mass, m.node_radius[node], m.node_friction[node], dims)
         bad = float(0.0)
+        my = float(0.0)
         if active:
+            my = mass * q_new[1]
             if not (
                 wp.dot(q_new, q_new) < p.max_distance * p.max_distance
                 and wp.dot(qd_new, qd_new) < p.max_speed * p.max_speed
             ):
                 bad = 1.0
-        my = float(0.0)
-        if active:
-            my = mass * q_new[1]
-        totals = wp.tile_sum(wp.tile(wp.vec2(my, bad), preserve_type=True))
-        tot = totals[0]
-        if tot[1] > 0.0 or not wp.isfinite(tot[0]):
-            failed = 1
-            failed_step = step
-            break
-        q = q_new
-        qd = qd_new
-        com_y = tot[0] / m.world_mass[w]
-        com_max = wp.max(com_max, com_y)
-        height = com_y - m.world_rest_com[w][1]
+        # Per-world sums by gathering the world's lanes from shared memory (worlds share the block).
+        tsum = wp.tile(wp.vec2(my, bad), preserve_type=True)
+        total = wp.vec2(0.0)
+        for j in range(nn):
+            total = total + tsum[base + j]
+        if frozen == 0:
+            if total[1] > 0.0 or not wp.isfinite(total[0]):
+                frozen = 1
+                failed_step = step
+            else:
+                q = q_new
+                qd = qd_new
+                com_y = total[0] / m.world_mass[w]
+                com_max = wp.max(com_max, com_y)
+                height = com_y - m.world_rest_com[w][1]
 
-    work = wp.tile_sum(wp.tile(power))
+    tpow = wp.tile(power)
     if active:
         s.node_q[node] = q
         s.node_qd[node] = qd
         if claw >= 0:
             s.claw_grip[claw] = grip
             s.claw_anchor[claw] = anchor
-    if lane == 0:
-        s.world_work[w] = s.world_work[w] + work[0] * p.dt
+    if live and local == 0:
+        work = float(0.0)
+        for j in range(nn):
+            work += tpow[base + j]
+        s.world_work[w] = s.world_work[w] + work * p.dt
         s.world_com_max_y[w] = com_max
-        if failed != 0:
+        if frozen != 0:
             s.world_failed[w] = 1
             s.world_failed_step[w] = failed_step
 
@@ -272,10 +287,11 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
 def rollout_tiled(tm: TiledModel, control: Control, params: SimParams, state: State, steps: int) -> State:
     """Run ``steps`` steps of every world from ``state`` with the block-per-world kernel (CUDA)."""
     wp.copy(tm.incidence.spring_natural, tm.rest_natural)
+    per_block = tm.block_dim // tm.stride
     wp.launch_tiled(
         _rollout_tiled,
-        dim=[tm.cm.world_count],
-        inputs=[tm.cm.model, control, state, params, tm.incidence, steps],
+        dim=[-(-tm.cm.world_count // per_block)],
+        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride],
         block_dim=tm.block_dim,
         device=tm.cm.device,
     )

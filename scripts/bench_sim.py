@@ -27,11 +27,12 @@ def _controls(spec, count: int, seed: int):
 
     rng = np.random.default_rng(seed)
     cfg = CpgConfig()
-    return [CpgProgram.from_vector(rng.random(cfg.dimension(spec.channel_count)), spec.channel_count) for _ in
-            range(count)]
+    return [
+        CpgProgram.from_vector(rng.random(cfg.dimension(spec.channel_count)), spec.channel_count) for _ in range(count)
+    ]
 
 
-def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats: int = 1) -> float:
+def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats: int = 1, block_dim: int = 64) -> float:
     """Best wall time [s] of ``steps`` steps for ``count`` worlds (compile and warm-up excluded).
 
     ``path``: ``fused`` (one thread per world), ``per-step`` (one launch per step) or ``tiled``
@@ -49,7 +50,7 @@ def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats:
     cm = compile_model([spec] * count, device)
     control = compile_control(cm, _controls(spec, count, 0), steps * 1e-3)
     params = sim_params(SimOptions())
-    tm = build_incidence(cm) if path == "tiled" else None
+    tm = build_incidence(cm, block_dim=block_dim) if path == "tiled" else None
 
     def run(n_steps):
         state = new_state(cm)
@@ -124,8 +125,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--creature", default="quadruped-3d", help="built-in name or file (default: quadruped-3d)")
     parser.add_argument("--populations", default=None, help="comma-separated world counts")
     parser.add_argument("--steps", type=int, default=1000, help="steps per rollout (default: 1000 = 1 s)")
-    parser.add_argument("--generation", type=int, default=None,
-                        help="also time one GA generation of this many genomes x 10 s (default: 256 CPU, 4096 GPU)")
+    parser.add_argument(
+        "--generation",
+        type=int,
+        default=None,
+        help="also time one GA generation of this many genomes x 10 s (default: 256 CPU, 4096 GPU)",
+    )
+    parser.add_argument("--block-dim", type=int, default=64, help="tiled path: threads per block (default 64)")
+    parser.add_argument("--no-fused", action="store_true", help="GPU: skip the thread-per-world fused path")
     parser.add_argument("--no-numpy", action="store_true", help="skip the NumPy reference")
     parser.add_argument("--no-per-step", action="store_true", help="skip the one-launch-per-step path")
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, for tests")
@@ -152,8 +159,10 @@ def main(argv: list[str] | None = None) -> int:
     for n in pops:
         rate = lambda t, k=steps, n=n: None if t is None else n * k * springs / t  # noqa: E731
         main_path = "tiled" if gpu else "fused"
-        t_main = bench_warp(spec, n, steps, device, path=main_path, repeats=1 if args.smoke else 2)
-        t_fused = bench_warp(spec, n, steps, device, path="fused") if gpu else None
+        t_main = bench_warp(
+            spec, n, steps, device, path=main_path, repeats=1 if args.smoke else 2, block_dim=args.block_dim
+        )
+        t_fused = bench_warp(spec, n, steps, device, path="fused") if gpu and not args.no_fused else None
         t_step = None
         if not args.no_per_step and not (gpu is False and n > 1024 and not args.smoke):
             t_step = bench_warp(spec, n, min(steps, 200) if n >= 65536 else steps, device, path="per-step")
@@ -172,10 +181,16 @@ def main(argv: list[str] | None = None) -> int:
             "path": main_path,
         }
         rows.append(row)
-        print(f"{n:>8} worlds  " + "  ".join(
-            f"{k} {row[k] / 1e6:9.1f} M" for k in ("main", "fused", "per_step", "two_threads", "numpy")
-            if row[k] is not None) + f"  spring-steps/s  ({row['world_s_per_s']:.1f} world-s/s, main = {main_path})",
-            flush=True)
+        print(
+            f"{n:>8} worlds  "
+            + "  ".join(
+                f"{k} {row[k] / 1e6:9.1f} M"
+                for k in ("main", "fused", "per_step", "two_threads", "numpy")
+                if row[k] is not None
+            )
+            + f"  spring-steps/s  ({row['world_s_per_s']:.1f} world-s/s, main = {main_path})",
+            flush=True,
+        )
     gen = None
     if not args.smoke:
         population = args.generation or (4096 if gpu else 256)
@@ -196,19 +211,24 @@ def _write(args, rows, spec, device, steps, gen) -> None:
         f"- date: {datetime.date.today().isoformat()}; warp {wp.config.version}; python {platform.python_version()}",
         f"- command: `python scripts/bench_sim.py {' '.join(sys.argv[1:])}`",
         f"- {steps} steps per rollout, random CPG actuation; M spring-steps/s (higher is better); "
-        f"main path = {rows[0]['path']}\n",
+        f"main path = {rows[0]['path']}"
+        + (f" (block_dim {args.block_dim})" if rows[0]["path"] == "tiled" else "")
+        + "\n",
         "| population | main path | fused (thread/world) | per-step launches | 2 CPU threads | NumPy reference "
         "| main / per-step | main / NumPy | world-s per s |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         ratio = lambda a, b, r=r: f"{r[a] / r[b]:.1f}×" if r[a] and r[b] else "-"  # noqa: E731
-        lines.append(f"| {r['population']:,} | {fmt(r['main'])} | {fmt(r['fused'])} | {fmt(r['per_step'])} | "
-                     f"{fmt(r['two_threads'])} | {fmt(r['numpy'])} | {ratio('main', 'per_step')} | "
-                     f"{ratio('main', 'numpy')} | {r['world_s_per_s']:,.0f} |")
+        lines.append(
+            f"| {r['population']:,} | {fmt(r['main'])} | {fmt(r['fused'])} | {fmt(r['per_step'])} | "
+            f"{fmt(r['two_threads'])} | {fmt(r['numpy'])} | {ratio('main', 'per_step')} | "
+            f"{ratio('main', 'numpy')} | {r['world_s_per_s']:,.0f} |"
+        )
     if gen:
-        lines.append(f"\nOne GA generation ({gen[0]:,} op-code genomes × {spec.name} × 10 s, fitness included): "
-                     f"{gen[1]:.3f} s")
+        lines.append(
+            f"\nOne GA generation ({gen[0]:,} op-code genomes × {spec.name} × 10 s, fitness included): {gen[1]:.3f} s"
+        )
     with open(args.out, "a") as fh:
         fh.write("\n".join(lines) + "\n")
 
