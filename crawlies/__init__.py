@@ -6,6 +6,26 @@ from crawlies.creatures.library import chain, legged, radial
 from crawlies.evolve import EvolveResult, ReplayResult, evolve, replay
 
 __version__ = "0.1.0"
+
+#: Public names that need Warp, imported on first use so that ``import crawlies`` stays fast.
+_LAZY = {
+    "simulate": "crawlies.kernels.simulate",
+    "SimOptions": "crawlies.kernels.options",
+    "Terrain": "crawlies.kernels.options",
+    "Task": "crawlies.kernels.tasks",
+    "Evaluator": "crawlies.kernels.evaluate",
+    "Trajectory": "crawlies.creatures.trajectory",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'crawlies' has no attribute {name!r}")
+
 __all__ = ["CreatureBuilder", "CreatureFormatError", "CreatureSpec", "__version__"]
 __all__ += ["chain", "legged", "list_creatures", "load_creature", "radial", "save_creature"]
 __all__ += ["EvolveResult", "ReplayResult", "evolve", "replay"]
+__all__ += list(_LAZY)

@@ -1,1 +1,46 @@
-"""crawlies.optim."""
+"""crawlies.optim: problems, the batched ask/tell optimizer protocol, the run loop, and the optimizers."""
+
+from crawlies.optim.base import (
+    IterationRecord,
+    Optimizer,
+    Progress,
+    Result,
+    RunCheckpoint,
+    Status,
+    make_rng,
+    run,
+)
+from crawlies.optim.ga import GAConfig, GeneticAlgorithm
+from crawlies.optim.problem import ControllerProblem, FunctionProblem, Problem
+
+#: Optimizer name -> (config class, optimizer class); ``make_optimizer`` builds from these.
+OPTIMIZERS = {"ga": (GAConfig, GeneticAlgorithm)}
+
+
+def make_optimizer(name: str, config=None) -> Optimizer:
+    """An optimizer by registry name (see :data:`OPTIMIZERS`), with its config (``None``: defaults)."""
+    if name not in OPTIMIZERS:
+        raise ValueError(f"optimizer: expected one of {sorted(OPTIMIZERS)}, got {name!r}")
+    config_class, optimizer_class = OPTIMIZERS[name]
+    if config is not None and not isinstance(config, config_class):
+        raise TypeError(f"optimizer {name!r}: config: expected {config_class.__name__}, got {type(config).__name__}")
+    return optimizer_class(config)
+
+
+__all__ = [
+    "OPTIMIZERS",
+    "ControllerProblem",
+    "FunctionProblem",
+    "GAConfig",
+    "GeneticAlgorithm",
+    "IterationRecord",
+    "Optimizer",
+    "Problem",
+    "Progress",
+    "Result",
+    "RunCheckpoint",
+    "Status",
+    "make_optimizer",
+    "make_rng",
+    "run",
+]

@@ -1,0 +1,143 @@
+"""``crawlies evolve --creature NAME|FILE --task T --controller C --out DIR [--resume] [--config FILE.toml]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evolve",
+        help="evolve a controller for a creature (resumable run directory)",
+        description="Evolve a locomotion controller. Flags override the --config file; the run directory "
+        "gets config.toml, log.csv, best.json and checkpoints/. After a crash or Ctrl-C, --resume --out DIR "
+        "continues from the newest checkpoint and ends as the uninterrupted run would.",
+    )
+    p.add_argument("--creature", help="built-in name or creature file (.toml/.json)")
+    p.add_argument("--task", help="walk, walk-efficient, jump, climb or reach (default walk)")
+    p.add_argument("--controller", help="opcodes, trees or cpg (default opcodes)")
+    p.add_argument("--optimizer", help="ga (default ga)")
+    p.add_argument("--population", type=int, help="individuals per generation (default 64)")
+    p.add_argument("--generations", type=int, help="generations after the random initial one (default 30)")
+    p.add_argument("--seed", type=int, help="random seed (default 0)")
+    p.add_argument("--device", help="cpu or cuda:0 (default: cuda when present)")
+    p.add_argument("--seconds", type=float, help="evaluation duration [s] (default 10)")
+    p.add_argument("--out", help="run directory (default runs/<creature>-<controller>-<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
+    p.add_argument("--config", metavar="FILE.toml", help="configuration file (see config.toml of any run)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    one_line_errors(p)
+    p.set_defaults(func=_run)
+
+
+def one_line_errors(parser: argparse.ArgumentParser) -> None:
+    """Make argparse report bad flags as one ``crawlies <cmd>: error: ...`` line (exit code 2)."""
+
+    def error(message: str):
+        print(f"{parser.prog}: error: {message} (see {parser.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+    parser.error = error  # type: ignore[method-assign]
+
+
+class ProgressLine:
+    """Generation, best and median fitness and evaluations/s on stderr: one carriage-return line on a
+    terminal, one line per generation otherwise."""
+
+    def __init__(self, total_generations: int, stream=None) -> None:
+        self.total = total_generations
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.previous = None
+        self.shown = False
+
+    def __call__(self, progress) -> None:
+        r, prev = progress.record, self.previous
+        rollouts, seconds = (r.rollouts, r.wall_seconds) if prev is None else (
+            r.rollouts - prev.rollouts, r.wall_seconds - prev.wall_seconds)
+        self.previous = r
+        rate = f"  {rollouts / seconds:7.0f} evals/s" if seconds > 0 and (prev or r.iteration == 0) else ""
+        line = f"gen {r.iteration:4d}/{self.total}  best {r.best:+.4f}  median {r.median:+.4f}{rate}"
+        self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _default_out(args) -> str:
+    from pathlib import Path
+
+    stem = Path(args.creature).stem if args.creature else "run"
+    return str(Path("runs") / f"{stem}-{args.controller or 'opcodes'}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def _run(args) -> int:
+    from crawlies.cli import UserError
+    from crawlies.evolve import evolve
+
+    if args.resume and not args.out:
+        raise UserError("--resume: expected --out DIR naming the run to continue")
+    out = args.out or _default_out(args)
+    total = args.generations
+    if total is None:
+        total = _generations_hint(args, out)
+    progress = ProgressLine(total)
+    callbacks = () if args.quiet else (progress,)
+    try:
+        result = evolve(
+            args.creature,
+            task=args.task,
+            controller=args.controller,
+            optimizer=args.optimizer,
+            population=args.population,
+            generations=args.generations,
+            seed=args.seed,
+            device=args.device,
+            out=out,
+            resume=args.resume,
+            config=args.config,
+            seconds=args.seconds,
+            callbacks=callbacks,
+        )
+    except KeyboardInterrupt:
+        progress.close()
+        print(f"crawlies: interrupted; continue with: crawlies evolve --resume --out {out}", file=sys.stderr)
+        return 130
+    progress.close()
+    cfg = result.config
+    if result.resumed_from is not None:
+        skipped = ", ".join(p.name for p, _ in result.skipped_checkpoints)
+        print(f"resumed from {result.resumed_from}" + (f" (unusable, see the warning: {skipped})" if skipped else ""))
+    m = result.metrics
+    print(
+        f"{cfg.creature} / {cfg.task.name} / {cfg.controller}: best fitness {result.fitness!r} {cfg.task.unit}"
+        f" ({m.get('body_lengths', float('nan')):.3f} body lengths) after {len(result.trace) - 1} generations,"
+        f" {result.rollouts} rollouts, {result.wall_seconds:.1f} s"
+    )
+    for name, path in result.files.items():
+        print(f"  {name:<10} {path}")
+    print(f"replay with: crawlies replay {result.files['best']}")
+    return 0
+
+
+def _generations_hint(args, out: str) -> int:
+    """Total generations for the progress line when no flag gives it (config file, run dir or default)."""
+    from pathlib import Path
+
+    from crawlies.runs import TOP_LEVEL_DEFAULTS, read_config_file
+
+    source = Path(out) / "config.toml" if args.resume else (Path(args.config) if args.config else None)
+    if source is not None and source.is_file():
+        try:
+            value = read_config_file(source).get("generations")
+        except ValueError:
+            value = None
+        if isinstance(value, int):
+            return value
+    return TOP_LEVEL_DEFAULTS["generations"]

@@ -1,0 +1,450 @@
+"""``crawlies.evolve``: evolve a controller for a creature, with a resumable run directory; and
+``crawlies.replay``: re-simulate a run's ``best.json``.
+
+Heavy modules (Warp, the optimizers) load inside the functions, so ``import crawlies`` stays fast.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from crawlies.runs import (
+    BEST_FORMAT_VERSION,
+    CheckpointError,
+    EvolveConfig,
+    RunDirectory,
+    build_config,
+    read_config_file,
+    resume_config,
+)
+
+if TYPE_CHECKING:
+    from crawlies.creatures.spec import CreatureSpec
+    from crawlies.creatures.trajectory import Trajectory
+    from crawlies.kernels.controllers import Program
+    from crawlies.kernels.tasks import Score
+    from crawlies.optim.base import IterationRecord, Progress, RunCheckpoint, Status
+    from crawlies.optim.problem import ControllerProblem
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EvolveResult:
+    """What :func:`evolve` returns.
+
+    Attributes:
+        config: The resolved configuration.
+        program: The best controller program found.
+        genome: Its genome (the program, or the CPG's unit-box vector).
+        fitness: Its fitness (task units; higher is better).
+        metrics: Its score metrics (distance [m], body_lengths, height_gain [m], work [J], failed).
+        trace: One record per generation (generation 0 is the random initial population).
+        status: Why the run ended.
+        message: The same for humans.
+        rollouts: Rollouts spent in total (across resumes).
+        wall_seconds: Wall time in total [s] (across resumes).
+        run_dir: The run directory, or ``None`` when nothing was written.
+        files: Name -> path of the files written (``config``, ``log``, ``best``, ``checkpoint``).
+        resumed_from: The checkpoint the run resumed from, if any.
+        skipped_checkpoints: Newer checkpoints that could not be used, with the reason.
+    """
+
+    config: EvolveConfig
+    program: Program
+    genome: Any
+    fitness: float
+    metrics: Mapping[str, float]
+    trace: tuple[IterationRecord, ...]
+    status: Status
+    message: str
+    rollouts: int
+    wall_seconds: float
+    run_dir: Path | None = None
+    files: Mapping[str, Path] = field(default_factory=dict)
+    resumed_from: Path | None = None
+    skipped_checkpoints: tuple[tuple[Path, str], ...] = ()
+
+
+def evolve(
+    creature: str | os.PathLike[str] | CreatureSpec | None = None,
+    *,
+    task: str | Mapping[str, Any] | None = None,
+    controller: str | None = None,
+    optimizer: str | None = None,
+    population: int | None = None,
+    generations: int | None = None,
+    seed: int | None = None,
+    device: str | None = None,
+    out: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    config: str | os.PathLike[str] | None = None,
+    seconds: float | None = None,
+    callbacks: Sequence[Callable[[Progress], bool | None]] = (),
+) -> EvolveResult:
+    """Evolve a controller for ``creature`` on ``task``.
+
+    Every argument left ``None`` comes from the ``config`` TOML file when given, else its default:
+    task ``"walk"``, controller ``"opcodes"``, optimizer ``"ga"``, population 64, generations 30,
+    seed 0, seconds 10.0, device automatic (CUDA when present).
+
+    Args:
+        creature: Built-in name, creature file path, or a :class:`CreatureSpec`.
+        task: Task name (``walk``, ``walk-efficient``, ``jump``, ``climb``, ``reach``) or a task table.
+        controller: ``"opcodes"``, ``"trees"`` or ``"cpg"``.
+        optimizer: ``"ga"``.
+        population: Individuals per generation (>= 2).
+        generations: Generations after the random initial population.
+        seed: Seed; on the CPU the same seed gives the same run, bit for bit.
+        device: Warp device.
+        out: Run directory (config.toml, log.csv, best.json, checkpoints/); ``None`` writes nothing.
+        resume: Continue the run in ``out`` from its newest valid checkpoint; it then ends exactly as
+            the uninterrupted run would (CPU). Only ``generations`` and ``device`` may change.
+        config: A TOML configuration file (see :class:`crawlies.runs.EvolveConfig`); unknown keys are errors.
+        seconds: Evaluation duration [s].
+        callbacks: Called after every generation with a :class:`crawlies.optim.Progress`; a truthy
+            return stops the run (resumable).
+
+    Raises:
+        ValueError: bad input, naming the field, the expected and the actual value.
+    """
+    spec_given = creature if _is_spec(creature) else None
+    overrides = {
+        "creature": spec_given.name if spec_given is not None else None if creature is None else str(creature),
+        "task": task,
+        "controller": controller,
+        "optimizer": optimizer,
+        "population": population,
+        "generations": generations,
+        "seed": seed,
+        "device": device,
+        "seconds": seconds,
+    }
+    rundir = RunDirectory(out) if out is not None else None
+    if resume:
+        cfg = _resume_config(rundir, config, overrides, spec_given)
+    else:
+        if rundir is not None:
+            rundir.check_free()
+        cfg = _new_config(config, overrides)
+    spec = spec_given if spec_given is not None else _load_creature(cfg)
+    problem = _make_problem(cfg, spec)
+    cfg = replace(cfg, device=problem.evaluator.device)
+    checkpoint, resumed_from, skipped = None, None, ()
+    if rundir is not None:
+        if resume:
+            checkpoint, resumed_from, skipped = _find_checkpoint(rundir, cfg, spec, problem)
+        else:
+            rundir.create()
+            cfg = _store_creature(rundir, cfg, spec, given=spec_given is not None)
+        rundir.write_config(cfg)
+        rundir.write_log(checkpoint.trace if checkpoint else ())
+    return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped)
+
+
+def _is_spec(x: Any) -> bool:
+    from crawlies.creatures.spec import CreatureSpec
+
+    return isinstance(x, CreatureSpec)
+
+
+def _new_config(config_path, overrides) -> EvolveConfig:
+    if config_path is None:
+        return build_config({}, overrides, source="evolve")
+    path = Path(config_path)
+    return build_config(read_config_file(path), overrides, source=str(path), base_dir=path.parent)
+
+
+def _resume_config(rundir: RunDirectory | None, config_path, overrides, spec_given) -> EvolveConfig:
+    if rundir is None:
+        raise ValueError("resume: expected out=<run directory> to resume, got none")
+    if config_path is not None:
+        raise ValueError(
+            f"resume: the run's own {rundir.config_path} is used; expected no config file, got {config_path}"
+        )
+    if not rundir.holds_run():
+        raise ValueError(f"resume: {rundir.path} holds no run to resume (no config.toml)")
+    source = str(rundir.config_path)
+    stored = build_config(read_config_file(rundir.config_path), source=source, base_dir=rundir.path)
+    if spec_given is not None or (overrides.get("creature") not in (None, stored.creature)):
+        given = spec_given
+        if given is None:
+            given = _load_creature(replace(stored, creature=overrides["creature"]))
+        if given != _load_creature(stored):
+            raise ValueError(f"{source}: creature: the run was started with {stored.creature!r}, got a different one")
+    overrides = {k: v for k, v in overrides.items() if k != "creature"}
+    return resume_config(stored, overrides, source=source)
+
+
+def _load_creature(cfg: EvolveConfig) -> CreatureSpec:
+    from crawlies.creatures.format import load_creature
+    from crawlies.creatures.library import BUILTIN_CREATURES
+
+    name = cfg.creature
+    if name in BUILTIN_CREATURES:
+        return load_creature(name)
+    path = Path(name)
+    if not path.is_absolute() and (Path(cfg.base_dir) / path).exists():
+        path = Path(cfg.base_dir) / path
+    return load_creature(path)
+
+
+def _store_creature(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec, *, given: bool) -> EvolveConfig:
+    """Copy a non-built-in creature into the run directory, so ``config.toml`` stays loadable."""
+    from crawlies.creatures.format import save_creature
+    from crawlies.creatures.library import BUILTIN_CREATURES
+
+    if not given and cfg.creature in BUILTIN_CREATURES:
+        return cfg
+    save_creature(spec, rundir.creature_path)
+    return replace(cfg, creature=rundir.creature_path.name, base_dir=str(rundir.path))
+
+
+def _make_problem(cfg: EvolveConfig, spec: CreatureSpec) -> ControllerProblem:
+    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.optim.problem import ControllerProblem
+
+    evaluator = Evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=cfg.device)
+    return ControllerProblem(evaluator, cfg.controller, opcodes=cfg.opcodes, trees=cfg.trees, cpg=cfg.cpg)
+
+
+def _creature_digest(spec: CreatureSpec) -> str:
+    from crawlies.creatures.format import spec_to_dict
+
+    return hashlib.sha256(json.dumps(spec_to_dict(spec), sort_keys=True).encode()).hexdigest()
+
+
+# -- checkpoints -------------------------------------------------------------------------------------------
+def _find_checkpoint(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem):
+    """The newest usable checkpoint, as (checkpoint, path, skipped newer ones with reasons)."""
+    from crawlies.optim import make_optimizer
+    from crawlies.optim.base import RunCheckpoint
+
+    found = rundir.checkpoints()
+    if not found:
+        log.warning("resume: %s has no checkpoint yet; starting the run from the beginning", rundir.path)
+        return None, None, ()
+    skipped: list[tuple[Path, str]] = []
+    for generation, path in reversed(found):
+        try:
+            payload = rundir.read_checkpoint(path)
+            if payload.get("config_digest") != cfg.digest() or payload.get("creature_digest") != _creature_digest(spec):
+                raise CheckpointError(f"checkpoint {path} was written by a different configuration or creature")
+            checkpoint = RunCheckpoint.from_dict(payload["run"])
+            make_optimizer(cfg.optimizer, cfg.optimizer_config).load_state_dict(problem, checkpoint.optimizer_state)
+        except (CheckpointError, ValueError, KeyError, TypeError) as exc:
+            reason = str(exc) if isinstance(exc, CheckpointError) else f"checkpoint {path} is invalid: {exc}"
+            skipped.append((path, reason))
+            continue
+        for _, reason in skipped:
+            log.warning("%s; resuming from %s (generation %d) instead", reason, path.name, generation)
+        return checkpoint, path, tuple(skipped)
+    reasons = "; ".join(reason for _, reason in skipped)
+    raise ValueError(f"resume: no usable checkpoint in {rundir.checkpoint_dir}: {reasons}")
+
+
+def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks, resumed_from, skipped):
+    from crawlies.optim import make_optimizer, run
+
+    optimizer = make_optimizer(cfg.optimizer, cfg.optimizer_config)
+    files: dict[str, Path] = {}
+    writers = []
+    if rundir is not None:
+        files = {"config": rundir.config_path, "log": rundir.log_path, "best": rundir.best_path}
+        writers.append(_RunWriter(rundir, cfg, spec, problem, files))
+    result = run(problem, optimizer, seed=cfg.seed, callbacks=[*writers, *callbacks], resume=checkpoint)
+    if result.best_genome is None:
+        raise RuntimeError("evolve: every fitness was NaN; no best genome")  # the evaluator never returns NaN
+    if rundir is not None:
+        doc = best_document(cfg, spec, problem, result.best_genome, result.best_fitness, result.best_metrics)
+        rundir.write_best(doc)
+    return EvolveResult(
+        config=cfg,
+        program=problem.decode(result.best_genome),
+        genome=result.best_genome,
+        fitness=result.best_fitness,
+        metrics=dict(result.best_metrics),
+        trace=result.trace,
+        status=result.status,
+        message=result.message,
+        rollouts=result.rollouts,
+        wall_seconds=result.wall_seconds,
+        run_dir=rundir.path if rundir is not None else None,
+        files=files,
+        resumed_from=resumed_from,
+        skipped_checkpoints=skipped,
+    )
+
+
+class _RunWriter:
+    """The run-loop callback that keeps the run directory current: log row, checkpoint, best.json."""
+
+    def __init__(self, rundir: RunDirectory, cfg: EvolveConfig, spec, problem, files: dict[str, Path]) -> None:
+        self.rundir, self.cfg, self.spec, self.problem, self.files = rundir, cfg, spec, problem, files
+        self.digests = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec)}
+
+    def __call__(self, progress: Progress) -> None:
+        record, opt = progress.record, progress.optimizer
+        self.rundir.append_log(record)
+        if opt.last_improved_index is not None:
+            doc = best_document(
+                self.cfg, self.spec, self.problem, opt.best_genome, opt.best_fitness, progress.best_metrics
+            )
+            self.rundir.write_best(doc)
+        if record.iteration % self.cfg.run.checkpoint_every == 0 or opt.done:
+            payload = {**self.digests, "run": progress.checkpoint().to_dict()}
+            path = self.rundir.save_checkpoint(record.iteration, payload, keep=self.cfg.run.keep_checkpoints)
+            self.files["checkpoint"] = path
+
+
+def best_document(
+    cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem, genome, fitness: float, metrics: Mapping
+) -> dict[str, Any]:
+    """The ``best.json`` content: the genome and everything needed to replay it (no wall times, so
+    resumed and uninterrupted runs write identical files)."""
+    from crawlies import __version__
+    from crawlies.creatures.format import spec_to_dict
+    from crawlies.kernels.controllers import program_to_dict
+
+    doc: dict[str, Any] = {
+        "format_version": BEST_FORMAT_VERSION,
+        "kind": "crawlies-best",
+        "crawlies_version": __version__,
+        "fitness": fitness,
+        "score": {k: (bool(v) if k == "failed" else v) for k, v in metrics.items()},
+        "controller": cfg.controller,
+        "genome": program_to_dict(problem.decode(genome)),
+    }
+    if problem.genome_kind == "vector":
+        doc["genome_vector"] = problem.genome_to_json(genome)
+    doc.update(
+        {
+            "task": cfg.task.to_dict(),
+            "creature": spec_to_dict(spec),
+            "sim": cfg.sim.to_dict(),
+            "seconds": cfg.seconds,
+            "seed": cfg.seed,
+            "device": problem.evaluator.device,
+            "optimizer": cfg.optimizer,
+        }
+    )
+    return doc
+
+
+# -- replay ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ReplayResult:
+    """What :func:`replay` returns.
+
+    Attributes:
+        path: The ``best.json`` replayed.
+        fitness: Fitness of the re-simulation.
+        logged_fitness: Fitness recorded in the file.
+        score: The full score of the re-simulation (arrays of one world).
+        program: The replayed controller.
+        creature: The creature.
+        trajectory: The recorded trajectory (when ``out`` or ``record`` asked for it), else ``None``.
+        trajectory_path: Where the trajectory was saved, if anywhere.
+        device: The device it was re-simulated on.
+    """
+
+    path: Path
+    fitness: float
+    logged_fitness: float
+    score: Score
+    program: Program
+    creature: CreatureSpec
+    trajectory: Trajectory | None = None
+    trajectory_path: Path | None = None
+    device: str = "cpu"
+
+    @property
+    def matches(self) -> bool:
+        """Whether the re-simulation reproduced the logged fitness exactly."""
+        return self.fitness == self.logged_fitness
+
+
+def replay(
+    path: str | os.PathLike[str],
+    *,
+    out: str | os.PathLike[str] | None = None,
+    device: str | None = None,
+    record: bool = False,
+    fps: float = 100.0,
+) -> ReplayResult:
+    """Re-simulate the genome of a ``best.json`` (on its recorded device unless ``device`` is given).
+
+    Args:
+        path: A ``best.json`` written by :func:`evolve` (or its run directory).
+        out: Save the recorded trajectory here (``.npz``).
+        device: Warp device (default: the one the run used).
+        record: Return the trajectory even without ``out``.
+        fps: Recorded frames per second of the trajectory.
+
+    Raises:
+        ValueError: the file is malformed (the message names it and the field).
+    """
+    from crawlies.creatures.format import spec_from_dict
+    from crawlies.kernels.controllers import program_from_dict
+    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.tasks import Task
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "best.json"
+    source = str(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{source}: invalid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("kind") != "crawlies-best":
+        raise ValueError(f"{source}: expected a crawlies best.json (kind 'crawlies-best')")
+    if doc.get("format_version") != BEST_FORMAT_VERSION:
+        raise ValueError(
+            f"{source}: format_version: expected {BEST_FORMAT_VERSION}, got {doc.get('format_version')!r}"
+        )
+    try:
+        creature = spec_from_dict(doc["creature"], source=f"{source}: creature")
+        program = program_from_dict(doc["genome"], source=f"{source}: genome")
+        task = Task.from_dict(doc["task"])
+        options = SimOptions.from_dict(doc["sim"])
+        seconds, logged = float(doc["seconds"]), float(doc["fitness"])
+        device = device or doc.get("device")
+    except KeyError as exc:
+        raise ValueError(f"{source}: missing field {exc}") from exc
+    if not (isinstance(fps, (int, float)) and fps > 0):
+        raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
+    evaluator = Evaluator(creature, task, options=options, seconds=seconds, device=_available(device))
+    trajectory, saved = None, None
+    if out is not None or record:
+        trajectory, score = evaluator.replay(program, record_every=max(1, round(1.0 / (fps * options.dt))))
+        trajectory = replace(trajectory, metadata={"source": source, "fitness": float(score.fitness[0])})
+        if out is not None:
+            saved = trajectory.save(out)
+    else:
+        score = evaluator.evaluate([program])
+    fitness = float(score.fitness[0])
+    if fitness != logged and not math.isnan(logged):
+        log.warning("%s: replayed fitness %r differs from the logged %r", source, fitness, logged)
+    return ReplayResult(path, fitness, logged, score, program, creature, trajectory, saved, evaluator.device)
+
+
+def _available(device: str | None) -> str | None:
+    from crawlies.kernels.simulate import resolve_device
+
+    if device is None:
+        return None
+    try:
+        return resolve_device(device)
+    except ValueError:
+        log.warning("device %r is not available here; replaying on the default device", device)
+        return None

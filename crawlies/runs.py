@@ -1,0 +1,494 @@
+"""Run directories and experiment configuration for ``crawlies evolve``.
+
+A run directory holds::
+
+    config.toml              the fully resolved configuration (loadable with --config)
+    creature.toml            the creature, when it is not a built-in
+    log.csv                  one row per generation
+    best.json                the best genome so far, with everything needed to replay it
+    checkpoints/gen_XXXX.json  the newest few checkpoints, written atomically
+
+Checkpoint files are ``{"format_version", "kind": "crawlies-checkpoint", "sha256", "payload"}``; the
+SHA-256 is over the canonical JSON of ``payload`` (sorted keys, no spaces), so a truncated or altered
+file is detected. This module imports only the standard library at import time (``import crawlies``
+stays fast); the kernels and optimizers load when a configuration is resolved.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import re
+import tempfile
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.tasks import Task
+    from crawlies.optim.base import IterationRecord
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT_VERSION = 1
+BEST_FORMAT_VERSION = 1
+LOG_COLUMNS = ("generation", "best", "median", "mean", "std", "rollouts", "wall_seconds", "best_body_lengths")
+#: Top-level keys of an evolve configuration, with their defaults (``None``: required or automatic).
+TOP_LEVEL_DEFAULTS: dict[str, Any] = {
+    "creature": None,
+    "task": "walk",
+    "controller": "opcodes",
+    "optimizer": "ga",
+    "population": 64,
+    "generations": 30,
+    "seed": 0,
+    "seconds": 10.0,
+    "device": None,
+}
+#: Sections of an evolve configuration besides the optimizers' own (one per registered optimizer).
+SECTIONS = ("opcodes", "trees", "cpg", "sim", "run")
+#: Keys the top level owns, so an optimizer section may not set them.
+_SHARED_OPTIMIZER_KEYS = ("population", "generations")
+#: What may change when a run is resumed (everything else must match the run directory's config).
+RESUMABLE_CHANGES = ("generations", "device")
+_CHECKPOINT_NAME = re.compile(r"^gen_(\d{4,})\.json$")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Run-directory settings (the ``[run]`` section).
+
+    Attributes:
+        checkpoint_every: Write a checkpoint every this many generations (and after the last).
+        keep_checkpoints: Checkpoints kept on disk (older ones are deleted).
+    """
+
+    checkpoint_every: int = 1
+    keep_checkpoints: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("checkpoint_every", "keep_checkpoints"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"RunOptions.{name}: expected an integer >= 1, got {v!r}")
+
+
+@dataclass(frozen=True)
+class EvolveConfig:
+    """A fully resolved evolve experiment (built by :func:`build_config`; written as ``config.toml``).
+
+    Attributes:
+        creature: Built-in name or creature file path (relative paths resolve against ``base_dir``).
+        task: What fitness measures.
+        controller: ``"opcodes"``, ``"trees"`` or ``"cpg"``.
+        optimizer: A name registered in ``crawlies.optim.OPTIMIZERS``.
+        population: Individuals per generation.
+        generations: Generations after the initial population.
+        seed: Seed of the optimizer's generator.
+        seconds: Evaluation duration [s].
+        device: Warp device, ``None`` for automatic (CUDA when present).
+        optimizer_config: The optimizer's hyperparameters (its section, e.g. ``[ga]``).
+        opcodes, trees, cpg: Genome bounds per controller kind.
+        sim: Physics settings.
+        run: Run-directory settings.
+        base_dir: Directory relative creature paths are resolved against.
+    """
+
+    creature: str
+    task: Task
+    controller: str
+    optimizer: str
+    population: int
+    generations: int
+    seed: int
+    seconds: float
+    device: str | None
+    optimizer_config: Any
+    opcodes: OpcodeConfig
+    trees: TreeConfig
+    cpg: CpgConfig
+    sim: SimOptions
+    run: RunOptions
+    base_dir: str = field(default=".", compare=False)
+
+    def to_table(self) -> dict[str, Any]:
+        """The TOML table (``device`` omitted when automatic)."""
+        table: dict[str, Any] = {
+            "creature": self.creature,
+            "controller": self.controller,
+            "optimizer": self.optimizer,
+            "population": self.population,
+            "generations": self.generations,
+            "seed": self.seed,
+            "seconds": self.seconds,
+        }
+        if self.device is not None:
+            table["device"] = self.device
+        table["task"] = _toml_ready(self.task.to_dict())
+        section = asdict(self.optimizer_config)
+        table[self.optimizer] = _toml_ready({k: v for k, v in section.items() if k not in _SHARED_OPTIMIZER_KEYS})
+        for name in ("opcodes", "trees", "cpg", "run"):
+            table[name] = _toml_ready(asdict(getattr(self, name)))
+        table["sim"] = _toml_ready(self.sim.to_dict())
+        return table
+
+    def to_toml(self) -> str:
+        import tomli_w
+
+        header = "# crawlies evolve: fully resolved configuration (load it with --config)\n"
+        return header + tomli_w.dumps(self.to_table())
+
+    def digest(self) -> str:
+        """SHA-256 of everything that shapes the run's results (not ``generations`` or ``device``)."""
+        table = {k: v for k, v in self.to_table().items() if k not in RESUMABLE_CHANGES}
+        return hashlib.sha256(_canonical_json(table).encode()).hexdigest()
+
+
+def _toml_ready(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _toml_ready(v) for k, v in value.items() if v is not None}
+    if isinstance(value, (tuple, list)):
+        return [_toml_ready(v) for v in value]
+    return value
+
+
+def _canonical_json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+# -- configuration -----------------------------------------------------------------------------------------
+def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse a TOML configuration; raises ``ValueError`` naming the file for syntax errors."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML: {exc}") from exc
+
+
+def _allowed_keys(optimizers: Mapping[str, Any]) -> list[str]:
+    return [*TOP_LEVEL_DEFAULTS, *sorted(optimizers), *SECTIONS]
+
+
+def build_config(
+    table: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    source: str = "<config>",
+    base_dir: str | os.PathLike[str] = ".",
+) -> EvolveConfig:
+    """Defaults, then ``table`` (a parsed config file), then ``overrides`` (function arguments, CLI flags).
+
+    Raises:
+        ValueError: an unknown key (the message lists the allowed ones), or a value of the wrong kind,
+            naming ``source``, the section and the field.
+    """
+    from crawlies.optim import OPTIMIZERS
+
+    table = dict(table or {})
+    allowed = _allowed_keys(OPTIMIZERS)
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ValueError(f"{source}: unknown key(s) {unknown}; allowed: {allowed}")
+    top = _resolve_top_level(table, overrides or {}, source)
+    return EvolveConfig(
+        creature=top["creature"],
+        task=top["task"],
+        controller=top["controller"],
+        optimizer=top["optimizer"],
+        population=top["population"],
+        generations=top["generations"],
+        seed=top["seed"],
+        seconds=float(top["seconds"]),
+        device=top["device"],
+        base_dir=str(base_dir),
+        **_resolve_sections(table, top, source),
+    )
+
+
+def _resolve_top_level(table: Mapping[str, Any], overrides: Mapping[str, Any], source: str) -> dict[str, Any]:
+    from crawlies.kernels.controllers import CONTROLLER_KINDS
+    from crawlies.kernels.tasks import Task
+    from crawlies.optim import OPTIMIZERS
+
+    top = dict(TOP_LEVEL_DEFAULTS)
+    top.update({k: v for k, v in table.items() if k in TOP_LEVEL_DEFAULTS})
+    top.update({k: v for k, v in overrides.items() if v is not None})
+    if top["creature"] is None:
+        raise ValueError(f"{source}: creature: expected a built-in name or a creature file, got none")
+    if top["device"] == "auto":
+        top["device"] = None
+    _check_type(source, "creature", top["creature"], str, "a built-in name or a file path")
+    for key, choices in (("controller", CONTROLLER_KINDS), ("optimizer", tuple(sorted(OPTIMIZERS)))):
+        if top[key] not in choices:
+            raise ValueError(f"{source}: {key}: expected one of {choices}, got {top[key]!r}")
+    for key in ("population", "generations", "seed"):
+        _check_type(source, key, top[key], int, "an integer")
+    if top["seed"] < 0:
+        raise ValueError(f"{source}: seed: expected an integer >= 0, got {top['seed']!r}")
+    _check_type(source, "seconds", top["seconds"], (int, float), "a duration [s]")
+    if not (math.isfinite(top["seconds"]) and top["seconds"] > 0):
+        raise ValueError(f"{source}: seconds: expected a positive duration [s], got {top['seconds']!r}")
+    if top["device"] is not None:
+        _check_type(source, "device", top["device"], str, "a device name such as 'cpu' or 'cuda:0'")
+    if not isinstance(top["task"], Task):
+        if not isinstance(top["task"], (str, dict)):
+            raise ValueError(f"{source}: task: expected a task name or a table, got {top['task']!r}")
+        top["task"] = _construct(source, "task", Task.from_dict, top["task"])
+    return top
+
+
+def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """The optimizer's config and the ``opcodes``/``trees``/``cpg``/``sim``/``run`` sections."""
+    from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
+    from crawlies.kernels.options import SimOptions
+    from crawlies.optim import OPTIMIZERS
+
+    for name, (config_class, _) in OPTIMIZERS.items():  # unused optimizer sections are validated too
+        _check_section(source, name, table.get(name, {}), config_class, exclude=_SHARED_OPTIMIZER_KEYS)
+    config_class, _ = OPTIMIZERS[top["optimizer"]]
+    shared = {key: top[key] for key in _SHARED_OPTIMIZER_KEYS}
+    opt_table = {**_tuples(config_class, table.get(top["optimizer"], {})), **shared}
+    out = {"optimizer_config": _construct(source, top["optimizer"], lambda d: config_class(**d), opt_table)}
+    for name, cls in (("opcodes", OpcodeConfig), ("trees", TreeConfig), ("cpg", CpgConfig), ("run", RunOptions)):
+        sub = table.get(name, {})
+        _check_section(source, name, sub, cls)
+        out[name] = _construct(source, name, lambda d, cls=cls: cls(**d), _tuples(cls, sub))
+    sim_table = table.get("sim", {})
+    if not isinstance(sim_table, dict):
+        raise ValueError(f"{source}: [sim]: expected a table, got {sim_table!r}")
+    out["sim"] = _construct(source, "sim", SimOptions.from_dict, sim_table)
+    return out
+
+
+def _check_type(source: str, key: str, value: Any, types, expected: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, types):
+        raise ValueError(f"{source}: {key}: expected {expected}, got {value!r}")
+
+
+def _check_section(source: str, name: str, table: Any, cls, *, exclude: Sequence[str] = ()) -> None:
+    if not isinstance(table, dict):
+        raise ValueError(f"{source}: [{name}]: expected a table, got {table!r}")
+    allowed = [f.name for f in fields(cls) if f.init and f.name not in exclude]
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        hint = f" ({', '.join(exclude)} are top-level keys)" if set(unknown) & set(exclude) else ""
+        raise ValueError(f"{source}: [{name}]: unknown key(s) {unknown}{hint}; allowed: {allowed}")
+
+
+def _tuples(cls, table: Mapping[str, Any]) -> dict[str, Any]:
+    # TOML has arrays, the frozen configs have tuples.
+    out = dict(table)
+    for f in fields(cls):
+        if f.name in out and isinstance(out[f.name], list) and "tuple" in str(f.type):
+            out[f.name] = tuple(out[f.name])
+    return out
+
+
+def _construct(source: str, section: str, factory, data):
+    try:
+        return factory(data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{source}: [{section}]: {exc}") from exc
+
+
+def resume_config(stored: EvolveConfig, overrides: Mapping[str, Any], *, source: str) -> EvolveConfig:
+    """The stored run config with ``overrides`` applied: only :data:`RESUMABLE_CHANGES` may differ."""
+    from dataclasses import replace
+
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if value is None:
+            continue
+        current = getattr(stored, key)
+        if key == "task" and not isinstance(value, type(current)):
+            from crawlies.kernels.tasks import Task
+
+            value = Task.from_dict(value)
+        if key in RESUMABLE_CHANGES:
+            changes[key] = value
+        elif value != current:
+            raise ValueError(
+                f"{source}: {key}: the run was started with {current!r}, got {value!r} "
+                f"(only {', '.join(RESUMABLE_CHANGES)} may change on --resume)"
+            )
+    if "generations" in changes:
+        changes["optimizer_config"] = replace(stored.optimizer_config, generations=changes["generations"])
+    return replace(stored, **changes)
+
+
+# -- files ------------------------------------------------------------------------------------------------
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` so that ``path`` holds either the old or the new content, never a mix (temp file in
+    the same directory, fsync, ``os.replace``, fsync of the directory)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_directory(path.parent)
+    return path
+
+
+def _fsync_directory(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return  # not every platform opens directories
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _format_float(v: float) -> str:
+    return repr(float(v))  # exact round trip: resumed and uninterrupted logs compare equal as text
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file cannot be used; the message names the file and why."""
+
+
+class RunDirectory:
+    """The files of one run (see the module docstring)."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.config_path = self.path / "config.toml"
+        self.creature_path = self.path / "creature.toml"
+        self.log_path = self.path / "log.csv"
+        self.best_path = self.path / "best.json"
+        self.checkpoint_dir = self.path / "checkpoints"
+
+    def holds_run(self) -> bool:
+        return self.config_path.exists()
+
+    def check_free(self) -> None:
+        """Raise ``ValueError`` unless a new run may start here (no file in the way, no run already)."""
+        if self.path.exists() and not self.path.is_dir():
+            raise ValueError(f"out: expected a directory, got the file {self.path}")
+        if self.holds_run():
+            raise ValueError(
+                f"out: {self.path} already holds a run (config.toml); pass resume (--resume) to continue it "
+                "or choose another directory"
+            )
+
+    def create(self) -> None:
+        """Make the directory (and ``checkpoints/``); refuses one that already holds a run."""
+        self.check_free()
+        self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+
+    def write_config(self, config: EvolveConfig) -> Path:
+        return atomic_write_text(self.config_path, config.to_toml())
+
+    # -- log.csv --------------------------------------------------------------------------------------
+    def write_log(self, records: Sequence[IterationRecord]) -> Path:
+        """Rewrite ``log.csv`` with exactly these rows (used at the start and on resume)."""
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(LOG_COLUMNS)
+        writer.writerows(_log_row(r) for r in records)
+        return atomic_write_text(self.log_path, buffer.getvalue())
+
+    def append_log(self, record: IterationRecord) -> None:
+        buffer = io.StringIO()
+        csv.writer(buffer, lineterminator="\n").writerow(_log_row(record))
+        with open(self.log_path, "a", encoding="utf-8", newline="\n") as fh:
+            fh.write(buffer.getvalue())
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+    def checkpoint_path(self, generation: int) -> Path:
+        return self.checkpoint_dir / f"gen_{generation:04d}.json"
+
+    def checkpoints(self) -> list[tuple[int, Path]]:
+        """(generation, path) of every checkpoint file, oldest first."""
+        if not self.checkpoint_dir.is_dir():
+            return []
+        found = []
+        for p in self.checkpoint_dir.iterdir():
+            m = _CHECKPOINT_NAME.match(p.name)
+            if m:
+                found.append((int(m.group(1)), p))
+        return sorted(found)
+
+    def save_checkpoint(self, generation: int, payload: Mapping[str, Any], *, keep: int) -> Path:
+        """Write ``checkpoints/gen_XXXX.json`` atomically, then delete all but the newest ``keep``."""
+        payload = {**payload, "generation": generation}
+        body = {
+            "format_version": CHECKPOINT_FORMAT_VERSION,
+            "kind": "crawlies-checkpoint",
+            "sha256": hashlib.sha256(_canonical_json(payload).encode()).hexdigest(),
+            "payload": payload,
+        }
+        path = atomic_write_text(self.checkpoint_path(generation), json.dumps(body) + "\n")
+        for _, old in self.checkpoints()[:-keep]:
+            old.unlink(missing_ok=True)
+        return path
+
+    def read_checkpoint(self, path: Path) -> dict[str, Any]:
+        """The payload of one checkpoint; raises :class:`CheckpointError` naming the file and the problem."""
+        try:
+            body = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CheckpointError(f"checkpoint {path} is unreadable ({exc})") from exc
+        if not isinstance(body, dict) or body.get("kind") != "crawlies-checkpoint":
+            raise CheckpointError(f"checkpoint {path} is not a crawlies checkpoint")
+        if body.get("format_version") != CHECKPOINT_FORMAT_VERSION:
+            raise CheckpointError(
+                f"checkpoint {path}: format_version: expected {CHECKPOINT_FORMAT_VERSION}, "
+                f"got {body.get('format_version')!r}"
+            )
+        payload = body.get("payload")
+        if not isinstance(payload, dict) or hashlib.sha256(_canonical_json(payload).encode()).hexdigest() != body.get(
+            "sha256"
+        ):
+            raise CheckpointError(f"checkpoint {path} is corrupt (its SHA-256 does not match its content)")
+        m = _CHECKPOINT_NAME.match(path.name)
+        if m and payload.get("generation") != int(m.group(1)):
+            raise CheckpointError(
+                f"checkpoint {path}: generation: expected {int(m.group(1))}, got {payload.get('generation')!r}"
+            )
+        return payload
+
+    # -- best.json ------------------------------------------------------------------------------------
+    def write_best(self, best: Mapping[str, Any]) -> Path:
+        return atomic_write_text(self.best_path, json.dumps(best, indent=2) + "\n")
+
+
+def _log_row(r: IterationRecord) -> list[str]:
+    return [
+        str(r.iteration),
+        _format_float(r.best),
+        _format_float(r.median),
+        _format_float(r.mean),
+        _format_float(r.std),
+        str(r.rollouts),
+        _format_float(r.wall_seconds),
+        _format_float(r.best_metrics.get("body_lengths", math.nan)),
+    ]
+
+
+def read_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:
+    """Rows of a ``log.csv`` as dicts of strings (column -> text)."""
+    with open(path, encoding="utf-8", newline="") as fh:
+        return list(csv.DictReader(fh))

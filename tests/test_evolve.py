@@ -1,0 +1,279 @@
+"""``crawlies.evolve`` / ``crawlies evolve``: it improves a walker, its run directory resumes exactly after a
+kill, corrupt checkpoints fall back to the previous one, configs load strictly, and replay reproduces the
+logged fitness bit for bit (CPU)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import crawlies
+from crawlies.cli import main
+from crawlies.runs import build_config, read_config_file, read_log
+
+SMALL = {"population": 10, "generations": 3, "seconds": 1.0, "device": "cpu"}
+
+
+def _log_without_wall(path: Path) -> list[dict[str, str]]:
+    return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in read_log(path)]
+
+
+def _best(path: Path) -> dict:
+    return json.loads((path / "best.json").read_text())
+
+
+def test_evolve_improves_on_the_random_initial_population():
+    """A short GA run on a 2D quadruped walks farther than the best individual of its random first generation."""
+    result = crawlies.evolve("quadruped-2d", population=16, generations=6, seconds=2.0, seed=1, device="cpu")
+    assert result.fitness > result.trace[0].best
+    assert result.run_dir is None and result.files == {}
+    assert len(result.trace) == 7 and result.rollouts == 16 + 6 * (16 - 2)
+    body_length = crawlies.load_creature("quadruped-2d").body_length
+    assert result.metrics["body_lengths"] == pytest.approx(result.metrics["distance"] / body_length)
+
+
+def test_run_directory_files(tmp_path):
+    """A run writes config.toml, log.csv (one row per generation), best.json and the last few checkpoints."""
+    out = tmp_path / "run"
+    result = crawlies.evolve("worm-2d", controller="cpg", out=out, seed=2, **SMALL)
+    assert sorted(p.name for p in out.iterdir()) == ["best.json", "checkpoints", "config.toml", "log.csv"]
+    rows = read_log(out / "log.csv")
+    assert list(rows[0]) == ["generation", "best", "median", "mean", "std", "rollouts", "wall_seconds",
+                             "best_body_lengths"]
+    assert [int(r["generation"]) for r in rows] == [0, 1, 2, 3]
+    assert float(rows[-1]["best"]) == result.fitness
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["gen_0001.json", "gen_0002.json",
+                                                                       "gen_0003.json"]
+    best = _best(out)
+    assert best["fitness"] == result.fitness and best["controller"] == "cpg" and best["seed"] == 2
+    assert best["genome"]["kind"] == "cpg" and len(best["genome_vector"]) == len(result.genome)
+    assert best["creature"]["name"] == "worm-2d" and best["task"]["name"] == "walk"
+    assert best["score"]["body_lengths"] == float(rows[-1]["best_body_lengths"])
+    assert best["crawlies_version"] == crawlies.__version__
+
+
+def test_config_toml_loads_back_to_the_same_configuration(tmp_path):
+    """The run's config.toml, loaded with --config, resolves to the identical configuration."""
+    out = tmp_path / "run"
+    result = crawlies.evolve("worm-2d", controller="trees", task="jump", out=out, seed=4, **SMALL)
+    again = build_config(read_config_file(out / "config.toml"), source="config.toml", base_dir=out)
+    assert again == result.config
+    crawlies.evolve(config=out / "config.toml", out=tmp_path / "rerun")
+    assert _best(tmp_path / "rerun") == _best(out)
+
+
+def test_flags_override_the_config_file(tmp_path):
+    """Arguments (CLI flags) override the config file, which overrides the defaults."""
+    path = tmp_path / "exp.toml"
+    path.write_text('creature = "worm-2d"\npopulation = 12\ngenerations = 1\nseconds = 0.5\ndevice = "cpu"\n'
+                    '[ga]\nselection = "rank"\nelite_count = 1\n')
+    result = crawlies.evolve(config=path, population=6)
+    assert result.config.population == 6 and result.config.generations == 1
+    assert result.config.optimizer_config.selection == "rank" and result.config.optimizer_config.population == 6
+    assert result.rollouts == 6 + 5
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('creature = "worm-2d"\ncolour = "red"\n', r"unknown key\(s\) \['colour'\]; allowed: \['creature', 'task'"),
+        ('creature = "worm-2d"\n[ga]\nmutation = 0.1\n', r"\[ga\]: unknown key\(s\) \['mutation'\]; allowed: .*'elite"),
+        ('creature = "worm-2d"\n[ga]\npopulation = 9\n', r"population, generations are top-level keys"),
+        ('creature = "worm-2d"\n[sim]\ndt = "fast"\n', r"\[sim\]: SimOptions.dt: expected a finite number"),
+        ('creature = "worm-2d"\npopulation = 1\n', r"GAConfig.population: expected an integer >= 2, got 1"),
+        ("creature = \n", r"invalid TOML"),
+    ],
+)
+def test_bad_config_files_are_rejected_with_the_reason(tmp_path, text, message):
+    """Unknown keys (listing the allowed ones), misplaced keys, bad values and bad TOML raise ValueError."""
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message) as info:
+        crawlies.evolve(config=path)
+    assert str(path) in str(info.value)
+
+
+def test_existing_run_needs_resume_and_resume_keeps_the_config(tmp_path):
+    """A directory holding a run is not overwritten; --resume refuses changes other than generations/device."""
+    out = tmp_path / "run"
+    crawlies.evolve("worm-2d", out=out, **SMALL)
+    with pytest.raises(ValueError, match="already holds a run"):
+        crawlies.evolve("worm-2d", out=out, **SMALL)
+    with pytest.raises(ValueError, match="population: the run was started with 10, got 12"):
+        crawlies.evolve(out=out, resume=True, population=12)
+    with pytest.raises(ValueError, match="holds no run"):
+        crawlies.evolve(out=tmp_path / "nothing", resume=True)
+
+
+def test_resume_with_more_generations_continues_the_same_run(tmp_path):
+    """Resuming a finished run with more generations equals running that many from the start."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    crawlies.evolve("worm-2d", out=a, **{**SMALL, "generations": 5})
+    crawlies.evolve("worm-2d", out=b, **SMALL)
+    result = crawlies.evolve(out=b, resume=True, generations=5)
+    assert result.resumed_from.name == "gen_0003.json"
+    assert _best(a) == _best(b) and _log_without_wall(a / "log.csv") == _log_without_wall(b / "log.csv")
+
+
+def test_creature_spec_argument_is_stored_in_the_run(tmp_path):
+    """A creature given as a spec is saved as creature.toml so the run resumes and replays from its files."""
+    from crawlies.creatures.format import load_creature
+
+    spec = load_creature("worm-2d")
+    out = tmp_path / "run"
+    crawlies.evolve(spec, out=out, **SMALL)
+    assert (out / "creature.toml").exists() and 'creature = "creature.toml"' in (out / "config.toml").read_text()
+    assert crawlies.evolve(out=out, resume=True).resumed_from.name == "gen_0003.json"
+
+
+def _corrupt(path: Path, how: str) -> None:
+    if how == "truncated":
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    else:  # valid JSON, altered content
+        body = json.loads(path.read_text())
+        body["payload"]["run"]["trace"][-1]["best"] += 1.0
+        path.write_text(json.dumps(body))
+
+
+@pytest.mark.parametrize("how", ["truncated", "altered"])
+def test_corrupt_latest_checkpoint_falls_back_to_the_previous(tmp_path, caplog, how):
+    """A corrupt newest checkpoint is named in a warning, the previous one is used, and the run ends the same."""
+    out = tmp_path / "run"
+    crawlies.evolve("worm-2d", out=out, **SMALL)
+    expected_best, expected_log = _best(out), _log_without_wall(out / "log.csv")
+    latest = out / "checkpoints" / "gen_0003.json"
+    _corrupt(latest, how)
+    with caplog.at_level(logging.WARNING, logger="crawlies.evolve"):
+        result = crawlies.evolve(out=out, resume=True)
+    assert result.resumed_from.name == "gen_0002.json"
+    assert [p.name for p, _ in result.skipped_checkpoints] == ["gen_0003.json"]
+    reason = "unreadable" if how == "truncated" else "corrupt"
+    assert any(str(latest) in m and reason in m and "gen_0002.json" in m for m in caplog.messages)
+    assert _best(out) == expected_best and _log_without_wall(out / "log.csv") == expected_log
+
+
+def test_no_usable_checkpoint_is_an_error_naming_them(tmp_path):
+    """When every checkpoint is corrupt, resuming fails with a message naming each file."""
+    out = tmp_path / "run"
+    crawlies.evolve("worm-2d", out=out, **SMALL)
+    for p in (out / "checkpoints").iterdir():
+        _corrupt(p, "truncated")
+    with pytest.raises(ValueError, match="no usable checkpoint") as info:
+        crawlies.evolve(out=out, resume=True)
+    for name in ("gen_0001.json", "gen_0002.json", "gen_0003.json"):
+        assert name in str(info.value)
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "crawlies", *args]
+
+
+def test_kill_and_resume_ends_exactly_like_an_uninterrupted_run(tmp_path):
+    """SIGKILL after the first checkpoint, then --resume: best.json and log.csv (but wall time) equal an
+    uninterrupted run's."""
+    flags = ["--creature", "quadruped-2d", "--population", "24", "--generations", "25", "--seconds", "2",
+             "--seed", "3", "--device", "cpu", "--quiet"]
+    killed = tmp_path / "killed"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(_cli("evolve", *flags, "--out", str(killed)), env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = killed / "checkpoints" / "gen_0001.json"
+    deadline = time.monotonic() + 120
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
+    assert not (killed / "checkpoints" / "gen_0025.json").exists()
+
+    whole = tmp_path / "whole"
+    crawlies.evolve("quadruped-2d", population=24, generations=25, seconds=2.0, seed=3, device="cpu", out=whole)
+
+    done = subprocess.run(_cli("evolve", "--resume", "--out", str(killed), "--quiet"), capture_output=True,
+                          text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "resumed from" in done.stdout
+    assert _best(killed) == _best(whole)
+    assert _log_without_wall(killed / "log.csv") == _log_without_wall(whole / "log.csv")
+    assert len(read_log(whole / "log.csv")) == 26
+
+
+def test_replay_reproduces_the_logged_fitness_exactly(tmp_path, capsys):
+    """replay(best.json) re-simulates to the logged fitness bit for bit; the CLI prints it and saves a trajectory."""
+    out = tmp_path / "run"
+    crawlies.evolve("quadruped-2d", controller="trees", out=out, seed=5, **SMALL)
+    logged = _best(out)["fitness"]
+    result = crawlies.replay(out / "best.json")
+    assert result.fitness == logged and result.matches
+    assert crawlies.replay(out).fitness == logged  # the run directory works too
+    traj_path = tmp_path / "traj.npz"
+    capsys.readouterr()
+    assert main(["replay", str(out / "best.json"), "--out", str(traj_path)]) == 0
+    printed = capsys.readouterr().out
+    assert repr(logged) in printed and "matches the logged fitness" in printed
+    from crawlies.creatures.trajectory import Trajectory
+
+    traj = Trajectory.load(traj_path)
+    assert traj.creature.name == "quadruped-2d" and traj.frame_count == 101
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["evolve", "--creature", "no-such-beast"], "no-such-beast"),
+        (["evolve", "--creature", "worm-2d", "--task", "fly"], "task: expected one of"),
+        (["evolve", "--creature", "worm-2d", "--controller", "brain"], "controller: expected one of"),
+        (["evolve", "--creature", "worm-2d", "--optimizer", "annealing"], "optimizer: expected one of"),
+        (["evolve", "--creature", "worm-2d", "--population", "1"], "population: expected an integer >= 2"),
+        (["evolve", "--creature", "worm-2d", "--population", "many"], "invalid int value: 'many'"),
+        (["evolve", "--creature", "worm-2d", "--device", "tpu"], "device: expected one of"),
+        (["evolve", "--creature", "worm-2d", "--seconds", "-1"], "seconds: expected a positive duration"),
+        (["evolve", "--resume"], "--resume: expected --out"),
+        (["evolve", "--creature", "worm-2d", "--config", "missing.toml"], "missing.toml"),
+        (["replay", "nowhere/best.json"], "nowhere"),
+    ],
+)
+def test_bad_cli_input_gives_a_one_line_error(tmp_path, monkeypatch, capsys, args, needle):
+    """Bad flags and values end with one error line on stderr and a non-zero exit code, never a traceback."""
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = main(args)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code != 0
+    assert len(lines) == 1 and "error" in lines[0] and needle in lines[0], err
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("best.json"))
+
+
+def test_bad_config_key_on_the_command_line_is_one_line_without_traceback(tmp_path):
+    """End to end, an unknown config key exits non-zero with one error line and no traceback."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text('creature = "worm-2d"\n[ga]\nfoo = 1\n')
+    done = subprocess.run(_cli("evolve", "--config", str(bad), "--out", str(tmp_path / "r")), capture_output=True,
+                          text=True, timeout=120)
+    lines = [line for line in done.stderr.splitlines() if line.strip() and not line.startswith("Warp")]
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert len(lines) == 1 and "[ga]: unknown key(s) ['foo']" in lines[0]
+
+
+def test_cli_evolve_shows_progress_and_names_the_files(tmp_path, capsys):
+    """The CLI prints per-generation progress (best, median, evals/s) on stderr and a summary naming the files."""
+    out = tmp_path / "run"
+    code = main(["evolve", "--creature", "worm-2d", "--population", "8", "--generations", "2", "--seconds", "0.5",
+                 "--device", "cpu", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 0
+    progress = [line for line in captured.err.splitlines() if line.startswith("gen ")]
+    assert len(progress) == 3 and "best" in progress[-1] and "median" in progress[-1] and "evals/s" in progress[-1]
+    for name in ("config.toml", "log.csv", "best.json", "gen_0002.json"):
+        assert name in captured.out
