@@ -20,6 +20,20 @@ class UserError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 
 
+def one_line_errors(parser: argparse.ArgumentParser) -> None:
+    """Make argparse report bad flags as one ``crawlies <cmd>: error: ...`` line (exit code 2)."""
+
+    def error(message: str):
+        print(f"{parser.prog}: error: {message} (see {parser.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+    parser.error = error  # type: ignore[method-assign]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                one_line_errors(child)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from crawlies import __version__
 
@@ -38,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # not built yet
             raise
         module.register(sub)
+    one_line_errors(parser)
     return parser
 
 

@@ -28,18 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
     p.add_argument("--config", metavar="FILE.toml", help="configuration file (see config.toml of any run)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    one_line_errors(p)
     p.set_defaults(func=_run)
-
-
-def one_line_errors(parser: argparse.ArgumentParser) -> None:
-    """Make argparse report bad flags as one ``crawlies <cmd>: error: ...`` line (exit code 2)."""
-
-    def error(message: str):
-        print(f"{parser.prog}: error: {message} (see {parser.prog} --help)", file=sys.stderr)
-        sys.exit(2)
-
-    parser.error = error  # type: ignore[method-assign]
 
 
 class ProgressLine:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from crawlies.commands.evolve import one_line_errors
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -18,7 +16,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="save the trajectory here (.npz)")
     p.add_argument("--device", help="cpu or cuda:0 (default: the device the run used)")
     p.add_argument("--fps", type=float, default=100.0, help="recorded frames per second with --out (default 100)")
-    one_line_errors(p)
     p.set_defaults(func=_run)
 
 
