@@ -24,6 +24,8 @@ class Trajectory:
         muscle_length: Muscle lengths divided by their rest lengths [-], shape (F, muscle_count).
         muscle_command: Muscle commands in [-1, 1] (negative = contract), shape (F, muscle_count).
         claw_grip: 1 where a claw grips the ground, else 0, shape (F, claw_count).
+        channel_command: Every controller channel's command (muscles, actuated angular springs, claws),
+            shape (F, channel_count); ``None`` when not recorded.
         failed: The world blew up (NaN/inf or out of bounds) and was frozen.
         failed_step: Step at which it failed, or -1.
         creature: The spec that was simulated, when known.
@@ -37,6 +39,7 @@ class Trajectory:
     claw_grip: NDArray[np.float64]
     failed: bool = False
     failed_step: int = -1
+    channel_command: NDArray[np.float64] | None = None
     creature: CreatureSpec | None = None
     metadata: dict = field(default_factory=dict)
 
@@ -72,6 +75,7 @@ class Trajectory:
                 muscle_length=self.muscle_length,
                 muscle_command=self.muscle_command,
                 claw_grip=self.claw_grip,
+                **({} if self.channel_command is None else {"channel_command": self.channel_command}),
                 info=np.array(json.dumps(extra)),
             )
         return path
@@ -103,6 +107,7 @@ class Trajectory:
             muscle_length=arrays["muscle_length"],
             muscle_command=arrays["muscle_command"],
             claw_grip=arrays["claw_grip"],
+            channel_command=arrays.get("channel_command"),
             failed=bool(info["failed"]),
             failed_step=int(info["failed_step"]),
             creature=creature,

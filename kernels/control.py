@@ -170,8 +170,19 @@ def tree_value(c: Control, gch: int, t: float, ratio: float, contact: float, hei
 
 
 @wp.func
-def channel_command(m: Model, c: Control, w: int, g: int, t: float, slot: int, later_loop: bool, ratio: float,
-                    contact: float, height: float, tilt: float):
+def channel_command(
+    m: Model,
+    c: Control,
+    w: int,
+    g: int,
+    t: float,
+    slot: int,
+    later_loop: bool,
+    ratio: float,
+    contact: float,
+    height: float,
+    tilt: float,
+):
     """Command of global channel g of world w at time t; sensors are only read by expression trees."""
     chan0 = m.world_channel_start[w]
     nch = m.world_channel_start[w + 1] - chan0
@@ -359,7 +370,7 @@ def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: Tr
     return c
 
 
-def compile_control(cm: CompiledModel, controls, seconds: float) -> Control:
+def compile_control(cm: CompiledModel, controls, seconds: float, *, tree_config: TreeConfig | None = None) -> Control:
     """Dispatch on what the user passed: None, command tables, or a list of programs (one per world)."""
     if controls is None:
         return _empty_control(cm.device)
@@ -377,7 +388,7 @@ def compile_control(cm: CompiledModel, controls, seconds: float) -> Control:
     if isinstance(first, OpcodeProgram):
         return compile_opcodes(cm, items)
     if isinstance(first, TreeProgram):
-        return compile_trees(cm, items)
+        return compile_trees(cm, items, tree_config)
     if isinstance(first, CpgProgram):
         return compile_cpg(cm, items)
     if isinstance(first, np.ndarray) or isinstance(first, (list, tuple)):

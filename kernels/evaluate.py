@@ -18,7 +18,7 @@ import warp as wp
 
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.kernels.control import compile_control
-from crawlies.kernels.controllers import Program
+from crawlies.kernels.controllers import Program, TreeConfig
 from crawlies.kernels.model import CompiledModel, compile_model
 from crawlies.kernels.options import SimOptions
 from crawlies.kernels.physics import sim_params
@@ -42,6 +42,7 @@ class Evaluator:
         options: Physics settings (the task may add terrain).
         seconds: Evaluation duration [s].
         device: Warp device (``None``: CUDA if present).
+        tree_config: Size limits expression trees are compiled against (default :class:`TreeConfig`).
         path: ``"auto"`` (block-per-world tiled kernel on CUDA, fused kernel on the CPU), ``"fused"``,
             ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
         threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
@@ -59,6 +60,7 @@ class Evaluator:
         device: str | None = None,
         threads: int | None = None,
         path: str = "auto",
+        tree_config: TreeConfig | None = None,
     ) -> None:
         self.creature = creature
         self.task = task
@@ -70,6 +72,7 @@ class Evaluator:
         if path not in ("auto", "fused", "tiled", "per-step"):
             raise ValueError(f"path: expected auto, fused, tiled or per-step, got {path!r}")
         self.path = ("tiled" if self.device.startswith("cuda") else "fused") if path == "auto" else path
+        self.tree_config = tree_config
         self._models: dict[int, CompiledModel] = {}
         self._tiled: dict[int, object] = {}
         self.rollouts = 0
@@ -109,7 +112,7 @@ class Evaluator:
 
     def _run(self, programs: list[Program]):
         cm = self._model(len(programs))
-        control = compile_control(cm, programs, self.seconds)
+        control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
         if self.path == "tiled":
             from crawlies.kernels.tiled import build_incidence, rollout_tiled
 

@@ -67,6 +67,7 @@ def trajectories_from(result: RolloutResult, options: SimOptions, record_every: 
                 muscle_length=lengths[:, muscles],
                 muscle_command=cmd[:, chans.start : chans.start + len(spec.muscles)],
                 claw_grip=grip[:, cm.world_slice("claw", w)],
+                channel_command=cmd[:, chans],
                 failed=bool(failed[w]),
                 failed_step=int(failed_step[w]),
                 creature=spec,
