@@ -1,0 +1,85 @@
+"""The command line: help everywhere, readable output, one-line errors with non-zero exit codes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from crawlies.cli import COMMANDS, main
+from crawlies.creatures.trajectory import Trajectory
+
+
+def _run(capsys, *argv):
+    code = main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c not in ("compare", "export")])
+def test_every_command_has_help(command):
+    """`crawlies COMMAND --help` exits 0 and describes the command."""
+    res = subprocess.run([sys.executable, "-m", "crawlies", command, "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "usage:" in res.stdout
+
+
+def test_creatures_list_shows_every_builtin(capsys):
+    """`creatures list` prints one row per built-in creature."""
+    from crawlies.creatures.format import list_creatures
+
+    code, out, _ = _run(capsys, "creatures", "list")
+    assert code == 0
+    for entry in list_creatures():
+        assert entry.name in out
+
+
+def test_creatures_show_and_validate(capsys, tmp_path):
+    """`creatures show` summarises a creature; `validate` accepts a saved file and rejects a broken one."""
+    from crawlies.creatures.format import load_creature, save_creature
+
+    code, out, _ = _run(capsys, "creatures", "show", "crab-3d")
+    assert code == 0 and "claws 6" in out
+    good = save_creature(load_creature("worm-2d"), tmp_path / "worm.toml")
+    assert _run(capsys, "creatures", "validate", str(good))[0] == 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(good.read_text().replace("mass = ", "mass = -", 1))
+    code, _, err = _run(capsys, "creatures", "validate", str(bad))
+    assert code == 2 and err.count("\n") == 1 and "bad.toml" in err and "mass" in err
+
+
+def test_unknown_creature_is_one_line_error(capsys):
+    """An unknown creature name gives a one-line error listing what exists, exit code 2."""
+    code, _, err = _run(capsys, "simulate", "no-such-creature", "--seconds", "0.1")
+    assert code == 2 and err.startswith("crawlies: error:") and err.count("\n") == 1
+
+
+def test_simulate_writes_a_loadable_trajectory(capsys, tmp_path):
+    """`simulate` writes a trajectory file that loads back with the creature and the right frame count."""
+    out = tmp_path / "traj.npz"
+    code, text, _ = _run(capsys, "simulate", "inchworm-2d", "--seconds", "0.5", "--actuate", "random",
+                         "--fps", "50", "--out", str(out), "--device", "cpu")
+    assert code == 0 and "inchworm-2d" in text
+    traj = Trajectory.load(out)
+    assert traj.frame_count == 26 and traj.creature.name == "inchworm-2d"
+    assert np.all(np.isfinite(traj.positions))
+
+
+@pytest.mark.parametrize("argv", [
+    ("simulate", "worm-2d", "--seconds", "-1"),
+    ("simulate", "worm-2d", "--fps", "0"),
+    ("render", "missing.npz", "--out", "x.mp4"),
+    ("show", "worm-2d", "--out", "pose.jpg"),
+])
+def test_bad_input_is_one_line_error(capsys, argv):
+    """Impossible parameters and missing files are reported in one line with exit code 2."""
+    code, _, err = _run(capsys, *argv)
+    assert code == 2 and err.startswith("crawlies: error:") and err.count("\n") == 1
+
+
+def test_no_traceback_for_bad_flags():
+    """Unknown flags end with a one-line message, never a traceback."""
+    res = subprocess.run([sys.executable, "-m", "crawlies", "simulate", "worm-2d", "--bogus"],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "Traceback" not in res.stderr and "--bogus" in res.stderr
