@@ -46,6 +46,8 @@ class Incidence:
     angular_index: wp.array(dtype=wp.int32)
     angular_role: wp.array(dtype=wp.int32)  # 0: arm end a, 1: vertex b, 2: arm end c
     node_claw: wp.array(dtype=wp.int32)  # claw on this node, -1 if none
+    shared_params: int  # 1: every world shares world 0's morphology, whose element arrays are read for all
+    entries_per_world: int  # template: muscle-state entries per world (spring_natural is (W * entries,))
 
 
 @dataclass
@@ -59,34 +61,48 @@ class TiledModel:
 
 def build_incidence(cm: CompiledModel, *, block_dim: int = 64) -> TiledModel:
     """Gather lists for every node, and the block layout: each world gets the next power of two lanes
-    at or above max(nodes, channels), and ``block_dim / stride`` worlds share a block."""
+    at or above max(nodes, channels), and ``block_dim / stride`` worlds share a block.
+
+    When every world has the same morphology, the lists cover world 0 only and every world reads world
+    0's element parameters: a few kilobytes that stay in cache, instead of a copy per world streamed from
+    memory every step.
+    """
     m, d = cm.model, cm.device
-    a, b = m.spring_a.numpy(), m.spring_b.numpy()
-    rest = m.spring_rest_length.numpy()
+    template = all(s is cm.specs[0] or s == cm.specs[0] for s in cm.specs)
+    nodes = cm.specs[0].node_count if template else cm.node_count
+    springs = cm.specs[0].spring_count if template else cm.spring_count
+    angulars = len(cm.specs[0].angular_springs) if template else cm.angular_count
+    claws = len(cm.specs[0].claws) if template else cm.claw_count
+    a, b = m.spring_a.numpy()[:springs], m.spring_b.numpy()[:springs]
+    rest = m.spring_rest_length.numpy()[:springs]
     ends = np.concatenate([a, b])
     order = np.argsort(ends, kind="stable")
     spring_index = np.concatenate([np.arange(len(a)), np.arange(len(b))])[order]
     sign = np.concatenate([np.ones(len(a)), -np.ones(len(b))])[order]
-    spring_start = np.concatenate([[0], np.cumsum(np.bincount(ends, minlength=cm.node_count))])
-    aa, ab, ac = m.angular_a.numpy(), m.angular_b.numpy(), m.angular_c.numpy()
+    spring_start = np.concatenate([[0], np.cumsum(np.bincount(ends, minlength=nodes))])
+    aa, ab, ac = (x.numpy()[:angulars] for x in (m.angular_a, m.angular_b, m.angular_c))
     aends = np.concatenate([aa, ab, ac])
     aorder = np.argsort(aends, kind="stable")
-    na = len(aa)
-    angular_index = np.tile(np.arange(na), 3)[aorder]
-    role = np.repeat(np.arange(3), na)[aorder]
-    angular_start = np.concatenate([[0], np.cumsum(np.bincount(aends, minlength=cm.node_count))])
-    node_claw = np.full(cm.node_count, -1)
-    node_claw[m.claw_node.numpy()[: cm.claw_count]] = np.arange(cm.claw_count)
+    angular_index = np.tile(np.arange(angulars), 3)[aorder]
+    role = np.repeat(np.arange(3), angulars)[aorder]
+    angular_start = np.concatenate([[0], np.cumsum(np.bincount(aends, minlength=nodes))])
+    node_claw = np.full(nodes, -1)
+    node_claw[m.claw_node.numpy()[:claws]] = np.arange(claws)
+    natural = rest[spring_index]
+    if template:
+        natural = np.tile(natural, cm.world_count)
 
     inc = Incidence()
     inc.spring_start = wp.array(spring_start.astype(np.int32), dtype=wp.int32, device=d)
     inc.spring_index = wp.array(spring_index.astype(np.int32), dtype=wp.int32, device=d)
     inc.spring_sign = wp.array(sign.astype(np.float32), dtype=wp.float32, device=d)
-    inc.spring_natural = wp.array(rest[spring_index].astype(np.float32), dtype=wp.float32, device=d)
+    inc.spring_natural = wp.array(natural.astype(np.float32), dtype=wp.float32, device=d)
     inc.angular_start = wp.array(angular_start.astype(np.int32), dtype=wp.int32, device=d)
     inc.angular_index = wp.array(np.maximum(angular_index, 0).astype(np.int32), dtype=wp.int32, device=d)
     inc.angular_role = wp.array(role.astype(np.int32), dtype=wp.int32, device=d)
     inc.node_claw = wp.array(node_claw.astype(np.int32), dtype=wp.int32, device=d)
+    inc.shared_params = int(template)
+    inc.entries_per_world = int(len(spring_index)) if template else 0
     widest = max(max(s.node_count, s.channel_count) for s in cm.specs)
     stride = 1 << max(widest - 1, 1).bit_length()  # lanes per world: the next power of two
     block_dim = max(stride, block_dim)
@@ -109,10 +125,18 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
     dims = m.world_dims[w]
     active = live and local < nn
     node = n0 + wp.min(local, nn - 1)
+    # Element parameters come from the "parameter world": world 0 for a template population.
+    tw = w * (1 - inc.shared_params)
+    pn0 = m.world_node_start[tw]
+    pnode = pn0 + wp.min(local, nn - 1)
+    nat0 = w * inc.entries_per_world
     q = s.node_q[node]
     qd = s.node_qd[node]
-    mass = m.node_mass[node]
-    claw = inc.node_claw[node]
+    mass = m.node_mass[pnode]
+    radius = m.node_radius[pnode]
+    friction = m.node_friction[pnode]
+    claw = inc.node_claw[pnode]
+    claw_state = claw - m.world_claw_start[tw] + m.world_claw_start[w]
     anchor = wp.vec3(0.0)
     grip = int(0)
     power = float(0.0)
@@ -169,9 +193,9 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
 
         f = wp.vec3(0.0)
         if active:
-            for k in range(inc.spring_start[node], inc.spring_start[node + 1]):
+            for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
                 i = inc.spring_index[k]
-                natural = inc.spring_natural[k]
+                natural = inc.spring_natural[nat0 + k]
                 ch = m.spring_channel[i]
                 if ch >= 0:
                     natural = muscle_natural_next(
@@ -183,25 +207,25 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                         m.spring_time_constant[i],
                         p.dt,
                     )
-                    inc.spring_natural[k] = natural
-                la = base + m.spring_a[i] - n0
-                lb = base + m.spring_b[i] - n0
+                    inc.spring_natural[nat0 + k] = natural
+                la = base + m.spring_a[i] - pn0
+                lb = base + m.spring_b[i] - pn0
                 fa, rel_v = spring_force(
                     tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i]
                 )
                 f = f + fa * inc.spring_sign[k]
                 if ch >= 0:
                     power += 0.5 * wp.abs(wp.length(fa) * rel_v)
-            for k in range(inc.angular_start[node], inc.angular_start[node + 1]):
+            for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
                 i = inc.angular_index[k]
                 role = inc.angular_role[k]
                 target = m.angular_target[i]
                 ch = m.angular_channel[i]
                 if ch >= 0:
                     target = target + tcmd[base + ch] * m.angular_range[i]
-                la = base + m.angular_a[i] - n0
-                lb = base + m.angular_b[i] - n0
-                lc = base + m.angular_c[i] - n0
+                la = base + m.angular_a[i] - pn0
+                lb = base + m.angular_b[i] - pn0
+                lc = base + m.angular_c[i] - pn0
                 fa, fc, pw = angular_force(
                     tq[la],
                     tq[lb],
@@ -224,7 +248,7 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                     power += wp.abs(pw) / 3.0
             if claw >= 0:
                 if tcmd[base + m.claw_channel[claw]] > 0.0:
-                    if grip == 0 and penetration(p, q, m.node_radius[node]) > -p.claw_contact_margin:
+                    if grip == 0 and penetration(p, q, radius) > -p.claw_contact_margin:
                         grip = 1
                         anchor = q
                     if grip != 0:
@@ -240,7 +264,7 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                         f = f + fcl
                 else:
                     grip = 0
-        q_new, qd_new = integrate_node(p, q, qd, f, mass, m.node_radius[node], m.node_friction[node], dims)
+        q_new, qd_new = integrate_node(p, q, qd, f, mass, radius, friction, dims)
         bad = float(0.0)
         my = float(0.0)
         if active:
@@ -271,8 +295,8 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
         s.node_q[node] = q
         s.node_qd[node] = qd
         if claw >= 0:
-            s.claw_grip[claw] = grip
-            s.claw_anchor[claw] = anchor
+            s.claw_grip[claw_state] = grip
+            s.claw_anchor[claw_state] = anchor
     if live and local == 0:
         work = float(0.0)
         for j in range(nn):

@@ -69,3 +69,25 @@ def test_tiled_flags_failed_worlds(device):
     progs = _programs("cpg", spec, 3, np.random.default_rng(2))
     s = Evaluator(spec, Task("walk"), seconds=0.5, device=device, path="tiled").evaluate(progs)
     assert s.failed.all()
+
+
+def test_tiled_mixed_population_matches_fused(device):
+    """A population mixing morphologies (no shared parameters) gives the fused kernel's final state."""
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.physics import sim_params
+    from crawlies.kernels.rollout import new_state, rollout
+    from crawlies.kernels.tiled import build_incidence, rollout_tiled
+
+    specs = [load_creature(n) for n in ("quadruped-3d", "inchworm-2d", "crab-3d", "quadruped-3d")]
+    rng = np.random.default_rng(4)
+    tables = [rng.uniform(-1, 1, (10, s.channel_count)) for s in specs]
+    cm = compile_model(specs, device)
+    params = sim_params(SimOptions())
+    fused = rollout(cm, compile_control(cm, tables, 0.5), params, 500).state
+    tm = build_incidence(cm)
+    assert tm.incidence.shared_params == 0
+    tiled = rollout_tiled(tm, compile_control(cm, tables, 0.5), params, new_state(cm), 500)
+    np.testing.assert_allclose(tiled.node_q.numpy(), fused.node_q.numpy(), atol=1e-4)
+    np.testing.assert_array_equal(tiled.claw_grip.numpy(), fused.claw_grip.numpy())
