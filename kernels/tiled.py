@@ -109,24 +109,6 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64) -> TiledModel:
     return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural))
 
 
-vec8 = wp.types.vector(length=8, dtype=wp.float32)
-
-
-@wp.func
-def _pack(q: wp.vec3, qd: wp.vec3, bad: float, grip: int):
-    return vec8(q[0], q[1], q[2], qd[0], qd[1], qd[2], bad, float(grip))
-
-
-@wp.func
-def _q(v: vec8):
-    return wp.vec3(v[0], v[1], v[2])
-
-
-@wp.func
-def _qd(v: vec8):
-    return wp.vec3(v[3], v[4], v[5])
-
-
 @wp.kernel
 def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence, steps: int, stride: int):
     block, lane = wp.tid()
@@ -143,7 +125,7 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
     dims = m.world_dims[w]
     active = live and local < nn
     node = n0 + wp.min(local, nn - 1)
-    # Element parameters come from the "parameter world": world 0 for a shared-parameter population.
+    # Element parameters come from the "parameter world": world 0 for a template population.
     tw = w * (1 - inc.shared_params)
     pn0 = m.world_node_start[tw]
     pnode = pn0 + wp.min(local, nn - 1)
@@ -155,82 +137,62 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
     friction = m.node_friction[pnode]
     claw = inc.node_claw[pnode]
     claw_state = claw - m.world_claw_start[tw] + m.world_claw_start[w]
-    inv_world_mass = 1.0 / m.world_mass[w]
-    rest_com_y = m.world_rest_com[w][1]
     anchor = wp.vec3(0.0)
     grip = int(0)
-    bad = float(0.0)
     power = float(0.0)
     com_max = s.world_com_max_y[w]
     height = float(0.0)
     command = float(0.0)
     frozen = int(0)
     failed_step = int(-1)
-    # One shared tile per step carries every node's position, velocity, failure flag and grip; the COM
-    # height and the world's failure come from gathering it, so a step costs two block syncs.
-    for step in range(steps + 1):
-        ts = wp.tile(_pack(q, qd, bad, grip), preserve_type=True)
-        my = float(0.0)
-        any_bad = float(0.0)
-        for j in range(nn):
-            v = ts[base + j]
-            my += m.node_mass[pn0 + j] * v[1]
-            any_bad += v[6]
-        if step > 0 and frozen == 0:
-            if any_bad > 0.0 or not wp.isfinite(my):
-                frozen = 1
-                failed_step = step - 1
-            else:
-                com_y = my * inv_world_mass
-                com_max = wp.max(com_max, com_y)
-                height = com_y - rest_com_y
-        if step == steps:
-            break
+    for step in range(steps):
+        tq = wp.tile(q, preserve_type=True)
+        tqd = wp.tile(qd, preserve_type=True)
+        tgrip = wp.tile(grip)
         # Channels: lane `local` owns channel chan0 + local.
-        if c.kind != 0:
-            if step % p.control_every == 0 and local < nch:
-                t = float(step) * p.dt
-                oslot = int(0)
-                later = False
-                if c.kind == 3:
-                    oslot, later = opcode_slot(c, w, t)
-                ratio = float(1.0)
-                contact = float(0.0)
-                tilt = float(0.0)
-                if c.kind == 4:
-                    g = chan0 + local
-                    e = m.channel_element[g]
-                    kind = m.channel_kind[g]
-                    if kind == 0:
-                        qa = _q(ts[base + m.spring_a[e] - n0])
-                        qb = _q(ts[base + m.spring_b[e] - n0])
-                        ratio = wp.length(qb - qa) / m.spring_rest_length[e]
-                        if (
-                            wp.max(
-                                penetration(p, qa, m.node_radius[m.spring_a[e]]),
-                                penetration(p, qb, m.node_radius[m.spring_b[e]]),
-                            )
-                            > 0.0
-                        ):
-                            contact = 1.0
-                    elif kind == 1:
-                        qa = _q(ts[base + m.angular_a[e] - n0])
-                        qc = _q(ts[base + m.angular_c[e] - n0])
-                        rest = m.node_rest[m.angular_a[e]] - m.node_rest[m.angular_c[e]]
-                        ratio = wp.length(qa - qc) / wp.length(rest)
-                    else:
-                        cn = m.claw_node[e]
-                        vc = ts[base + cn - n0]
-                        if penetration(p, _q(vc), m.node_radius[cn]) > -p.claw_contact_margin:
-                            contact = 1.0
-                        if vc[7] != 0.0:
-                            ratio = 0.0
-                    d = _q(ts[base + m.world_head_node[w] - n0]) - _q(ts[base + m.world_tail_node[w] - n0])
-                    tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
-                command = channel_command(m, c, w, chan0 + local, t, oslot, later, ratio, contact, height, tilt)
+        if step % p.control_every == 0 and c.kind != 0 and local < nch:
+            t = float(step) * p.dt
+            oslot = int(0)
+            later = False
+            if c.kind == 3:
+                oslot, later = opcode_slot(c, w, t)
+            ratio = float(1.0)
+            contact = float(0.0)
+            tilt = float(0.0)
+            if c.kind == 4:
+                g = chan0 + local
+                e = m.channel_element[g]
+                kind = m.channel_kind[g]
+                if kind == 0:
+                    qa = tq[base + m.spring_a[e] - n0]
+                    qb = tq[base + m.spring_b[e] - n0]
+                    ratio = wp.length(qb - qa) / m.spring_rest_length[e]
+                    if (
+                        wp.max(
+                            penetration(p, qa, m.node_radius[m.spring_a[e]]),
+                            penetration(p, qb, m.node_radius[m.spring_b[e]]),
+                        )
+                        > 0.0
+                    ):
+                        contact = 1.0
+                elif kind == 1:
+                    qa = tq[base + m.angular_a[e] - n0]
+                    qc = tq[base + m.angular_c[e] - n0]
+                    rest = m.node_rest[m.angular_a[e]] - m.node_rest[m.angular_c[e]]
+                    ratio = wp.length(qa - qc) / wp.length(rest)
+                else:
+                    cn = m.claw_node[e]
+                    if penetration(p, tq[base + cn - n0], m.node_radius[cn]) > -p.claw_contact_margin:
+                        contact = 1.0
+                    if tgrip[base + cn - n0] != 0:
+                        ratio = 0.0
+                d = tq[base + m.world_head_node[w] - n0] - tq[base + m.world_tail_node[w] - n0]
+                tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
+            command = channel_command(m, c, w, chan0 + local, t, oslot, later, ratio, contact, height, tilt)
         tcmd = wp.tile(command)
-        if active and frozen == 0:
-            f = wp.vec3(0.0)
+
+        f = wp.vec3(0.0)
+        if active:
             for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
                 i = inc.spring_index[k]
                 natural = inc.spring_natural[nat0 + k]
@@ -246,10 +208,10 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                         p.dt,
                     )
                     inc.spring_natural[nat0 + k] = natural
-                va = ts[base + m.spring_a[i] - pn0]
-                vb = ts[base + m.spring_b[i] - pn0]
+                la = base + m.spring_a[i] - pn0
+                lb = base + m.spring_b[i] - pn0
                 fa, rel_v = spring_force(
-                    _q(va), _q(vb), _qd(va), _qd(vb), natural, m.spring_stiffness[i], m.spring_damping[i]
+                    tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i]
                 )
                 f = f + fa * inc.spring_sign[k]
                 if ch >= 0:
@@ -261,16 +223,16 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                 ch = m.angular_channel[i]
                 if ch >= 0:
                     target = target + tcmd[base + ch] * m.angular_range[i]
-                va = ts[base + m.angular_a[i] - pn0]
-                vb = ts[base + m.angular_b[i] - pn0]
-                vc = ts[base + m.angular_c[i] - pn0]
+                la = base + m.angular_a[i] - pn0
+                lb = base + m.angular_b[i] - pn0
+                lc = base + m.angular_c[i] - pn0
                 fa, fc, pw = angular_force(
-                    _q(va),
-                    _q(vb),
-                    _q(vc),
-                    _qd(va),
-                    _qd(vb),
-                    _qd(vc),
+                    tq[la],
+                    tq[lb],
+                    tq[lc],
+                    tqd[la],
+                    tqd[lb],
+                    tqd[lc],
                     target,
                     m.angular_stiffness[i],
                     m.angular_damping[i],
@@ -302,15 +264,31 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                         f = f + fcl
                 else:
                     grip = 0
-            q_new, qd_new = integrate_node(p, q, qd, f, mass, radius, friction, dims)
-            # A node whose step would leave the sane bounds (or is NaN) keeps its state and flags the world.
-            if wp.dot(q_new, q_new) < p.max_distance * p.max_distance and (
-                wp.dot(qd_new, qd_new) < p.max_speed * p.max_speed
+        q_new, qd_new = integrate_node(p, q, qd, f, mass, radius, friction, dims)
+        bad = float(0.0)
+        my = float(0.0)
+        if active:
+            my = mass * q_new[1]
+            if not (
+                wp.dot(q_new, q_new) < p.max_distance * p.max_distance
+                and wp.dot(qd_new, qd_new) < p.max_speed * p.max_speed
             ):
+                bad = 1.0
+        # Per-world sums by gathering the world's lanes from shared memory (worlds share the block).
+        tsum = wp.tile(wp.vec2(my, bad), preserve_type=True)
+        total = wp.vec2(0.0)
+        for j in range(nn):
+            total = total + tsum[base + j]
+        if frozen == 0:
+            if total[1] > 0.0 or not wp.isfinite(total[0]):
+                frozen = 1
+                failed_step = step
+            else:
                 q = q_new
                 qd = qd_new
-            else:
-                bad = 1.0
+                com_y = total[0] / m.world_mass[w]
+                com_max = wp.max(com_max, com_y)
+                height = com_y - m.world_rest_com[w][1]
 
     tpow = wp.tile(power)
     if active:
