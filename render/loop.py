@@ -1,0 +1,421 @@
+"""Loopable gait clips: root motion, body-relative poses and the most periodic window of a trajectory.
+
+A spring-mass creature has no rigid root, so its *root* is defined from the whole body: the root
+translation is the centre of mass projected on the ground, (x_com, 0, z_com), and the root yaw is the
+rotation about +y that best aligns the body's horizontal footprint with the rest pose's (a weighted
+2D Procrustes fit; always 0 for a 2D creature, which cannot turn). A *body pose* is the node positions
+in that root frame, so it is unchanged by travel and turning:
+
+    p_i(t) = c(t) + R_y(ψ(t)) · b_i(t)
+
+The loop search compares body poses one period apart, in the manner of the average magnitude
+difference function used for pitch detection, but over two-cycle windows (a gait usually settles
+after a transient, and may change later): the candidate period L whose best window's second cycle
+repeats its first most closely is the gait period; within that window, the start whose pose and
+velocity match best one period later, refined to a fraction of a frame, is the loop's seam. The
+*loop error* is the body-relative pose mismatch at that seam: RMS over nodes of
+|b_i(stop) − b_i(start)|, in body lengths.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from crawlies.creatures.trajectory import Trajectory
+
+#: Pairwise comparisons use at most this many frames (longer trajectories are strided for the search).
+MAX_SEARCH_FRAMES = 1500
+#: A window whose body poses spread (RMS distance of the nodes from their mean positions) less than
+#: this fraction of the body length does not move enough to be a gait: standing still is not a loop.
+MIN_MOTION = 0.01
+#: Candidate periods whose mismatch ratio is within this of the best one's are equally good; the
+#: shortest of them wins, so a gait is not reported at twice its period.
+PERIOD_TOLERANCE = 0.05
+
+
+@dataclass(frozen=True)
+class BodyFacts:
+    """What the loop search needs to know about the creature.
+
+    Attributes:
+        masses: Node masses [kg], shape (N,) (ones when the creature is unknown).
+        rest_positions: Rest pose [m], shape (N, 3) (the first frame when unknown).
+        planar: The creature lives in the x–y plane (2D): the root never yaws.
+        body_length: The unit of loop errors [m].
+    """
+
+    masses: NDArray[np.float64]
+    rest_positions: NDArray[np.float64]
+    planar: bool
+    body_length: float
+
+    @classmethod
+    def of(cls, traj: Trajectory) -> BodyFacts:
+        spec = traj.creature
+        if spec is not None:
+            return cls(spec.masses, spec.rest_positions, spec.dims == 2, spec.body_length)
+        first = np.asarray(traj.positions[0], dtype=np.float64)
+        extent = first.max(axis=0) - first.min(axis=0)
+        planar = bool(np.all(np.asarray(traj.positions)[..., 2] == 0.0))
+        return cls(np.ones(first.shape[0]), first, planar, float(max(extent[0], extent[2], 1e-3)))
+
+
+@dataclass(frozen=True)
+class LoopWindow:
+    """The most periodic window of a trajectory and how well it loops.
+
+    Attributes:
+        start_time, stop_time: The window [s] on the trajectory's clock; the pose at ``stop_time``
+            (interpolated between frames) is the one that best matches the pose at ``start_time``.
+        start_frame: Frame index of ``start_time``.
+        period: ``stop_time - start_time`` [s].
+        loop_error: RMS over nodes of the body-relative position mismatch at the seam, in body lengths.
+        loop_error_max: The largest node's mismatch at the seam, in body lengths.
+        velocity_error: RMS body-relative velocity mismatch at the seam [body lengths/s].
+        periodicity: RMS mismatch between the two cycles of the best two-cycle window, over the RMS
+            distance between two of its poses: 0 for a perfectly periodic motion, about 1 for none
+            (inf when the body hardly moves).
+        motion: RMS spread of the body poses over the window (distance of the nodes from their mean
+            positions), in body lengths: how much there is to loop.
+        periodic: Whether the motion is periodic (``periodicity`` below the threshold, and it moves).
+        reason: One line saying why it is or is not periodic.
+        travel: Root displacement over one cycle [m], shape (3,), in the root frame at the start.
+        yaw_change: Root yaw change over one cycle [rad].
+        body_length: The unit of the errors [m].
+    """
+
+    start_time: float
+    stop_time: float
+    start_frame: int
+    period: float
+    loop_error: float
+    loop_error_max: float
+    velocity_error: float
+    periodicity: float
+    motion: float
+    periodic: bool
+    reason: str
+    travel: tuple[float, float, float]
+    yaw_change: float
+    body_length: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (stored in a clip's extras); a non-finite number becomes None (strict JSON)."""
+        out = asdict(self) | {"travel": list(self.travel)}
+        return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in out.items()}
+
+    def summary(self) -> str:
+        """One line for humans."""
+        return (f"loop {self.start_time:.3f}-{self.stop_time:.3f} s (period {self.period:.3f} s), loop error "
+                f"{100 * self.loop_error:.2f} % of body length (worst node {100 * self.loop_error_max:.2f} %), "
+                f"travel {np.linalg.norm(self.travel):.3f} m per cycle; {self.reason}")
+
+
+# -- root motion -----------------------------------------------------------------------------------------
+def yaw_matrices(yaw: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotations about +y by ``yaw`` [rad] (F,): R_y(ψ) = [[c, 0, s], [0, 1, 0], [−s, 0, c]], shape (F, 3, 3)."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.zeros((*yaw.shape, 3, 3))
+    out[..., 0, 0], out[..., 0, 2], out[..., 1, 1], out[..., 2, 0], out[..., 2, 2] = c, s, 1.0, -s, c
+    return out
+
+
+def root_motion(positions: NDArray[np.float64], facts: BodyFacts) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Root translation [m] (F, 3) (ground-projected centre of mass) and unwrapped root yaw [rad] (F,).
+
+    Args:
+        positions: Node positions [m], shape (F, N, 3).
+        facts: Masses, rest pose and planarity of the creature.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    w = facts.masses / facts.masses.sum()
+    com = np.einsum("n,fnk->fk", w, p)
+    translation = com * np.array([1.0, 0.0, 1.0])
+    if facts.planar:
+        return translation, np.zeros(p.shape[0])
+    rest = facts.rest_positions - w @ facts.rest_positions
+    r = p - com[:, None, :]
+    # argmax over ψ of Σ w (r · R_y(ψ) rest) in the x–z plane, in closed form.
+    cross = np.einsum("n,fn->f", w, r[..., 0] * rest[:, 2] - r[..., 2] * rest[:, 0])
+    dot = np.einsum("n,fn->f", w, r[..., 0] * rest[:, 0] + r[..., 2] * rest[:, 2])
+    return translation, np.unwrap(np.arctan2(cross, dot))
+
+
+def body_pose(
+    positions: NDArray[np.float64], translation: NDArray[np.float64], yaw: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Node positions in the root frame, b = R_y(ψ)ᵀ (p − c) [m], shape (F, N, 3)."""
+    return np.einsum("fki,fnk->fni", yaw_matrices(yaw), np.asarray(positions) - translation[:, None, :])
+
+
+def checked_frames(traj: Trajectory) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The trajectory's times (F,) and positions (F, N, 3), or ``ValueError`` if it cannot be used."""
+    times = np.asarray(traj.times, dtype=np.float64)
+    positions = np.asarray(traj.positions, dtype=np.float64)
+    name = traj.creature.name if traj.creature is not None else "trajectory"
+    if traj.failed:
+        raise ValueError(f"{name}: the simulation failed at step {traj.failed_step}; its frames are not a motion")
+    if positions.ndim != 3 or positions.shape[2] != 3 or positions.shape[0] != times.shape[0]:
+        raise ValueError(f"{name}: positions: expected shape (F={times.shape[0]}, N, 3), got {positions.shape}")
+    if times.shape[0] < 2 or not np.all(np.diff(times) > 0):
+        raise ValueError(f"{name}: times: expected at least 2 strictly increasing frame times")
+    if not np.all(np.isfinite(positions)):
+        raise ValueError(f"{name}: positions: expected finite values")
+    return times, positions
+
+
+def sample_positions(traj: Trajectory, times: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Node positions [m] at arbitrary ``times`` [s] (K,), linearly interpolated, shape (K, N, 3)."""
+    t, p = checked_frames(traj)
+    flat = p.reshape(p.shape[0], -1)
+    out = np.stack([np.interp(times, t, flat[:, k]) for k in range(flat.shape[1])], axis=1)
+    return out.reshape(len(times), *p.shape[1:])
+
+
+def body_pose_at(traj: Trajectory, times: NDArray[np.float64], facts: BodyFacts) -> NDArray[np.float64]:
+    """Body poses [m] (K, N, 3) at arbitrary times [s] (K,)."""
+    p = sample_positions(traj, np.asarray(times, dtype=np.float64))
+    return body_pose(p, *root_motion(p, facts))
+
+
+# -- the loop search -----------------------------------------------------------------------------------
+def _pairwise_mean_sq(x: NDArray[np.float64], node_count: int) -> NDArray[np.float64]:
+    """Mean over nodes of squared distances between all frames of x (F, N*3): shape (F, F)."""
+    sq = np.einsum("fi,fi->f", x, x)
+    d2 = sq[:, None] + sq[None, :] - 2.0 * (x @ x.T)
+    return np.maximum(d2, 0.0) / node_count
+
+
+def _pick_period(ratios: NDArray[np.float64]) -> int:
+    """Index into the candidate periods: the shortest interior local minimum about as good as the best."""
+    e = ratios
+    best = float(e.min())
+    interior = [k for k in range(1, len(e) - 1) if e[k] <= e[k - 1] and e[k] <= e[k + 1]]
+    good = [k for k in interior if e[k] <= best + PERIOD_TOLERANCE]
+    return good[0] if good else int(np.argmin(e))
+
+
+def _cycle_ratios(body: NDArray[np.float64], periods: NDArray[np.int64], min_motion: float):
+    """For each candidate period L (frames): the best two-cycle window's mismatch ratio and its start.
+
+    The ratio of a window [s, s + 2L) is the RMS mismatch between its two cycles, frame by frame, over
+    the RMS distance between two of its poses drawn at random (√2 × the poses' RMS spread): 0 when the
+    second cycle repeats the first exactly, about 1 when the motion is unrelated to itself L frames on.
+    Windows that hardly move (spread below ``min_motion`` [m]) are skipped (ratio inf).
+    """
+    frame_count, node_count = body.shape[:2]
+    d2 = _pairwise_mean_sq(body.reshape(frame_count, -1), node_count)
+    first = np.concatenate([np.zeros((1, node_count, 3)), np.cumsum(body, axis=0)])
+    second = np.concatenate([[0.0], np.cumsum((body**2).sum(axis=-1).mean(axis=-1))])
+    ratios, starts = np.full(len(periods), np.inf), np.zeros(len(periods), dtype=int)
+    for k, length in enumerate(periods):
+        seam = np.concatenate([[0.0], np.cumsum(np.diagonal(d2, offset=int(length)))])
+        count = frame_count - 2 * length + 1
+        mismatch = (seam[length : length + count] - seam[:count]) / length
+        mean = (first[2 * length : 2 * length + count] - first[:count]) / (2 * length)
+        spread = (second[2 * length : 2 * length + count] - second[:count]) / (2 * length)
+        spread = np.maximum(spread - (mean**2).sum(axis=-1).mean(axis=-1), 0.0)
+        ratio = np.where(spread > min_motion**2, np.sqrt(mismatch / np.maximum(2.0 * spread, 1e-300)), np.inf)
+        starts[k] = int(np.argmin(ratio))
+        ratios[k] = ratio[starts[k]]
+    return ratios, starts
+
+
+def _seam_costs(body: NDArray[np.float64], velocity: NDArray[np.float64], starts, stops, tau: float):
+    """Seam cost: mean squared pose mismatch plus (τ × velocity mismatch)², per (start, stop) pair."""
+    dp = body[stops] - body[starts]
+    dv = velocity[stops] - velocity[starts]
+    return (dp**2).sum(axis=-1).mean(axis=-1) + tau**2 * (dv**2).sum(axis=-1).mean(axis=-1)
+
+
+def find_loop(
+    traj: Trajectory,
+    *,
+    min_period: float = 0.25,
+    max_period: float | None = None,
+    threshold: float = 0.1,
+) -> LoopWindow:
+    """Find the most periodic window of ``traj`` and measure its loop error.
+
+    The period is the one whose best two-cycle window repeats itself most closely (see
+    :func:`_cycle_ratios`; the shortest of the near-best periods, so not a multiple of the gait's); the
+    seam is the start within that window, a few frames either side of the period, whose pose and
+    velocity (scaled by period / 2π) match best one period later, refined to 1/40 of a frame.
+
+    Args:
+        traj: A recorded rollout with uniformly spaced frames.
+        min_period: Shortest gait period considered [s].
+        max_period: Longest gait period considered [s]; default half the duration (two cycles).
+        threshold: Largest ``periodicity`` still called periodic.
+
+    Raises:
+        ValueError: the trajectory failed, is malformed, or is too short for ``min_period``.
+    """
+    times, positions = checked_frames(traj)
+    facts = BodyFacts.of(traj)
+    step = np.diff(times)
+    dt = float(step.mean())
+    if np.ptp(step) > 0.01 * dt:
+        raise ValueError(f"find_loop: times: expected uniform frame spacing, got steps from {step.min()} to "
+                         f"{step.max()} s")
+    duration = float(times[-1] - times[0])
+    max_period = duration / 2.0 if max_period is None else min(float(max_period), duration / 2.0)
+    body = body_pose(positions, *root_motion(positions, facts))
+    velocity = np.gradient(body, times, axis=0)
+
+    stride = max(1, math.ceil(len(times) / MAX_SEARCH_FRAMES))
+    lo, hi = max(1, math.ceil(min_period / (dt * stride) - 1e-9)), math.floor(max_period / (dt * stride) + 1e-9)
+    if hi < lo + 2:
+        raise ValueError(f"find_loop: a {duration:.3f} s trajectory is too short for periods from {min_period} s to "
+                         f"{max_period:.3f} s (it must hold two cycles)")
+    periods = np.arange(lo, hi + 1)
+    ratios, starts = _cycle_ratios(body[::stride], periods, MIN_MOTION * facts.body_length)
+    if not np.isfinite(ratios).any():
+        return _window(traj, facts, times, body, velocity, 0, float(times[lo * stride]), periodicity=math.inf,
+                       threshold=threshold)
+    pick = _pick_period(ratios)
+    period, region = int(periods[pick]) * stride, int(starts[pick]) * stride
+    start, stop = _best_seam(body, velocity, period, region, stride, dt)
+    stop_time = _refine_stop(body, velocity, times, start, stop, period * dt / (2 * math.pi))
+    return _window(traj, facts, times, body, velocity, start, stop_time, periodicity=float(ratios[pick]),
+                   threshold=threshold)
+
+
+def _best_seam(body, velocity, period: int, region: int, stride: int, dt: float) -> tuple[int, int]:
+    """The best (start, stop) frame pair: start in the first cycle of the window at ``region``, stop about
+    ``period`` frames later (± 2 strides)."""
+    frame_count = body.shape[0]
+    best = (math.inf, region, region + period)
+    for length in range(max(1, period - 2 * stride), period + 2 * stride + 1):
+        starts = np.arange(region, min(region + period + 1, frame_count - length - 1))
+        if starts.size == 0:
+            continue
+        cost = _seam_costs(body, velocity, starts, starts + length, length * dt / (2 * math.pi))
+        k = int(np.argmin(cost))
+        if cost[k] < best[0]:
+            best = (float(cost[k]), int(starts[k]), int(starts[k] + length))
+    return best[1], best[2]
+
+
+def _refine_stop(body, velocity, times, start: int, stop: int, tau: float) -> float:
+    """Sub-frame stop time [s]: the best seam within a frame of ``stop``, poses interpolated between frames."""
+    last = len(times) - 1
+    at = np.clip(stop + np.linspace(-1.0, 1.0, 81), 0.0, last)
+    lower = np.minimum(np.floor(at).astype(int), last - 1)
+    frac = (at - lower)[:, None, None]
+    pose = (1.0 - frac) * body[lower] + frac * body[lower + 1]
+    vel = (1.0 - frac) * velocity[lower] + frac * velocity[lower + 1]
+    cost = ((pose - body[start]) ** 2).sum(axis=-1).mean(axis=-1)
+    cost += tau**2 * ((vel - velocity[start]) ** 2).sum(axis=-1).mean(axis=-1)
+    return float(np.interp(at[int(np.argmin(cost))], np.arange(len(times)), times))
+
+
+def _window(traj, facts: BodyFacts, times, body, velocity, start: int, stop_time: float, *, periodicity: float,
+            threshold: float) -> LoopWindow:
+    start_time = float(times[start])
+    ends = np.array([start_time, stop_time])
+    p = sample_positions(traj, ends)
+    translation, yaw = root_motion(p, facts)
+    b = body_pose(p, translation, yaw)
+    mismatch = np.linalg.norm(b[1] - b[0], axis=-1)
+    v_stop = np.stack([np.interp(stop_time, times, velocity[:, i, k]) for i in range(velocity.shape[1])
+                       for k in range(3)]).reshape(-1, 3)
+    velocity_error = float(np.sqrt(((v_stop - velocity[start]) ** 2).sum(axis=-1).mean()))
+    travel = yaw_matrices(yaw[0]).T @ (translation[1] - translation[0])
+    length = facts.body_length
+    inside = (times >= start_time) & (times <= stop_time)
+    cycle = body[inside]
+    motion = float(np.sqrt(((cycle - cycle.mean(axis=0)) ** 2).sum(axis=-1).mean()) / length)
+    if not math.isfinite(periodicity) or motion < MIN_MOTION:
+        spread = f"body pose spread {100 * motion:.2f} % < {100 * MIN_MOTION:g} % of body length"
+        periodic, reason = False, f"not periodic: it hardly moves ({spread})"
+    elif periodicity > threshold:
+        periodic, reason = False, f"not periodic: periodicity {periodicity:.3f} > {threshold:g}"
+    else:
+        periodic, reason = True, f"periodic (periodicity {periodicity:.3f} <= {threshold:g})"
+    return LoopWindow(
+        start_time=start_time,
+        stop_time=stop_time,
+        start_frame=start,
+        period=stop_time - start_time,
+        loop_error=float(np.sqrt((mismatch**2).mean()) / length),
+        loop_error_max=float(mismatch.max() / length),
+        velocity_error=velocity_error / length,
+        periodicity=periodicity,
+        motion=motion,
+        periodic=periodic,
+        reason=reason,
+        travel=tuple(float(v) for v in travel),
+        yaw_change=float(yaw[1] - yaw[0]),
+        body_length=length,
+    )
+
+
+# -- a loop clip's samples -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ClipSamples:
+    """A clip sampled for export: the world pose is ``root_translation + R_y(root_yaw) · body``.
+
+    Attributes:
+        times: Key times [s] from 0, shape (K,).
+        body: Node positions in the root frame [m], shape (K, N, 3).
+        root_translation: Root translation [m], shape (K, 3).
+        root_yaw: Root yaw [rad], shape (K,), unwrapped.
+        source_times: The trajectory times [s] the keys were sampled at, shape (K,).
+    """
+
+    times: NDArray[np.float64]
+    body: NDArray[np.float64]
+    root_translation: NDArray[np.float64]
+    root_yaw: NDArray[np.float64]
+    source_times: NDArray[np.float64]
+
+
+ROOT_MOTION_MODES = ("keep", "separate", "strip")
+
+
+def clip_samples(traj: Trajectory, *, fps: float, root_motion_mode: str = "keep",
+                 window: LoopWindow | None = None) -> ClipSamples:
+    """Sample ``traj`` at ``fps`` for export, whole or over one loop ``window``.
+
+    Root motion: ``"keep"`` puts the world positions in ``body`` (identity root); ``"separate"`` moves
+    travel and turning onto the root; ``"strip"`` drops them (the clip plays in place). A loop clip starts
+    at the origin facing the rest heading, has exactly ``round(period × fps) + 1`` keys (the effective
+    rate differs slightly from ``fps`` so that the last key lands on the seam), and its body poses are
+    closed: the seam residual is removed by a linear ramp over the cycle, so the last key equals the first.
+    """
+    if root_motion_mode not in ROOT_MOTION_MODES:
+        raise ValueError(f"root motion: expected one of {ROOT_MOTION_MODES}, got {root_motion_mode!r}")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
+    times, _ = checked_frames(traj)
+    facts = BodyFacts.of(traj)
+    if window is None:
+        count = math.floor((times[-1] - times[0]) * fps + 1e-6) + 1
+        source = times[0] + np.arange(count) / fps
+    else:
+        count = max(2, round(window.period * fps) + 1)
+        source = np.linspace(window.start_time, window.stop_time, count)
+    p = sample_positions(traj, source)
+    clip_times = source - source[0]
+    if root_motion_mode == "keep" and window is None:
+        zero = np.zeros(count)
+        return ClipSamples(clip_times, p, np.zeros((count, 3)), zero, source)
+    translation, yaw = root_motion(p, facts)
+    body = body_pose(p, translation, yaw)
+    if window is not None:
+        ramp = np.linspace(0.0, 1.0, count)[:, None, None]
+        body = body - ramp * (body[-1] - body[0])
+        translation = np.einsum("ki,fk->fi", yaw_matrices(yaw[0]), translation - translation[0])
+        yaw = yaw - yaw[0]
+    if root_motion_mode == "strip":
+        translation, yaw = np.zeros_like(translation), np.zeros_like(yaw)
+    elif root_motion_mode == "keep":
+        body = translation[:, None, :] + np.einsum("fik,fnk->fni", yaw_matrices(yaw), body)
+        translation, yaw = np.zeros_like(translation), np.zeros_like(yaw)
+    return ClipSamples(clip_times, body, translation, yaw, source)
