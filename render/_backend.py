@@ -3,13 +3,14 @@
 pyrender behaviours changed here, each for a measured reason (``benchmarks/render.md``):
 
 - **Shaders.** pyrender's ``mesh.vert`` / ``mesh.frag`` are replaced by :mod:`crawlies.render.shaders`
-  (a cheaper lighting model and shadow filter): about twice the frame rate on llvmpipe.
+  (a cheaper lighting model and shadow filter): 2–3× less CPU per frame on llvmpipe.
 - **Vertex data is re-uploaded in place.** pyrender uploads a primitive's buffers once
   (``GL_STATIC_DRAW``) and ignores later changes to its arrays (instance ``poses`` included).
   :class:`DynamicPrimitive` re-fills its vertex buffer (one ``glBufferData``) the next time it is
   bound after new data was set, which happens inside pyrender's draw with the right context
-  current. The whole creature is one such primitive: pyrender's per-draw cost (~1 ms of Python and
-  driver work on llvmpipe) made per-part instanced meshes slower.
+  current. The whole creature is one such primitive, with per-vertex colours: as fast as one
+  instanced mesh per part type, and each muscle gets its own colour (pyrender has no per-instance
+  colour).
 - **The directional shadow map covers the creature, not the scene.** pyrender fits the shadow
   camera to the whole scene's bounding box (a 200 m ground: ~14 cm per texel of a 2048² map) and
   sets the shadow viewport to 2048² whatever the texture's size; :class:`Renderer` fits it to a
