@@ -1,0 +1,346 @@
+"""Differentiable rollouts: fitness gradients for a batch of CPG or op-code controllers, with checkpointing.
+
+Gradient interface (what optimizers and NLopt's LD_* algorithms call; see
+:mod:`crawlies.optim.parameter_problem`): a continuous problem with ``has_gradient = True`` provides
+``evaluate_with_grad(X: (B, D)) -> (fitness (B,), grad (B, D))``, the true fitness from the forward
+:class:`~crawlies.kernels.evaluate.Evaluator` and its gradient from :class:`DiffSimulator`, counting
+2 rollouts per candidate (forward + backward) in ``problem.rollouts``.
+
+How a gradient is computed. One launch per element family per step (:mod:`crawlies.kernels.diff_kernels`)
+reads history row ``j`` and writes row ``j + 1``, so ``wp.Tape`` sees every intermediate state. The
+horizon is cut into segments of ``checkpoint_steps``: the forward pass keeps only each segment's
+starting state (a checkpoint); the backward pass recomputes one segment at a time from its checkpoint
+under a tape, seeds the adjoint of its last row, replays the adjoints and carries the adjoint of its
+first row into the previous segment. Memory is one segment plus the checkpoints, the cost one extra
+forward pass. With ``window_seconds`` the carried adjoint is dropped at every window boundary
+(truncated backpropagation): the gradient becomes the sum over windows of each window's fitness
+increment with its starting state held fixed, which stays bounded where the exact 10 s gradient
+explodes (see benchmarks/diff.md).
+
+Fitness is a function of three accumulators (final centre of mass, peak COM height, actuator work; see
+:func:`crawlies.kernels.tasks.score`), so the backward pass is seeded from :func:`fitness_adjoint`.
+
+Limits: a claw grips when its command crosses 0 and a world fails when it leaves the bounds — events,
+whose timing has no gradient (failed worlds get a zero gradient and ``valid = False``). Expression trees
+are not differentiated (their sensors make them closed loop and piecewise).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+from numpy.typing import NDArray
+
+from crawlies.creatures.spec import CreatureSpec
+from crawlies.kernels.control import Control, compile_control
+from crawlies.kernels.controllers import CpgProgram, OpcodeProgram
+from crawlies.kernels.diff_launch import ENGINES, DiffBuffers, SegmentLaunches
+from crawlies.kernels.diff_params import cpg_gradients, cpg_vector_gradient, opcode_gradients
+from crawlies.kernels.model import CompiledModel, compile_model
+from crawlies.kernels.options import SimOptions
+from crawlies.kernels.physics import sim_params
+from crawlies.kernels.simulate import resolve_device
+from crawlies.kernels.tasks import MIN_WORK, Score, Task, score
+
+__all__ = ["DiffRollout", "DiffSimulator", "GradientResult", "GradientSettings", "cpg_vector_gradient",
+           "fitness_adjoint"]
+
+#: Histories of one segment may use this much memory [bytes] before the horizon is checkpointed.
+SINGLE_SEGMENT_BYTES = 256 * 2**20
+
+
+@dataclass(frozen=True)
+class GradientSettings:
+    """How the differentiable rollout smooths and truncates.
+
+    Attributes:
+        temperature: Op-code commands switch at slot boundaries along a smoothstep ramp of this half-width
+            [s] (at most half a slot); 0 keeps the hard slots, whose gradient w.r.t. durations is 0.
+        contact_smoothing: Width [m] of the softplus that replaces the penetration depth in the contact
+            law; 0 keeps the forward law.
+        window_seconds: Truncated windows [s]: adjoints are not carried across window boundaries
+            (``None``: the exact full-horizon gradient).
+        checkpoint_steps: Steps per recomputed segment (exact gradients only; ``None``: the whole
+            horizon while its histories fit :data:`SINGLE_SEGMENT_BYTES`, else ⌈√steps⌉).
+    """
+
+    temperature: float = 0.02
+    contact_smoothing: float = 0.0
+    window_seconds: float | None = None
+    checkpoint_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("temperature", "contact_smoothing"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"GradientSettings.{name}: expected a number >= 0, got {v!r}")
+        w = self.window_seconds
+        if w is not None and not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0):
+            raise ValueError(f"GradientSettings.window_seconds: expected a positive duration [s] or None, got {w!r}")
+        s = self.checkpoint_steps
+        if s is not None and (isinstance(s, bool) or not isinstance(s, int) or s < 1):
+            raise ValueError(f"GradientSettings.checkpoint_steps: expected an integer >= 1 or None, got {s!r}")
+
+
+@dataclass(frozen=True)
+class GradientResult:
+    """Gradients of one batch.
+
+    Attributes:
+        score: Score of the differentiable rollout itself (smoothed where the settings smooth).
+        gradients: Per world, d fitness / d parameters in the program's layout: op-codes as
+            ``OpcodeProgram.parameters()`` (magnitude, duration per op), CPG as shape (4, channel_count)
+            rows (frequency [Hz], amplitude, phase [rad], offset). Zero for failed worlds.
+        valid: Per world: not failed and every gradient entry finite, shape (W,).
+    """
+
+    score: Score
+    gradients: list[NDArray[np.float64]]
+    valid: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class DiffRollout:
+    """A forward pass of the differentiable path.
+
+    Attributes:
+        score: Its score.
+        positions: Node positions per step [m], shape (W, steps + 1, node_count, 3), if kept.
+    """
+
+    score: Score
+    positions: NDArray[np.float64] | None
+
+
+def fitness_adjoint(
+    task: Task, spec: CreatureSpec, final_com: NDArray, com_max_y: NDArray, work: NDArray, failed: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """d fitness / d (final COM (W, 3) [1/m], peak COM height (W,) [1/m], work (W,) [1/J]) of :func:`score`.
+
+    Zero for failed worlds. Kinks (clip, max) take the derivative of the active branch.
+    """
+    w = len(final_com)
+    d_com, d_max, d_work = np.zeros((w, 3)), np.zeros(w), np.zeros(w)
+    rest = spec.rest_com
+    distance = final_com[:, 0] - rest[0]
+    if task.name == "walk":
+        d_com[:, 0] = 1.0
+    elif task.name == "walk-efficient":
+        denom = np.maximum(work, MIN_WORK)
+        d_com[:, 0] = 1.0 / denom
+        d_work = np.where(work > MIN_WORK, -distance / denom**2, 0.0)
+    elif task.name == "jump":
+        d_max[:] = 1.0
+    elif task.name == "climb":
+        gap = task.step_gap + float(spec.rest_positions[:, 0].max() - rest[0])
+        d_com[:, 1] = 1.0
+        d_com[:, 0] = np.where(np.abs(distance) < gap, 0.1, 0.0)
+    else:
+        delta = final_com - task.resolved_target(spec)
+        norm = np.linalg.norm(delta, axis=1, keepdims=True)
+        d_com = -delta / np.maximum(norm, 1e-12)
+    dead = np.asarray(failed, dtype=bool)
+    for a in (d_com, d_max, d_work):
+        a[dead] = 0.0
+    return d_com, d_max, d_work
+
+
+def segment_bytes(cm: CompiledModel, steps: int) -> int:
+    """Bytes of histories (values and adjoints) of ``steps`` steps of a compiled batch."""
+    per_row = 12 * 3 * cm.node_count + 4 * cm.spring_count + 16 * cm.claw_count + 4 * cm.channel_count
+    return 2 * steps * (per_row + 8 * cm.world_count)
+
+
+class DiffSimulator:
+    """Differentiable rollouts of one creature on one task: the gradient twin of the ``Evaluator``.
+
+    Args:
+        creature: The morphology every world shares.
+        task: What the fitness is.
+        options: Physics settings (the task may add terrain).
+        seconds: Horizon [s].
+        device: Warp device (``None``: CUDA if present).
+        settings: Smoothing, truncation and checkpointing.
+        engine: ``"replay"`` (recorded launches, the default) or ``"tape"`` (a ``wp.Tape`` per segment,
+            the slower reference); see :mod:`crawlies.kernels.diff_launch`.
+    """
+
+    def __init__(
+        self,
+        creature: CreatureSpec,
+        task: Task,
+        *,
+        options: SimOptions | None = None,
+        seconds: float = 10.0,
+        device: str | None = None,
+        settings: GradientSettings | None = None,
+        engine: str = "replay",
+    ) -> None:
+        if engine not in ENGINES:
+            raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
+        self.creature, self.task, self.engine = creature, task, engine
+        self.options = task.sim_options(creature, options or SimOptions())
+        self.seconds = float(seconds)
+        self.steps = self.options.steps_for(seconds)
+        if self.steps < 1:
+            raise ValueError(f"seconds: expected at least one step ({self.options.dt} s), got {seconds!r}")
+        self.device = resolve_device(device)
+        self.settings = settings or GradientSettings()
+        self.params = sim_params(self.options)
+        # integrate_node always adds the forward contact law; with smoothing on it gets these parameters, for
+        # which that law is identically zero, and the smoothed contact force arrives with the internal forces.
+        self.params_no_contact = sim_params(self.options)
+        self.params_no_contact.ground_stiffness = 0.0
+        self.params_no_contact.ground_damping = 0.0
+        self._models: dict[int, CompiledModel] = {}
+        self._buffers: dict[tuple[int, int], DiffBuffers] = {}
+
+    # -- public ------------------------------------------------------------------------------------------
+    def rollout(self, programs: Sequence[CpgProgram | OpcodeProgram], *, keep_positions: bool = False) -> DiffRollout:
+        """The differentiable path's forward pass alone (smoothed as the settings say)."""
+        b = self._buffers_for(len(programs))
+        control, _ = self._control(b.cm, programs, requires_grad=False)
+        launches = self._launches(b, control, adjoint=False)
+        forward = self._forward(b, launches, record_last=False, keep_positions=keep_positions)
+        return DiffRollout(forward["score"], forward.get("positions"))
+
+    def gradient(self, programs: Sequence[CpgProgram | OpcodeProgram]) -> GradientResult:
+        """d fitness / d parameters of each program (one world each), and the diff path's own score."""
+        b = self._buffers_for(len(programs))
+        control, arrays = self._control(b.cm, programs, requires_grad=True)
+        launches = self._launches(b, control)
+        forward = self._forward(b, launches, record_last=True, keep_positions=False)
+        self._backward(b, launches, forward)
+        raw = {name: a.grad.numpy().astype(np.float64) for name, a in arrays.items()}
+        if isinstance(programs[0], CpgProgram):
+            grads = cpg_gradients(raw, b.cm)
+        else:
+            grads = opcode_gradients(raw, list(programs), self.creature)
+        failed = forward["score"].failed
+        valid = ~failed & np.array([bool(np.all(np.isfinite(g))) for g in grads])
+        grads = [g if ok else np.zeros_like(g) for g, ok in zip(grads, valid, strict=True)]
+        return GradientResult(forward["score"], grads, valid)
+
+    def segment_steps(self, world_count: int) -> int:
+        """Steps per segment (checkpoint interval, or window) for a batch of ``world_count`` worlds."""
+        s = self.settings
+        if s.window_seconds is not None:
+            return max(1, min(self.steps, round(s.window_seconds / self.options.dt)))
+        if s.checkpoint_steps is not None:
+            return min(s.checkpoint_steps, self.steps)
+        if segment_bytes(self._model(world_count), self.steps) <= SINGLE_SEGMENT_BYTES:
+            return self.steps
+        return math.ceil(math.sqrt(self.steps))
+
+    # -- setup -------------------------------------------------------------------------------------------
+    def _model(self, world_count: int) -> CompiledModel:
+        if world_count not in self._models:
+            self._models[world_count] = compile_model([self.creature] * world_count, self.device)
+        return self._models[world_count]
+
+    def _buffers_for(self, world_count: int) -> DiffBuffers:
+        if world_count < 1:
+            raise ValueError("programs: expected at least one program, got none")
+        key = (world_count, self.segment_steps(world_count))
+        if key not in self._buffers:
+            self._buffers[key] = DiffBuffers(self._model(world_count), key[1], math.ceil(self.steps / key[1]))
+        return self._buffers[key]
+
+    def _control(self, cm: CompiledModel, programs, *, requires_grad: bool) -> tuple[Control, dict[str, wp.array]]:
+        first = programs[0]
+        if not isinstance(first, (CpgProgram, OpcodeProgram)):
+            raise TypeError(
+                f"programs: expected CpgProgram or OpcodeProgram (differentiable), got {type(first).__name__}"
+            )
+        control = compile_control(cm, list(programs), self.seconds)
+        if isinstance(first, CpgProgram):
+            names = ("cpg_frequency", "cpg_amplitude", "cpg_phase", "cpg_offset")
+        else:
+            names = ("op_first", "op_steady", "op_slot_start", "op_period")
+        arrays = {name: getattr(control, name) for name in names}
+        if requires_grad:
+            for name, a in arrays.items():
+                a.requires_grad = True
+                setattr(control, name, a)  # refresh the struct's copy of the array descriptor (its grad pointer)
+        return control, arrays
+
+    def _launches(self, b: DiffBuffers, control: Control, *, adjoint: bool = True) -> SegmentLaunches:
+        st = self.settings
+        return SegmentLaunches(b, control, self.params, self.params_no_contact, st.temperature, st.contact_smoothing,
+                               self.engine, adjoint=adjoint)
+
+    # -- passes ------------------------------------------------------------------------------------------
+    def _segments(self, b: DiffBuffers) -> list[tuple[int, int]]:
+        s = b.segment_steps
+        return [(k0, min(s, self.steps - k0)) for k0 in range(0, self.steps, s)]
+
+    def _forward(self, b: DiffBuffers, launches: SegmentLaunches, *, record_last: bool, keep_positions: bool) -> dict:
+        cm, spec = b.cm, self.creature
+        com_y = np.zeros((self.steps + 1, cm.world_count))
+        com_y[0] = spec.rest_com[1]
+        work = np.zeros(cm.world_count)
+        positions = np.zeros((self.steps + 1, cm.node_count, 3), dtype=np.float32) if keep_positions else None
+        segments = self._segments(b)
+        with wp.ScopedDevice(self.device):
+            b.reset()
+            for k, (start, length) in enumerate(segments):
+                b.load(k)
+                launches.forward(start, length, record=record_last and k == len(segments) - 1)
+                b.store(k + 1, length)
+                com_y[start + 1 : start + length + 1] = b.com_sum.numpy()[1 : length + 1] / spec.total_mass
+                work += b.power.numpy()[:length].astype(np.float64).sum(axis=0) * self.options.dt
+                if positions is not None:
+                    positions[start : start + length + 1] = b.q.numpy()[: length + 1]
+            q_final = b.checkpoints["q"].numpy()[-1].astype(np.float64).reshape(cm.world_count, -1, 3)
+            failed_step = b.failed_step.numpy()
+        masses = spec.masses
+        final_com = (q_final * masses[None, :, None]).sum(axis=1) / masses.sum()
+        failed = (failed_step < self.steps) | ~np.all(np.isfinite(com_y), axis=0)
+        out = {
+            "score": score(self.task, spec, final_com, com_y.max(axis=0), work, failed),
+            "final_com": final_com,
+            "com_y": com_y,
+            "work": work,
+            "failed": failed,
+        }
+        if positions is not None:
+            shape = (self.steps + 1, cm.world_count, spec.node_count, 3)
+            out["positions"] = positions.astype(np.float64).reshape(shape).swapaxes(0, 1)
+        return out
+
+    def _backward(self, b: DiffBuffers, launches: SegmentLaunches, forward: dict) -> None:
+        cm, dt = b.cm, self.options.dt
+        truncated = self.settings.window_seconds is not None
+        d_com, d_max, d_work = fitness_adjoint(self.task, self.creature, forward["final_com"],
+                                               forward["com_y"].max(axis=0), forward["work"], forward["failed"])
+        masses = self.creature.masses
+        node_seed = (d_com[:, None, :] * (masses / masses.sum())[None, :, None]).reshape(-1, 3).astype(np.float32)
+        # The peak height is reached at one step per world (still at rest height: no seed).
+        peak_step = np.argmax(forward["com_y"], axis=0)
+        peak_seed = np.where(peak_step > 0, d_max / self.creature.total_mass, 0.0).astype(np.float32)
+        power_seed = np.broadcast_to((d_work * dt).astype(np.float32), (b.segment_steps, cm.world_count))
+        segments = self._segments(b)
+        with wp.ScopedDevice(self.device):
+            node_seed_wp = wp.array(node_seed, dtype=wp.vec3)
+            power_seed_wp = wp.array(np.ascontiguousarray(power_seed), dtype=wp.float32)
+            for k in reversed(range(len(segments))):
+                start, length = segments[k]
+                if k != len(segments) - 1:
+                    b.load(k)
+                    launches.forward(start, length, record=True)
+                b.zero_adjoints()
+                if k == len(segments) - 1 or truncated:
+                    wp.copy(b.q.grad[length], node_seed_wp)
+                else:
+                    b.seed_carried_adjoint(length)
+                wp.copy(b.power.grad, power_seed_wp, count=length * cm.world_count)
+                rows = peak_step - start
+                for w in np.flatnonzero((rows >= 1) & (rows <= length) & (peak_seed != 0.0)):
+                    b.com_sum.grad[int(rows[w])][int(w) : int(w) + 1].fill_(float(peak_seed[w]))
+                launches.backward(start, length)
+                if not truncated:
+                    b.hold_carried_adjoint()

@@ -1,0 +1,330 @@
+"""Per-step kernels of the differentiable rollout (host side: :mod:`crawlies.kernels.diff`).
+
+Each kernel is launched over elements (channels, springs, angular springs, claws, nodes) for one step
+and reads row ``row`` of per-step history buffers, writing row ``row + 1`` (or accumulating into row
+``row`` of a force buffer zeroed before the step), so nothing a later step needs is overwritten and
+``wp.Tape`` can replay the adjoints. The force laws are the pure ``@wp.func``'s of
+:mod:`crawlies.kernels.physics` and the controller functions of :mod:`crawlies.kernels.control`: the
+forward path runs the same arithmetic. What is only here are the two *smoothing* variants used for
+gradients (both exactly the forward law when their width is 0):
+
+- op-code commands switch at slot boundaries along a smoothstep ramp of half-width ``tau`` [s]
+  (:func:`smooth_opcode_command`);
+- contact with the penetration depth replaced by a softplus of width ``contact_width`` [m]
+  (:func:`smooth_contact_force`).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from crawlies.kernels.control import CONTROL_OPCODES, Control, channel_command, opcode_slot
+from crawlies.kernels.model import Model
+from crawlies.kernels.physics import (
+    SimParams,
+    angular_force,
+    ground_normal,
+    integrate_node,
+    muscle_natural_next,
+    penetration,
+    spring_force,
+)
+
+#: Logistic arguments are clamped to this magnitude so neither exp nor its adjoint overflows (smooth contact).
+_LOGIT_LIMIT = wp.constant(30.0)
+
+
+@wp.func
+def logistic(x: float):
+    return 1.0 / (1.0 + wp.exp(-wp.clamp(x, -_LOGIT_LIMIT, _LOGIT_LIMIT)))
+
+
+@wp.func
+def softplus(x: float):
+    return wp.max(x, 0.0) + wp.log(1.0 + wp.exp(-wp.abs(x)))
+
+
+# -- control -----------------------------------------------------------------------------------------
+@wp.func
+def opcode_table_value(m: Model, c: Control, w: int, g: int, slot: int, later: bool):
+    """Command of global channel g in row ``slot`` of world w's first-loop or later-loop table."""
+    chan0 = m.world_channel_start[w]
+    row = c.op_table_start[w] + slot * (m.world_channel_start[w + 1] - chan0) + (g - chan0)
+    if later:
+        return c.op_steady[row]
+    return c.op_first[row]
+
+
+@wp.func
+def smooth_ramp(x: float, half_width: float):
+    """0 for x ≤ -half_width, 1 for x ≥ half_width, smoothstep (C¹) in between."""
+    s = wp.clamp((x + half_width) / (2.0 * half_width), 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+@wp.func
+def slot_duration(c: Control, k0: int, n: int, period: float, j: int):
+    """Duration [s] of slot j of the world whose slots start at k0 (n slots, loop period [s])."""
+    end = period
+    if j + 1 < n:
+        end = c.op_slot_start[k0 + j + 1]
+    return end - c.op_slot_start[k0 + j]
+
+
+@wp.func
+def smooth_opcode_command(m: Model, c: Control, w: int, g: int, t: float, tau: float):
+    """Op-code command whose switch at each slot boundary is a smoothstep ramp of half-width ≤ tau [s].
+
+    Inside slot k at loop phase φ: u = cur + (cur − prev)(r((φ − start)/h₀) − 1) + (next − cur) r((φ − end)/h₁),
+    with h = min(tau, half of either neighbouring slot). The ramps of one slot never overlap, so u is
+    continuous (C¹) in time and in the slot starts and period (hence the durations), and is the hard
+    table value away from the boundaries. The phase is t − floor(t / period) · period: a longer period
+    also delays every later loop, as in the forward path.
+    """
+    slot, later = opcode_slot(c, w, t)
+    k0 = c.op_world_start[w]
+    n = c.op_world_start[w + 1] - k0
+    period = c.op_period[w]
+    phase = t - wp.floor(t / period) * period
+    cur = opcode_table_value(m, c, w, g, slot, later)
+    d_cur = slot_duration(c, k0, n, period, slot)
+    prev = float(0.0)  # commands start at 0 before the first slot
+    d_prev = d_cur
+    if slot > 0:
+        prev = opcode_table_value(m, c, w, g, slot - 1, later)
+        d_prev = slot_duration(c, k0, n, period, slot - 1)
+    elif later:
+        prev = opcode_table_value(m, c, w, g, n - 1, True)  # the previous loop's last slot
+        d_prev = slot_duration(c, k0, n, period, n - 1)
+    nxt = float(0.0)
+    if slot + 1 < n:
+        nxt = opcode_table_value(m, c, w, g, slot + 1, later)
+    else:
+        nxt = opcode_table_value(m, c, w, g, 0, True)  # the next loop's first slot
+    d_next = slot_duration(c, k0, n, period, (slot + 1) % n)
+    start = c.op_slot_start[k0 + slot]
+    h_start = wp.min(tau, 0.5 * wp.min(d_prev, d_cur))
+    h_end = wp.min(tau, 0.5 * wp.min(d_cur, d_next))
+    u = cur + (cur - prev) * (smooth_ramp(phase - start, h_start) - 1.0)
+    u = u + (nxt - cur) * smooth_ramp(phase - (start + d_cur), h_end)
+    return wp.clamp(u, -1.0, 1.0)
+
+
+@wp.kernel
+def commands_kernel(
+    # model
+    m: Model,
+    channel_world: wp.array(dtype=wp.int32),
+    # control
+    c: Control,
+    p: SimParams,
+    tau: float,
+    start: int,
+    # out
+    command_out: wp.array2d(dtype=wp.float32),
+):
+    # Controllers here are open loop, so a whole segment's commands come from one launch over (row, channel).
+    row, g = wp.tid()
+    w = channel_world[g]
+    step = start + row
+    # Held between control steps, evaluated at the same float32 time as in the fused kernel.
+    t = float(step - step % p.control_every) * p.dt
+    u = float(0.0)
+    if c.kind == CONTROL_OPCODES and tau > 0.0:
+        u = smooth_opcode_command(m, c, w, g, t, tau)
+    else:
+        slot = int(0)
+        later = False
+        if c.kind == CONTROL_OPCODES:
+            slot, later = opcode_slot(c, w, t)
+        u = channel_command(m, c, w, g, t, slot, later, 1.0, 0.0, 0.0, 0.0)
+    command_out[row, g] = u
+
+
+# -- forces ------------------------------------------------------------------------------------------
+@wp.kernel
+def springs_kernel(
+    # model
+    m: Model,
+    spring_world: wp.array(dtype=wp.int32),
+    p: SimParams,
+    # state in
+    q: wp.array2d(dtype=wp.vec3),
+    qd: wp.array2d(dtype=wp.vec3),
+    command: wp.array2d(dtype=wp.float32),
+    row: int,
+    # out
+    natural: wp.array2d(dtype=wp.float32),  # reads row, writes row + 1
+    force: wp.array2d(dtype=wp.vec3),
+    power: wp.array2d(dtype=wp.float32),
+):
+    i = wp.tid()
+    w = spring_world[i]
+    a = m.spring_a[i]
+    b = m.spring_b[i]
+    ch = m.spring_channel[i]
+    length = natural[row, i]
+    if ch >= 0:
+        length = muscle_natural_next(
+            length,
+            command[row, m.world_channel_start[w] + ch],
+            m.spring_rest_length[i],
+            m.spring_min_ratio[i],
+            m.spring_max_ratio[i],
+            m.spring_time_constant[i],
+            p.dt,
+        )
+    natural[row + 1, i] = length
+    fa, rel_v = spring_force(q[row, a], q[row, b], qd[row, a], qd[row, b], length, m.spring_stiffness[i],
+                             m.spring_damping[i])
+    wp.atomic_add(force, row, a, fa)
+    wp.atomic_sub(force, row, b, fa)
+    if ch >= 0:
+        wp.atomic_add(power, row, w, wp.abs(wp.length(fa) * rel_v))
+
+
+@wp.kernel
+def angular_kernel(
+    # model
+    m: Model,
+    angular_world: wp.array(dtype=wp.int32),
+    # state in
+    q: wp.array2d(dtype=wp.vec3),
+    qd: wp.array2d(dtype=wp.vec3),
+    command: wp.array2d(dtype=wp.float32),
+    row: int,
+    # out
+    force: wp.array2d(dtype=wp.vec3),
+    power: wp.array2d(dtype=wp.float32),
+):
+    i = wp.tid()
+    w = angular_world[i]
+    a = m.angular_a[i]
+    b = m.angular_b[i]
+    c = m.angular_c[i]
+    target = m.angular_target[i]
+    ch = m.angular_channel[i]
+    if ch >= 0:
+        target = target + wp.clamp(command[row, m.world_channel_start[w] + ch], -1.0, 1.0) * m.angular_range[i]
+    fa, fc, torque_power = angular_force(q[row, a], q[row, b], q[row, c], qd[row, a], qd[row, b], qd[row, c], target,
+                                         m.angular_stiffness[i], m.angular_damping[i], m.world_dims[w])
+    wp.atomic_add(force, row, a, fa)
+    wp.atomic_add(force, row, c, fc)
+    wp.atomic_sub(force, row, b, fa + fc)
+    if ch >= 0:
+        wp.atomic_add(power, row, w, wp.abs(torque_power))
+
+
+@wp.kernel
+def claws_kernel(
+    # model
+    m: Model,
+    claw_world: wp.array(dtype=wp.int32),
+    p: SimParams,
+    # state in
+    q: wp.array2d(dtype=wp.vec3),
+    qd: wp.array2d(dtype=wp.vec3),
+    command: wp.array2d(dtype=wp.float32),
+    row: int,
+    # out (grip and anchor: read row, write row + 1)
+    grip: wp.array2d(dtype=wp.int32),
+    anchor: wp.array2d(dtype=wp.vec3),
+    force: wp.array2d(dtype=wp.vec3),
+):
+    # Mirrors physics.claw_update (which mutates State in place) with the grip state in history rows.
+    k = wp.tid()
+    w = claw_world[k]
+    node = m.claw_node[k]
+    x = q[row, node]
+    held = anchor[row, k]
+    gripping = grip[row, k]
+    closed = command[row, m.world_channel_start[w] + m.claw_channel[k]] > 0.0
+    if not closed:
+        gripping = 0
+    elif gripping == 0 and penetration(p, x, m.node_radius[node]) > -p.claw_contact_margin:
+        gripping = 1
+        held = x
+    new_anchor = held
+    if gripping != 0:
+        stretch = x - held
+        f = -stretch * m.claw_stiffness[k] - qd[row, node] * m.claw_damping[k]
+        fmag = wp.length(f)
+        limit = m.claw_strength[k]
+        if fmag > limit:
+            f = f * (limit / fmag)
+            sl = wp.length(stretch)
+            if sl > 0.0:
+                new_anchor = x - stretch * (wp.min(sl, limit / m.claw_stiffness[k]) / sl)
+        wp.atomic_add(force, row, node, f)
+    grip[row + 1, k] = gripping
+    anchor[row + 1, k] = new_anchor
+
+
+# -- integration -------------------------------------------------------------------------------------
+@wp.func
+def smooth_contact_force(p: SimParams, q: wp.vec3, qd: wp.vec3, mass: float, radius: float, mu: float, width: float):
+    """:func:`~crawlies.kernels.physics.contact_force` with depth → width · softplus(depth / width) [N].
+
+    The normal force, its damping (gated by σ(depth / width)) and the friction it bounds then vary
+    smoothly through touchdown and lift-off instead of switching on at depth 0.
+    """
+    x = penetration(p, q, radius) / width
+    n = ground_normal(p, q[0])
+    vn = wp.dot(qd, n)
+    fn = wp.max(mass * (p.ground_stiffness * width * softplus(x) - p.ground_damping * vn * logistic(x)), 0.0)
+    vt = qd - n * vn
+    speed = wp.length(vt)
+    ft_mag = mu * p.ground_friction * fn * speed / wp.sqrt(speed * speed + p.friction_velocity * p.friction_velocity)
+    ft_mag = wp.min(ft_mag, mass * speed / p.dt)
+    ft = wp.vec3(0.0)
+    if speed > 0.0:
+        ft = -vt * (ft_mag / speed)
+    return n * fn + ft
+
+
+@wp.kernel
+def integrate_kernel(
+    # model
+    m: Model,
+    node_world: wp.array(dtype=wp.int32),
+    p: SimParams,
+    p_no_contact: SimParams,
+    contact_width: float,
+    step: int,
+    # state in
+    force: wp.array2d(dtype=wp.vec3),
+    row: int,
+    # out (q, qd: read row, write row + 1)
+    q: wp.array2d(dtype=wp.vec3),
+    qd: wp.array2d(dtype=wp.vec3),
+    com_sum: wp.array2d(dtype=wp.float32),  # Σ mass · y [kg m] per world, row + 1
+    failed_step: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    w = node_world[i]
+    mass = m.node_mass[i]
+    x = q[row, i]
+    v = qd[row, i]
+    if failed_step[w] < step:  # a failed world is frozen, as in the fused kernel
+        q[row + 1, i] = x
+        qd[row + 1, i] = v
+        return
+    x_new = x
+    v_new = v
+    if contact_width > 0.0:
+        # The smoothed contact replaces the forward law; integrate_node then adds gravity and drag only.
+        f = force[row, i] + smooth_contact_force(p, x, v, mass, m.node_radius[i], m.node_friction[i], contact_width)
+        x_new, v_new = integrate_node(p_no_contact, x, v, f, mass, m.node_radius[i], m.node_friction[i],
+                                      m.world_dims[w])
+    else:
+        x_new, v_new = integrate_node(p, x, v, force[row, i], mass, m.node_radius[i], m.node_friction[i],
+                                      m.world_dims[w])
+    if wp.dot(x_new, x_new) < p.max_distance * p.max_distance and wp.dot(v_new, v_new) < p.max_speed * p.max_speed:
+        q[row + 1, i] = x_new
+        qd[row + 1, i] = v_new
+        wp.atomic_add(com_sum, row + 1, w, mass * x_new[1])
+    else:
+        q[row + 1, i] = x
+        qd[row + 1, i] = v
+        wp.atomic_min(failed_step, w, step)
+

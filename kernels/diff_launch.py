@@ -1,0 +1,209 @@
+"""Buffers and launch sequences of the differentiable rollout (used by :mod:`crawlies.kernels.diff`).
+
+:class:`DiffBuffers` holds one segment of per-step histories (values and adjoints) and the checkpoints
+of a batch. :class:`SegmentLaunches` runs a segment's kernels forward and their adjoints in reverse.
+
+Two engines run the same launches. ``"replay"`` (default) records each launch once as a
+``warp.Launch`` (forward and adjoint, the adjoint containers built once by ``wp.Tape.get_adjoint``)
+and replays it with only the row and step arguments changed: per launch that costs a few µs of Python
+instead of the ~100 µs a ``wp.Tape`` spends rebuilding struct adjoints on every recorded launch.
+``"tape"`` records the segment on a ``wp.Tape`` and calls ``backward()`` — the reference the tests
+compare the replay engine with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from crawlies.kernels import diff_kernels as dk
+from crawlies.kernels.control import Control
+from crawlies.kernels.model import CompiledModel
+from crawlies.kernels.physics import SimParams
+
+ENGINES = ("replay", "tape")
+NEVER_FAILED = 2**31 - 1
+#: Histories whose adjoint is carried from one segment into the previous one.
+CARRIED = ("q", "qd", "natural", "anchor")
+
+
+class DiffBuffers:
+    """One segment of histories for a compiled batch, plus its checkpoints.
+
+    Row j of ``q``, ``qd`` (node_count,) [m, m/s], ``natural`` (spring_count,) [m], ``anchor`` (claw
+    grip points [m]), ``grip`` and ``com_sum`` (Σ mass · y per world [kg m]) is the state after j steps
+    of the segment; row j of ``force`` [N], ``command`` and ``power`` [W] belongs to step j.
+    """
+
+    def __init__(self, cm: CompiledModel, segment_steps: int, segment_count: int) -> None:
+        d = cm.device
+        self.cm = cm
+        self.segment_steps = segment_steps
+
+        def owner(family: str) -> wp.array:
+            counts = np.diff(cm.starts[family])
+            return wp.array(np.repeat(np.arange(cm.world_count), counts).astype(np.int32), dtype=wp.int32, device=d)
+
+        self.node_world, self.spring_world = owner("node"), owner("spring")
+        self.angular_world, self.claw_world, self.channel_world = owner("angular"), owner("claw"), owner("channel")
+        rows, n, k = segment_steps + 1, cm.node_count, max(cm.claw_count, 1)
+        c, w = max(cm.channel_count, 1), cm.world_count
+
+        def hist(count: int, cols: int, dtype=wp.float32, grad: bool = True) -> wp.array:
+            return wp.zeros((count, cols), dtype=dtype, device=d, requires_grad=grad)
+
+        self.q, self.qd = hist(rows, n, wp.vec3), hist(rows, n, wp.vec3)
+        self.natural = hist(rows, cm.spring_count)
+        self.anchor, self.grip = hist(rows, k, wp.vec3), hist(rows, k, wp.int32, False)
+        self.com_sum = hist(rows, w)
+        self.force, self.command = hist(segment_steps, n, wp.vec3), hist(segment_steps, c)
+        self.power = hist(segment_steps, w)
+        self.failed_step = wp.full(w, NEVER_FAILED, dtype=wp.int32, device=d)
+        self.checkpoints = {
+            name: wp.zeros((segment_count + 1, getattr(self, name).shape[1]), dtype=getattr(self, name).dtype,
+                           device=d)
+            for name in (*CARRIED, "grip")
+        }
+        self.carried_adjoint = {name: wp.zeros_like(getattr(self, name)[0]) for name in CARRIED}
+
+    def reset(self) -> None:
+        """Checkpoint 0 := the rest pose (zero velocity, relaxed muscles, claws open); no world failed."""
+        m = self.cm.model
+        self.checkpoints["q"][0].assign(m.node_rest)
+        self.checkpoints["natural"][0].assign(m.spring_rest_length)
+        for name in ("qd", "anchor", "grip"):
+            self.checkpoints[name][0].zero_()
+        self.failed_step.fill_(NEVER_FAILED)
+
+    def load(self, k: int) -> None:
+        """Row 0 := checkpoint k; zero the accumulated rows."""
+        for name, ck in self.checkpoints.items():
+            wp.copy(getattr(self, name)[0], ck[k])
+        for a in (self.force, self.power, self.com_sum):
+            a.zero_()
+
+    def store(self, k: int, row: int) -> None:
+        """Checkpoint k := row ``row``."""
+        for name, ck in self.checkpoints.items():
+            wp.copy(ck[k], getattr(self, name)[row])
+
+    def zero_adjoints(self) -> None:
+        for name in (*CARRIED, "com_sum", "force", "command", "power"):
+            getattr(self, name).grad.zero_()
+
+    def hold_carried_adjoint(self) -> None:
+        """Keep row 0's adjoints: they seed the last row of the previous segment."""
+        for name in CARRIED:
+            wp.copy(self.carried_adjoint[name], getattr(self, name).grad[0])
+
+    def seed_carried_adjoint(self, row: int) -> None:
+        for name in CARRIED:
+            wp.copy(getattr(self, name).grad[row], self.carried_adjoint[name])
+
+
+@dataclass
+class _Call:
+    """One kernel launch with ``row`` / ``step`` / ``start`` arguments filled in per step."""
+
+    kernel: object
+    dim: tuple[int, ...]
+    inputs: list
+    outputs: list
+    per_step: bool
+    forward: wp.Launch | None = None
+    adjoint: wp.Launch | None = None
+
+    def __post_init__(self) -> None:
+        #: Kernel argument index of each of row / step / start that the kernel takes.
+        self.index = {a.label: i for i, a in enumerate(self.kernel.adj.args) if a.label in ("row", "step", "start")}
+
+    def arguments(self, row: int, step: int) -> list:
+        values = {"row": row, "step": step, "start": step}
+        names = [a.label for a in self.kernel.adj.args[: len(self.inputs)]]
+        return [values[name] if name in values else a for name, a in zip(names, self.inputs, strict=True)]
+
+
+class SegmentLaunches:
+    """The kernels of one segment for a batch, a controller and settings, run forward or in reverse."""
+
+    def __init__(self, b: DiffBuffers, control: Control, params: SimParams, params_no_contact: SimParams,
+                 temperature: float, contact_width: float, engine: str, *, adjoint: bool = True) -> None:
+        if engine not in ENGINES:
+            raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
+        cm, m = b.cm, b.cm.model
+        self.engine, self.b, self.device = engine, b, cm.device
+        self.calls: list[_Call] = []
+        if cm.channel_count:
+            self._add(dk.commands_kernel, (b.segment_steps, cm.channel_count),
+                      [m, b.channel_world, control, params, float(temperature), 0], [b.command], per_step=False)
+        self._add(dk.springs_kernel, (cm.spring_count,), [m, b.spring_world, params, b.q, b.qd, b.command, 0],
+                  [b.natural, b.force, b.power])
+        if cm.angular_count:
+            self._add(dk.angular_kernel, (cm.angular_count,), [m, b.angular_world, b.q, b.qd, b.command, 0],
+                      [b.force, b.power])
+        if cm.claw_count:
+            self._add(dk.claws_kernel, (cm.claw_count,), [m, b.claw_world, params, b.q, b.qd, b.command, 0],
+                      [b.grip, b.anchor, b.force])
+        self._add(dk.integrate_kernel, (cm.node_count,),
+                  [m, b.node_world, params, params_no_contact, float(contact_width), 0, b.force, 0],
+                  [b.q, b.qd, b.com_sum, b.failed_step])
+        self._tape: wp.Tape | None = None
+        if engine == "replay":
+            adjoints = wp.Tape()
+            for call in self.calls:
+                args = call.arguments(0, 0)
+                call.forward = wp.launch(call.kernel, dim=call.dim, inputs=args, outputs=call.outputs,
+                                         device=self.device, record_cmd=True)
+                if adjoint:
+                    call.adjoint = wp.launch(
+                        call.kernel, dim=call.dim, inputs=args, outputs=call.outputs, device=self.device,
+                        adj_inputs=[adjoints.get_adjoint(a) for a in args],
+                        adj_outputs=[adjoints.get_adjoint(a) for a in call.outputs], adjoint=True, record_cmd=True,
+                    )
+
+    def _add(self, kernel, dim, inputs, outputs, *, per_step: bool = True) -> None:
+        self.calls.append(_Call(kernel, dim, inputs, outputs, per_step))
+
+    def _run(self, call: _Call, launch: wp.Launch | None, row: int, step: int, length: int) -> None:
+        if launch is None:  # tape engine
+            dim = (length, call.dim[1]) if not call.per_step else call.dim
+            wp.launch(call.kernel, dim=dim, inputs=call.arguments(row, step), outputs=call.outputs, device=self.device)
+            return
+        for name, i in call.index.items():
+            launch.set_param_at_index(i, {"row": row, "step": step, "start": step}[name])
+        if not call.per_step:
+            launch.set_dim((length, call.dim[1]))
+        launch.launch()
+
+    def forward(self, start: int, length: int, *, record: bool) -> None:
+        """Run ``length`` steps from step ``start`` (rows 0 → length); ``record``: keep what backward needs."""
+        self._tape = wp.Tape() if (record and self.engine == "tape") else None
+        if self._tape is not None:
+            self._tape.__enter__()
+        try:
+            for call in self.calls:
+                if not call.per_step:
+                    self._run(call, call.forward, 0, start, length)
+            for j in range(length):
+                for call in self.calls:
+                    if call.per_step:
+                        self._run(call, call.forward, j, start + j, length)
+        finally:
+            if self._tape is not None:
+                self._tape.__exit__(None, None, None)
+
+    def backward(self, start: int, length: int) -> None:
+        """Adjoints of the segment just run forward, from its seeded last row back to row 0."""
+        if self.engine == "tape":
+            self._tape.backward()
+            self._tape = None
+            return
+        for j in reversed(range(length)):
+            for call in reversed(self.calls):
+                if call.per_step:
+                    self._run(call, call.adjoint, j, start + j, length)
+        for call in self.calls:
+            if not call.per_step:
+                self._run(call, call.adjoint, 0, start, length)
