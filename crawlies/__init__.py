@@ -15,6 +15,8 @@ _LAZY = {
     "Task": "crawlies.kernels.tasks",
     "Evaluator": "crawlies.kernels.evaluate",
     "Trajectory": "crawlies.creatures.trajectory",
+    "compare": "crawlies.optim.compare",
+    "CompareConfig": "crawlies.optim.compare",
 }
 
 

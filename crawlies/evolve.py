@@ -88,6 +88,10 @@ def evolve(
     resume: bool = False,
     config: str | os.PathLike[str] | None = None,
     seconds: float | None = None,
+    islands: int | None = None,
+    migration_interval: int | None = None,
+    migrants: int | None = None,
+    ray: str | bool | None = None,
     callbacks: Sequence[Callable[[Progress], bool | None]] = (),
 ) -> EvolveResult:
     """Evolve a controller for ``creature`` on ``task``.
@@ -110,6 +114,12 @@ def evolve(
             the uninterrupted run would (CPU). Only ``generations`` and ``device`` may change.
         config: A TOML configuration file (see :class:`crawlies.runs.EvolveConfig`); unknown keys are errors.
         seconds: Evaluation duration [s].
+        islands: Island-model GA with this many islands of ``population`` each (``[islands] count``).
+        migration_interval: Islands send migrants to their ring neighbour every this many generations.
+        migrants: Individuals each island sends per migration (its best; they replace the neighbour's worst).
+        ray: Run the islands on Ray, one actor each: ``True`` (Ray's discovery, else a new local cluster),
+            ``"auto"``, ``"local"`` or a cluster address (see :func:`crawlies.distributed.connect`). The
+            result is the same as in-process islands (CPU).
         callbacks: Called after every generation with a :class:`crawlies.optim.Progress`; a truthy
             return stops the run (resumable).
 
@@ -127,7 +137,12 @@ def evolve(
         "seed": seed,
         "device": device,
         "seconds": seconds,
+        "islands": {"count": islands, "migration_interval": migration_interval, "migrants": migrants},
     }
+    if ray:
+        from crawlies.distributed import require_ray
+
+        require_ray()
     rundir = RunDirectory(out) if out is not None else None
     if resume:
         cfg = _resume_config(rundir, config, overrides, spec_given)
@@ -135,6 +150,8 @@ def evolve(
         if rundir is not None:
             rundir.check_free()
         cfg = _new_config(config, overrides)
+    if ray and cfg.islands is None:
+        raise ValueError("ray: expected an island run (islands >= 2); one population runs in this process")
     spec = spec_given if spec_given is not None else _load_creature(cfg)
     problem = _make_problem(cfg, spec)
     cfg = replace(cfg, device=problem.evaluator.device)
@@ -147,7 +164,7 @@ def evolve(
             cfg = _store_creature(rundir, cfg, spec, given=spec_given is not None)
         rundir.write_config(cfg)
         rundir.write_log(checkpoint.trace if checkpoint else ())
-    return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped)
+    return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
 
 
 def _is_spec(x: Any) -> bool:
@@ -239,7 +256,10 @@ def _find_checkpoint(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec
             if payload.get("config_digest") != cfg.digest() or payload.get("creature_digest") != _creature_digest(spec):
                 raise CheckpointError(f"checkpoint {path} was written by a different configuration or creature")
             checkpoint = RunCheckpoint.from_dict(payload["run"])
-            make_optimizer(cfg.optimizer, cfg.optimizer_config).load_state_dict(problem, checkpoint.optimizer_state)
+            if cfg.islands is None:
+                make_optimizer(cfg.optimizer, cfg.optimizer_config).load_state_dict(problem, checkpoint.optimizer_state)
+            else:
+                _check_island_state(cfg, spec, problem, checkpoint.optimizer_state)
         except (CheckpointError, ValueError, KeyError, TypeError) as exc:
             reason = str(exc) if isinstance(exc, CheckpointError) else f"checkpoint {path} is invalid: {exc}"
             skipped.append((path, reason))
@@ -251,16 +271,33 @@ def _find_checkpoint(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec
     raise ValueError(f"resume: no usable checkpoint in {rundir.checkpoint_dir}: {reasons}")
 
 
-def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks, resumed_from, skipped):
+def _check_island_state(cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem, state) -> None:
+    from crawlies.distributed import island_pool
+    from crawlies.optim.islands import IslandModel
+
+    with island_pool(cfg, spec, problem) as pool:
+        IslandModel(cfg.islands, pool, problem).load_state_dict(problem, state)
+
+
+def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks, resumed_from, skipped, *, ray=None):
     from crawlies.optim import make_optimizer, run
 
-    optimizer = make_optimizer(cfg.optimizer, cfg.optimizer_config)
     files: dict[str, Path] = {}
     writers = []
     if rundir is not None:
         files = {"config": rundir.config_path, "log": rundir.log_path, "best": rundir.best_path}
         writers.append(_RunWriter(rundir, cfg, spec, problem, files))
-    result = run(problem, optimizer, seed=cfg.seed, callbacks=[*writers, *callbacks], resume=checkpoint)
+    callbacks = [*writers, *callbacks]
+    if cfg.islands is None:
+        optimizer = make_optimizer(cfg.optimizer, cfg.optimizer_config)
+        result = run(problem, optimizer, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
+    else:
+        from crawlies.distributed import island_pool
+        from crawlies.optim.islands import IslandModel, run_islands
+
+        with island_pool(cfg, spec, problem, ray=ray) as pool:
+            model = IslandModel(cfg.islands, pool, problem)
+            result = run_islands(problem, model, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
     if result.best_genome is None:
         raise RuntimeError("evolve: every fitness was NaN; no best genome")  # the evaluator never returns NaN
     if rundir is not None:

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.tasks import Task
     from crawlies.optim.base import IterationRecord
+    from crawlies.optim.islands import IslandConfig
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +56,7 @@ TOP_LEVEL_DEFAULTS: dict[str, Any] = {
     "device": None,
 }
 #: Sections of an evolve configuration besides the optimizers' own (one per registered optimizer).
-SECTIONS = ("opcodes", "trees", "cpg", "sim", "run")
+SECTIONS = ("opcodes", "trees", "cpg", "sim", "run", "islands")
 #: Keys the top level owns, so an optimizer section may not set them.
 _SHARED_OPTIMIZER_KEYS = ("population", "generations")
 #: What may change when a run is resumed (everything else must match the run directory's config).
@@ -100,6 +101,7 @@ class EvolveConfig:
         opcodes, trees, cpg: Genome bounds per controller kind.
         sim: Physics settings.
         run: Run-directory settings.
+        islands: Island-model settings (``population`` is then per island); ``None`` for one population.
         base_dir: Directory relative creature paths are resolved against.
     """
 
@@ -118,6 +120,7 @@ class EvolveConfig:
     cpg: CpgConfig
     sim: SimOptions
     run: RunOptions
+    islands: IslandConfig | None = None
     base_dir: str = field(default=".", compare=False)
 
     def to_table(self) -> dict[str, Any]:
@@ -138,8 +141,14 @@ class EvolveConfig:
         table[self.optimizer] = _toml_ready({k: v for k, v in section.items() if k not in _SHARED_OPTIMIZER_KEYS})
         for name in ("opcodes", "trees", "cpg", "run"):
             table[name] = _toml_ready(asdict(getattr(self, name)))
+        if self.islands is not None:  # only then, so one-population digests are unchanged
+            table["islands"] = asdict(self.islands)
         table["sim"] = _toml_ready(self.sim.to_dict())
         return table
+
+    def log_columns(self) -> tuple[str, ...]:
+        """``log.csv``'s columns: :data:`LOG_COLUMNS`, then an island run's per-island ones."""
+        return LOG_COLUMNS + (self.islands.log_columns() if self.islands is not None else ())
 
     def to_toml(self) -> str:
         import tomli_w
@@ -212,6 +221,7 @@ def build_config(
         seconds=float(top["seconds"]),
         device=top["device"],
         base_dir=str(base_dir),
+        islands=_resolve_islands(table.get("islands", {}), (overrides or {}).get("islands"), top, source),
         **_resolve_sections(table, top, source),
     )
 
@@ -271,6 +281,21 @@ def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: 
     return out
 
 
+def _resolve_islands(section: Any, given: Mapping[str, Any] | None, top: Mapping[str, Any], source: str):
+    """The ``[islands]`` section with ``given`` (non-None values win) on top; ``None`` for one population."""
+    from crawlies.optim.islands import IslandConfig
+
+    _check_section(source, "islands", section, IslandConfig)
+    merged = {**section, **{k: v for k, v in (given or {}).items() if v is not None}}
+    if not merged:
+        return None
+    if "count" not in merged:
+        raise ValueError(f"{source}: [islands]: count: expected the number of islands, got none")
+    islands = _construct(source, "islands", lambda d: IslandConfig(**d), merged)
+    _construct(source, "islands", lambda c: c.check_run(top["optimizer"], top["population"]), islands)
+    return islands if islands.count > 1 else None
+
+
 def _check_type(source: str, key: str, value: Any, types, expected: str) -> None:
     if isinstance(value, bool) or not isinstance(value, types):
         raise ValueError(f"{source}: {key}: expected {expected}, got {value!r}")
@@ -311,6 +336,10 @@ def resume_config(stored: EvolveConfig, overrides: Mapping[str, Any], *, source:
         if value is None:
             continue
         current = getattr(stored, key)
+        if key == "islands":
+            base = asdict(current) if current is not None else {}
+            value = _resolve_islands(base, value, {"optimizer": stored.optimizer, "population": stored.population},
+                                     source)
         if key == "task" and not isinstance(value, type(current)):
             from crawlies.kernels.tasks import Task
 
@@ -377,6 +406,8 @@ class RunDirectory:
         self.log_path = self.path / "log.csv"
         self.best_path = self.path / "best.json"
         self.checkpoint_dir = self.path / "checkpoints"
+        #: ``log.csv``'s columns; :meth:`write_config` sets them from the configuration.
+        self.log_columns: tuple[str, ...] = LOG_COLUMNS
 
     def holds_run(self) -> bool:
         return self.config_path.exists()
@@ -397,6 +428,7 @@ class RunDirectory:
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
 
     def write_config(self, config: EvolveConfig) -> Path:
+        self.log_columns = config.log_columns()
         return atomic_write_text(self.config_path, config.to_toml())
 
     # -- log.csv --------------------------------------------------------------------------------------
@@ -404,13 +436,13 @@ class RunDirectory:
         """Rewrite ``log.csv`` with exactly these rows (used at the start and on resume)."""
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")
-        writer.writerow(LOG_COLUMNS)
-        writer.writerows(_log_row(r) for r in records)
+        writer.writerow(self.log_columns)
+        writer.writerows(_log_row(r, self.log_columns) for r in records)
         return atomic_write_text(self.log_path, buffer.getvalue())
 
     def append_log(self, record: IterationRecord) -> None:
         buffer = io.StringIO()
-        csv.writer(buffer, lineterminator="\n").writerow(_log_row(record))
+        csv.writer(buffer, lineterminator="\n").writerow(_log_row(record, self.log_columns))
         with open(self.log_path, "a", encoding="utf-8", newline="\n") as fh:
             fh.write(buffer.getvalue())
             fh.flush()
@@ -475,7 +507,8 @@ class RunDirectory:
         return atomic_write_text(self.best_path, json.dumps(best, indent=2) + "\n")
 
 
-def _log_row(r: IterationRecord) -> list[str]:
+def _log_row(r: IterationRecord, columns: Sequence[str] = LOG_COLUMNS) -> list[str]:
+    extra = [_format_float(r.extra.get(c, math.nan)) for c in columns[len(LOG_COLUMNS) :]]
     return [
         str(r.iteration),
         _format_float(r.best),
@@ -485,6 +518,7 @@ def _log_row(r: IterationRecord) -> list[str]:
         str(r.rollouts),
         _format_float(r.wall_seconds),
         _format_float(r.best_metrics.get("body_lengths", math.nan)),
+        *extra,
     ]
 
 

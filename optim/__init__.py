@@ -1,5 +1,6 @@
 """crawlies.optim: problems, the batched ask/tell optimizer protocol, the run loop, and the optimizers."""
 
+from crawlies.optim import nlopt_opt
 from crawlies.optim.base import (
     IterationRecord,
     Optimizer,
@@ -10,11 +11,20 @@ from crawlies.optim.base import (
     make_rng,
     run,
 )
+from crawlies.optim.cmaes_opt import CMAES, CMAESConfig
 from crawlies.optim.ga import GAConfig, GeneticAlgorithm
+from crawlies.optim.gradient import GradientConfig, GradientOptimizer
+from crawlies.optim.hybrid import HybridConfig, HybridOptimizer
 from crawlies.optim.problem import ControllerProblem, FunctionProblem, Problem
 
 #: Optimizer name -> (config class, optimizer class); ``make_optimizer`` builds from these.
-OPTIMIZERS = {"ga": (GAConfig, GeneticAlgorithm)}
+OPTIMIZERS = {
+    "ga": (GAConfig, GeneticAlgorithm),
+    "cmaes": (CMAESConfig, CMAES),
+    "grad": (GradientConfig, GradientOptimizer),
+    "hybrid": (HybridConfig, HybridOptimizer),
+    **nlopt_opt.registry_entries(),
+}
 
 
 def make_optimizer(name: str, config=None) -> Optimizer:

@@ -246,6 +246,8 @@ class IterationRecord:
         rollouts: Rollouts spent so far (cumulative).
         wall_seconds: Wall time so far [s] (cumulative, across resumes).
         best_metrics: The problem's metrics of the best-so-far candidate (e.g. ``body_lengths``).
+        extra: Further values of this iteration, one ``log.csv`` column each (the island model's per-island
+            best and median); empty for a single optimizer.
     """
 
     iteration: int
@@ -256,10 +258,14 @@ class IterationRecord:
     rollouts: int
     wall_seconds: float
     best_metrics: Mapping[str, float] = field(default_factory=dict)
+    extra: Mapping[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["best_metrics"] = dict(self.best_metrics)
+        del d["extra"]
+        if self.extra:  # only then, so single-optimizer checkpoints stay as they were
+            d["extra"] = dict(self.extra)
         return d
 
     @classmethod
@@ -273,6 +279,7 @@ class IterationRecord:
             rollouts=int(d["rollouts"]),
             wall_seconds=float(d["wall_seconds"]),
             best_metrics={str(k): float(v) for k, v in d["best_metrics"].items()},
+            extra={str(k): float(v) for k, v in d.get("extra", {}).items()},
         )
 
 

@@ -14,6 +14,9 @@ import pytest
 
 from crawlies.kernels.controllers import OpcodeConfig, OpcodeProgram, TreeConfig, TreeProgram
 from crawlies.optim import FunctionProblem, GAConfig, GeneticAlgorithm, Problem, Status, run
+from crawlies.optim.cmaes_opt import CMAES, CMAESConfig
+from crawlies.optim.gradient import GradientConfig, GradientOptimizer
+from crawlies.optim.nlopt_opt import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, NLoptConfig, NLoptOptimizer
 from crawlies.optim.problem import _random_bounded_tree
 
 
@@ -68,6 +71,18 @@ CASES = [
     ),
     ("ga-rank-no-elite", lambda: GeneticAlgorithm(GAConfig(population=9, generations=4, elite_count=0,
                                                            selection="rank")), PROBLEMS),
+    ("cmaes-ipop", lambda: CMAES(CMAESConfig(population=6, generations=5)), ("vector",)),
+    ("cmaes-center-no-restart", lambda: CMAES(CMAESConfig(generations=5, initial_mean="center", restart="none")),
+     ("vector",)),
+    # maxeval=4: every instance ends and restarts within the run (the DIRECT family's seed enters there).
+    *[(f"nlopt-{a}", lambda a=a: NLoptOptimizer(NLoptConfig(algorithm=a, population=3, generations=6, maxeval=4)),
+       ("vector",)) for a in LOCAL_ALGORITHMS + GLOBAL_ALGORITHMS],
+    ("nlopt-sequential", lambda: NLoptOptimizer(NLoptConfig(algorithm="LN_BOBYQA", population=2, generations=12,
+                                                            maxeval=5, lockstep=False)), ("vector",)),
+    # No gradient on these problems: grad falls back to central finite differences.
+    ("grad-adam", lambda: GradientOptimizer(GradientConfig(starts=3, iterations=4)), ("vector",)),
+    ("grad-ascent", lambda: GradientOptimizer(GradientConfig(starts=2, iterations=4, method="ascent",
+                                                             accept_only_improvements=False)), ("vector",)),
 ]
 PAIRS = [pytest.param((make, kind), id=f"{name}-{kind}") for name, make, kinds in CASES for kind in kinds]
 

@@ -27,6 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="run directory (default runs/<creature>-<controller>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
     p.add_argument("--config", metavar="FILE.toml", help="configuration file (see config.toml of any run)")
+    p.add_argument("--islands", type=int, metavar="N", help="island-model GA: N populations of --population each")
+    p.add_argument("--migration-interval", type=int, metavar="K", help="migrate every K generations (default 5)")
+    p.add_argument("--migrants", type=int, metavar="M", help="best individuals sent to the ring neighbour (default 2)")
+    p.add_argument("--ray", nargs="?", const=True, metavar="ADDRESS|auto|local",
+                   help="one Ray actor per island (bare: RAY_ADDRESS, else this machine's cluster, else a new one)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=_run)
 
@@ -72,6 +77,9 @@ def _run(args) -> int:
 
     if args.resume and not args.out:
         raise UserError("--resume: expected --out DIR naming the run to continue")
+    from crawlies.distributed import check_ray_flag
+
+    check_ray_flag(args.ray)
     out = args.out or _default_out(args)
     total = args.generations
     if total is None:
@@ -92,6 +100,10 @@ def _run(args) -> int:
             resume=args.resume,
             config=args.config,
             seconds=args.seconds,
+            islands=args.islands,
+            migration_interval=args.migration_interval,
+            migrants=args.migrants,
+            ray=args.ray,
             callbacks=callbacks,
         )
     except KeyboardInterrupt:

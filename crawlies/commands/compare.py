@@ -1,0 +1,171 @@
+"""``crawlies compare --out DIR [--config FILE.toml] [--optimizers A,B] [--creatures X,Y] [--seeds 0-4] ...``."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+
+#: Flags that take a value, in the order the reconstructed command line lists them.
+_VALUE_FLAGS = ("config", "optimizers", "creatures", "tasks", "seeds", "budget", "seconds", "checkpoints", "target",
+                "device", "workers", "video_seconds", "checkpoint_seconds", "out")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="compare optimizers at equal rollout budgets (resumable)",
+        description="Run optimizers × creatures × tasks × seeds at equal rollout budgets and write results.csv, "
+        "summary.md, convergence.png and best_grid.mp4 into --out. Flags override the --config file. Rerunning "
+        "the same command skips the runs already finished (an interrupted compare resumes); a run that fails is "
+        "recorded as failed and the others go on.",
+    )
+    p.add_argument("--config", metavar="FILE.toml", help="comparison file (keys: the long flags, plus optimizer "
+                   "sections such as [ga], [cmaes], [nlopt], [\"nlopt:LN_BOBYQA\"] and a [controllers] table)")
+    p.add_argument("--optimizers", metavar="A,B,...", help="registry names, e.g. ga,cmaes,nlopt:LN_BOBYQA "
+                   "(crawlies compare --list-optimizers shows them)")
+    p.add_argument("--creatures", metavar="X,Y,...", help="built-in names or creature files")
+    p.add_argument("--tasks", metavar="T,...", help="walk, walk-efficient, jump, climb, reach (default walk)")
+    p.add_argument("--seeds", metavar="LIST", help="seeds: 0,1,2 or a range 0-4 (default 0,1,2)")
+    p.add_argument("--budget", type=int, help="rollouts per run (default 2000; a backward pass counts as one)")
+    p.add_argument("--seconds", type=float, help="evaluation duration [s] (default 10)")
+    p.add_argument("--checkpoints", type=int, help="budget checkpoints per run in results.csv (default 20)")
+    p.add_argument("--target", type=float, help="fitness for 'rollouts to target' (default: the GA's median)")
+    p.add_argument("--device", help="cpu or cuda:0 (default: cuda when present)")
+    p.add_argument("--workers", type=int, help="runs at once, in separate processes (default 1)")
+    p.add_argument("--no-video", dest="video", action="store_false", default=None, help="skip best_grid.mp4")
+    p.add_argument("--video-seconds", type=float, help="seconds of each best run in the video (default --seconds)")
+    p.add_argument("--checkpoint-seconds", type=float, help="a run checkpoints itself this often [s] (default 60)")
+    p.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
+    p.add_argument("--ray", nargs="?", const=True, metavar="ADDRESS|auto|local",
+                   help="every run a Ray task (bare: RAY_ADDRESS, else this machine's cluster, else a new one)")
+    p.add_argument("--out", help="output directory (reuse it to resume)")
+    p.add_argument("--list-optimizers", action="store_true", help="print the registered optimizers and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_run)
+
+
+def parse_list(text: str | None) -> tuple[str, ...] | None:
+    """``"a, b,c"`` -> ``("a", "b", "c")``; ``None`` stays ``None``."""
+    if text is None:
+        return None
+    return tuple(item.strip() for item in text.split(",") if item.strip())
+
+
+def parse_seeds(text: str | None) -> tuple[int, ...] | None:
+    """``"0,1,2"``, ``"0-4"`` or a mix (``"0-2,7"``) -> the seeds; raises ``ValueError`` naming the flag."""
+    if text is None:
+        return None
+    seeds: list[int] = []
+    for item in parse_list(text) or ():
+        try:
+            if "-" in item:
+                low, high = (int(v) for v in item.split("-", 1))
+                if high < low:
+                    raise ValueError
+                seeds.extend(range(low, high + 1))
+            else:
+                seeds.append(int(item))
+        except ValueError:
+            raise ValueError(f"--seeds: expected integers or ranges such as 0,1,2 or 0-4, got {text!r}") from None
+    return tuple(seeds)
+
+
+class ProgressLines:
+    """One stderr line per run: done (with its best fitness, rollouts and wall time) or skipped."""
+
+    def __init__(self, stream=None) -> None:
+        self.stream = stream or sys.stderr
+
+    def __call__(self, event) -> None:
+        width = len(str(event.total))
+        head = f"[{event.index:{width}d}/{event.total}]"
+        doc = event.result
+        if event.kind == "skip":
+            text = f"{head} skip  {event.spec.label} (finished earlier: {doc['status']})"
+        elif doc["status"] == "failed":
+            text = f"{head} FAIL  {event.spec.label}: {doc.get('message', '')}"
+        else:
+            best = doc.get("best_fitness")
+            best_text = "none" if best is None else f"{best:+.4f}"
+            text = (f"{head} done  {event.spec.label}: best {best_text} "
+                    f"({doc.get('rollouts', 0)} rollouts, {doc['wall_seconds']:.1f} s)")
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def command_line(args) -> str:
+    """The canonical ``crawlies compare`` command of these arguments (quoted in summary.md)."""
+    parts = ["crawlies", "compare"]
+    for name in _VALUE_FLAGS:
+        value = getattr(args, name)
+        if value is not None:
+            parts += [f"--{name.replace('_', '-')}", str(value)]
+    if args.video is False:
+        parts.append("--no-video")
+    if args.retry_failed:
+        parts.append("--retry-failed")
+    return shlex.join(parts)
+
+
+def _run(args) -> int:
+    from crawlies.cli import UserError
+
+    if args.list_optimizers:
+        from crawlies.optim import OPTIMIZERS
+
+        print("\n".join(sorted(OPTIMIZERS)))
+        return 0
+    if not args.out:
+        raise UserError("--out: expected an output directory, got none")
+    for name in ("budget", "checkpoints", "workers"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise UserError(f"--{name}: expected an integer >= 1, got {v}")
+    from crawlies.distributed import check_ray_flag, ray_executor
+    from crawlies.optim.compare import compare
+
+    check_ray_flag(args.ray)
+    overrides = {
+        "optimizers": parse_list(args.optimizers),
+        "creatures": parse_list(args.creatures),
+        "tasks": parse_list(args.tasks),
+        "seeds": parse_seeds(args.seeds),
+        "budget": args.budget,
+        "seconds": args.seconds,
+        "checkpoints": args.checkpoints,
+        "target": args.target,
+        "device": args.device,
+        "workers": args.workers,
+        "video": args.video,
+        "video_seconds": args.video_seconds,
+        "checkpoint_seconds": args.checkpoint_seconds,
+    }
+    try:
+        result = compare(args.config, out=args.out, retry_failed=args.retry_failed, command=command_line(args),
+                         progress=None if args.quiet else ProgressLines(),
+                         executor=ray_executor(args.ray) if args.ray else None, **overrides)
+    except KeyboardInterrupt:
+        print("crawlies: interrupted; finished runs are saved: rerun the same command to continue", file=sys.stderr)
+        return 130
+    _print_table(result)
+    return 0
+
+
+def _print_table(result) -> None:
+    from crawlies.optim.compare_report import verdict
+
+    rows = result.summary
+    print(f"{result.ran} runs done, {result.skipped} found finished, {result.wall_seconds:.1f} s")
+    width = max(len(r.optimizer) for r in rows)
+    for creature in result.config.creatures:
+        for task in result.config.tasks:
+            print(f"\n{creature} / {task} (median best fitness at {result.config.budget} rollouts, [IQR], failed)")
+            cell = sorted((r for r in rows if r.creature == creature and r.task == task),
+                          key=lambda r: -r.median if math.isfinite(r.median) else math.inf)
+            for r in cell:
+                print(f"  {r.optimizer:<{width}}  {r.median:+.4f}  [{r.q25:+.4f}, {r.q75:+.4f}]  {r.failed}/{r.runs}")
+    print("\n" + verdict(result.config, rows).replace("**", ""))
+    for name, path in result.files.items():
+        print(f"  {name:<12} {path}")

@@ -1,0 +1,462 @@
+"""The comparison harness: optimizers × creatures × tasks × seeds at equal rollout budgets.
+
+:func:`compare` plans one run per (optimizer, creature, task, seed), runs what is not finished yet, and
+writes into ``out``::
+
+    results.csv        one row per run and budget checkpoint (optimizer, creature, task, seed, rollouts,
+                       wall_seconds, best_fitness, status)
+    summary.md         per optimizer × creature × task: median and IQR of the best fitness at the budget,
+                       rollouts to reach a target, wall time, failures; and who won
+    convergence.png    best fitness vs rollouts and vs wall time, median and IQR band over seeds
+    best_grid.mp4      every optimizer's best run side by side (rows: creature × task)
+    compare.toml       the resolved configuration (``crawlies compare --config`` takes it back)
+    calls.json         every call that worked on this directory: when, runs done, wall time, load average
+    runs/<creature>/<task>/<optimizer>/seed_<k>.json   one result per run, written atomically
+
+Resumable: a run whose result file exists (same settings) is not run again; a run that raises is
+recorded as failed (``status`` column) and the others go on; a run in progress checkpoints itself every
+``checkpoint_seconds`` and resumes from there (ending as it would have). Budgets count rollouts (a
+backward pass counts as one); every run stops before the batch that would exceed its budget.
+
+Genomes: by default the GA and the hybrid evolve op-code programs (the seed's representation, whose
+discrete structure is what a GA is for), every continuous optimizer the CPG controller's unit-box
+vector — with gradients from the differentiable rollout when the problem can give them
+(:class:`~crawlies.optim.parameter_problem.CpgParameterProblem`). ``controllers`` overrides this per
+optimizer.
+
+Configuration (:mod:`crawlies.optim.compare_config`) comes from a TOML file and/or keyword arguments,
+which win.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from crawlies.optim.compare_config import (
+    LIST_KEYS,
+    CompareConfig,
+    build_dataclass,
+    config_from_table,
+    load_compare_config,
+    optimizer_config,
+    optimizer_table,
+    plain,
+    top_level_keys,
+)
+
+log = logging.getLogger(__name__)
+
+RUN_FORMAT_VERSION = 1
+RUN_KIND = "crawlies-compare-run"
+STATUSES = ("ok", "failed")
+__all__ = [
+    "CompareConfig",
+    "CompareEvent",
+    "CompareResult",
+    "Executor",
+    "RunSpec",
+    "compare",
+    "config_from_table",
+    "execute_run",
+    "load_compare_config",
+    "optimizer_config",
+    "plan_runs",
+    "process_executor",
+    "read_result",
+    "serial_executor",
+]
+
+
+# -- runs ---------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the matrix: plain, picklable data (what a worker process or a cluster task receives).
+
+    Attributes:
+        optimizer, creature, task, seed: Which run.
+        controller: The genome the optimizer evolves.
+        budget: Rollouts.
+        seconds: Evaluation duration [s].
+        device: Warp device (``None``: automatic).
+        section: The optimizer's merged config table.
+        result_path: Where the run's result file goes.
+        threads: CPU shards of the evaluator (``None``: one per core).
+        checkpoint_seconds: Checkpoint interval [s] (0: never).
+    """
+
+    optimizer: str
+    creature: str
+    task: str
+    seed: int
+    controller: str
+    budget: int
+    seconds: float
+    device: str | None
+    section: Mapping[str, Any]
+    result_path: str
+    threads: int | None = None
+    checkpoint_seconds: float = 60.0
+
+    @property
+    def label(self) -> str:
+        return f"{self.optimizer} / {self.creature} / {self.task} / seed {self.seed}"
+
+    @property
+    def checkpoint_path(self) -> Path:
+        p = Path(self.result_path)
+        return p.with_name(p.stem + ".checkpoint.json")
+
+    def key(self) -> str:
+        """SHA-256 of everything that shapes the run's result (not where files go, nor thread counts)."""
+        keep = ("optimizer", "creature", "task", "seed", "controller", "budget", "seconds", "device", "section")
+        d = {k: plain(getattr(self, k)) for k in keep}
+        return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def plan_runs(config: CompareConfig, out: str | os.PathLike[str]) -> list[RunSpec]:
+    """Every run of the matrix, in the order creature, task, optimizer, seed."""
+    out = Path(out)
+    threads = 1 if config.workers > 1 else None
+    specs = []
+    for creature in config.creatures:
+        for task in config.tasks:
+            for optimizer in config.optimizers:
+                section = optimizer_table(config, optimizer)
+                for seed in config.seeds:
+                    path = out / "runs" / _slug(creature) / task / _slug(optimizer) / f"seed_{seed}.json"
+                    specs.append(RunSpec(optimizer, creature, task, int(seed), config.controller_of(optimizer),
+                                         config.budget, float(config.seconds), config.device, section, str(path),
+                                         threads, float(config.checkpoint_seconds)))
+    return specs
+
+
+def _slug(name: str) -> str:
+    stem = Path(name).stem if name.endswith((".toml", ".json")) else name
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in stem)
+
+
+def read_result(spec: RunSpec) -> dict[str, Any] | None:
+    """The run's finished result, or ``None`` when it has none (or one written with other settings)."""
+    path = Path(spec.result_path)
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        log.warning("%s: unreadable (%s); the run is done again", path, exc)
+        return None
+    if not isinstance(doc, dict) or doc.get("kind") != RUN_KIND or doc.get("format_version") != RUN_FORMAT_VERSION:
+        log.warning("%s: not a crawlies compare run result; the run is done again", path)
+        return None
+    if doc.get("key") != spec.key():
+        log.info("%s: written with other settings; the run is done again", path)
+        return None
+    return doc
+
+
+def execute_run(spec: RunSpec) -> dict[str, Any]:
+    """Do one run (resuming from its checkpoint when there is one), write its result file, return it.
+
+    Exceptions from the run become a result with status ``"failed"``; ``KeyboardInterrupt`` propagates
+    (the checkpoint stays for the next attempt).
+    """
+    trace: list[list] = []
+    start = time.perf_counter()
+    try:
+        result, problem, extra = _run(spec, trace)
+    except Exception as exc:
+        log.warning("%s failed: %s", spec.label, exc)
+        doc = _document(spec, "failed", f"{type(exc).__name__}: {exc}", trace,
+                        wall_seconds=trace[-1][1] if trace else time.perf_counter() - start)
+        doc["error"] = traceback.format_exc(limit=8)
+    else:
+        best = None if result.best_genome is None else problem.genome_to_json(result.best_genome)
+        doc = _document(spec, "ok", result.message, trace, wall_seconds=result.wall_seconds)
+        doc.update(stop=result.status.value, best_fitness=_finite_or_none(result.best_fitness), best_genome=best,
+                   best_metrics={k: _finite_or_none(v) for k, v in result.best_metrics.items()},
+                   rollouts=result.rollouts, **extra)
+    from crawlies.runs import atomic_write_text
+
+    path = Path(spec.result_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(doc) + "\n")
+    spec.checkpoint_path.unlink(missing_ok=True)
+    return doc
+
+
+def _document(spec: RunSpec, status: str, message: str, trace: list, *, wall_seconds: float) -> dict[str, Any]:
+    return {
+        "kind": RUN_KIND,
+        "format_version": RUN_FORMAT_VERSION,
+        "key": spec.key(),
+        "spec": {k: plain(v) for k, v in asdict(spec).items() if k not in ("result_path", "threads")},
+        "status": status,
+        "message": message,
+        "trace": trace,
+        "wall_seconds": wall_seconds,
+    }
+
+
+def _finite_or_none(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def make_problem(spec: RunSpec):
+    """The problem of one run: the creature, task and controller on its own evaluator."""
+    from crawlies.creatures.format import load_creature
+    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.tasks import Task
+    from crawlies.optim.problem import ControllerProblem
+
+    creature = load_creature(spec.creature)
+    evaluator = Evaluator(creature, Task(spec.task), seconds=spec.seconds, device=spec.device, threads=spec.threads)
+    if spec.controller == "cpg":
+        try:
+            from crawlies.optim.parameter_problem import CpgParameterProblem
+        except ImportError:
+            pass
+        else:
+            return CpgParameterProblem(evaluator)
+    return ControllerProblem(evaluator, spec.controller)
+
+
+def _run(spec: RunSpec, trace: list[list]):
+    from crawlies.optim import OPTIMIZERS, make_optimizer, run
+
+    config_class, _ = OPTIMIZERS[spec.optimizer]
+    optimizer = make_optimizer(spec.optimizer, build_dataclass(config_class, spec.section, f"[{spec.optimizer}]"))
+    problem = make_problem(spec)
+    resume = _read_checkpoint(spec)
+    if resume is not None:
+        trace.extend([r.rollouts, r.wall_seconds, _finite_or_none(r.best)] for r in resume.trace)
+    saver = _CheckpointSaver(spec)
+
+    def record(progress) -> None:
+        r = progress.record
+        trace.append([r.rollouts, r.wall_seconds, _finite_or_none(r.best)])
+        saver(progress)
+
+    try:
+        result = run(problem, optimizer, budget_rollouts=spec.budget, seed=spec.seed, callbacks=[record],
+                     resume=resume)
+    finally:
+        close = getattr(optimizer, "close", None)
+        if callable(close):
+            close()
+    return result, problem, {"resumed": resume is not None}
+
+
+def _read_checkpoint(spec: RunSpec):
+    from crawlies.optim import RunCheckpoint
+
+    path = spec.checkpoint_path
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        if doc.get("key") != spec.key():
+            raise ValueError("written with other settings")
+        checkpoint = RunCheckpoint.from_dict(doc["run"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        log.warning("%s: unusable checkpoint (%s); starting the run afresh", path, exc)
+        return None
+    log.info("%s: resuming after %d rollouts", spec.label, checkpoint.rollouts)
+    return checkpoint
+
+
+class _CheckpointSaver:
+    """Run-loop callback: every ``checkpoint_seconds`` of wall time, write the run's checkpoint atomically."""
+
+    def __init__(self, spec: RunSpec) -> None:
+        self.spec, self.last = spec, time.perf_counter()
+
+    def __call__(self, progress) -> None:
+        every = self.spec.checkpoint_seconds
+        if every <= 0 or time.perf_counter() - self.last < every:
+            return
+        from crawlies.runs import atomic_write_text
+
+        doc = {"key": self.spec.key(), "run": progress.checkpoint().to_dict()}
+        path = self.spec.checkpoint_path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(path, json.dumps(doc) + "\n")
+        self.last = time.perf_counter()
+
+
+# -- executing the matrix -------------------------------------------------------------------------------------
+#: Applies a function to every run spec and yields the results as they finish (any order).
+Executor = Callable[[Callable[[RunSpec], dict], Sequence[RunSpec]], Iterable[dict]]
+
+
+def serial_executor(fn: Callable[[RunSpec], dict], specs: Sequence[RunSpec]) -> Iterable[dict]:
+    """One run after the other, in this process."""
+    for spec in specs:
+        yield fn(spec)
+
+
+def process_executor(workers: int) -> Executor:
+    """``workers`` runs at once, each in its own process (spawned: Warp and NLopt threads don't fork well).
+
+    An interrupt (or any error) terminates the worker processes at once; runs in progress keep their
+    checkpoints. The calling script needs the ``if __name__ == "__main__":`` guard of spawned processes.
+    """
+    import multiprocessing
+
+    def execute(fn: Callable[[RunSpec], dict], specs: Sequence[RunSpec]) -> Iterable[dict]:
+        pool = multiprocessing.get_context("spawn").Pool(workers)
+        try:
+            yield from pool.imap_unordered(fn, specs, chunksize=1)
+        except BaseException:
+            pool.terminate()
+            raise
+        else:
+            pool.close()
+        finally:
+            pool.join()
+
+    return execute
+
+
+@dataclass(frozen=True)
+class CompareEvent:
+    """What a progress callback sees: ``kind`` is ``"skip"`` (finished earlier) or ``"done"``;
+    ``index`` counts runs handled so far (1-based) out of ``total``."""
+
+    kind: str
+    spec: RunSpec
+    result: Mapping[str, Any]
+    index: int
+    total: int
+
+
+@dataclass(frozen=True)
+class CompareResult:
+    """What :func:`compare` returns.
+
+    Attributes:
+        config: The resolved configuration.
+        out: The output directory.
+        runs: Every run's result document, in plan order.
+        summary: One row per optimizer × creature × task (see :func:`crawlies.optim.compare_report.summarize`).
+        files: Name -> path of the files written (``results``, ``summary``, ``convergence``, ``video``).
+        ran, skipped: Runs done now, and runs found finished.
+        wall_seconds: Wall time of this call [s].
+    """
+
+    config: CompareConfig
+    out: Path
+    runs: tuple[Mapping[str, Any], ...]
+    summary: tuple[Any, ...]
+    files: Mapping[str, Path]
+    ran: int
+    skipped: int
+    wall_seconds: float
+
+
+def compare(
+    config: CompareConfig | str | os.PathLike[str] | None = None,
+    *,
+    out: str | os.PathLike[str],
+    retry_failed: bool = False,
+    command: str | None = None,
+    notes: Sequence[str] = (),
+    progress: Callable[[CompareEvent], None] | None = None,
+    executor: Executor | None = None,
+    **overrides: Any,
+) -> CompareResult:
+    """Run the comparison (what is not finished yet) and write its outputs into ``out``.
+
+    Args:
+        config: A :class:`CompareConfig`, a TOML file, or ``None`` (defaults).
+        out: Output directory (created; reused to resume).
+        retry_failed: Run again the runs recorded as failed.
+        command: The command line that produced this, quoted in ``summary.md``.
+        notes: Lines for the notes section of ``summary.md`` (e.g. what was left out and why).
+        progress: Called after every run (done or skipped).
+        executor: How runs are executed (default: in this process, or ``config.workers`` processes).
+        **overrides: :class:`CompareConfig` fields that replace the file's or object's values
+            (``None`` values are ignored).
+
+    Raises:
+        ValueError: bad configuration (naming the file, the key, the expected and actual value).
+    """
+    from crawlies.optim import compare_report as report
+
+    started, started_at, load_at_start = time.perf_counter(), time.strftime("%Y-%m-%d %H:%M %Z"), _load_average()
+    config = _resolve(config, overrides)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    specs = plan_runs(config, out)
+    docs: dict[str, Mapping[str, Any]] = {}
+    todo = []
+    for spec in specs:
+        doc = read_result(spec)
+        if doc is not None and (doc["status"] == "ok" or not retry_failed):
+            docs[spec.result_path] = doc
+        else:
+            todo.append(spec)
+    handled = 0
+    for spec in specs:
+        if spec.result_path in docs:
+            handled += 1
+            if progress is not None:
+                progress(CompareEvent("skip", spec, docs[spec.result_path], handled, len(specs)))
+    run_all = executor or (process_executor(config.workers) if config.workers > 1 and len(todo) > 1
+                           else serial_executor)
+    by_path = {s.result_path: s for s in todo}
+    for doc in run_all(execute_run, todo):
+        spec = by_path[_result_path_of(doc, todo)]
+        docs[spec.result_path] = doc
+        handled += 1
+        if progress is not None:
+            progress(CompareEvent("done", spec, doc, handled, len(specs)))
+    runs = tuple(docs[s.result_path] for s in specs)
+    call = {"started": started_at, "ran": len(todo), "skipped": len(specs) - len(todo),
+            "load_average": load_at_start}
+    files = report.write_reports(config, specs, runs, out, command=command, started=started, notes=notes, call=call)
+    summary = report.summarize(config, specs, runs)
+    return CompareResult(config, out, runs, tuple(summary), files, len(todo), len(specs) - len(todo),
+                         time.perf_counter() - started)
+
+
+def _load_average() -> float | None:
+    """The 1-minute load average (``None`` where the platform has none), recorded with each call's wall time."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except (AttributeError, OSError):
+        return None
+
+
+def _result_path_of(doc: Mapping[str, Any], todo: Sequence[RunSpec]) -> str:
+    for spec in todo:
+        if spec.key() == doc["key"]:
+            return spec.result_path
+    raise RuntimeError("compare: a run returned a result for no planned run")
+
+
+def _resolve(config, overrides: Mapping[str, Any]) -> CompareConfig:
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if config is None or isinstance(config, (str, os.PathLike)):
+        if config is None:
+            return config_from_table({}, overrides)
+        return load_compare_config(config, overrides)
+    if not isinstance(config, CompareConfig):
+        raise TypeError(f"compare: config: expected a CompareConfig, a TOML path or None, got {type(config).__name__}")
+    allowed = [*top_level_keys(), "sections"]
+    unknown = sorted(set(overrides) - set(allowed))
+    if unknown:
+        raise ValueError(f"compare: unknown argument(s) {unknown}; allowed: {allowed}")
+    for key in LIST_KEYS:
+        if key in overrides:
+            overrides[key] = tuple(overrides[key])
+    return replace(config, **overrides)

@@ -1,0 +1,175 @@
+"""The comparison harness: outputs, resuming (between runs and inside one), failures, configuration, the script."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from crawlies import cli
+from crawlies.optim import compare as cmp
+from crawlies.optim.compare import CompareConfig, compare, config_from_table, execute_run, plan_runs
+from crawlies.optim.compare_report import RESULT_COLUMNS
+
+REPO = Path(__file__).resolve().parents[1]
+#: A tiny matrix: two optimizers × one creature × two seeds, a few batches each.
+TINY = CompareConfig(optimizers=("ga", "nlopt:LN_BOBYQA"), creatures=("quadruped-2d",), seeds=(0, 1), budget=24,
+                     seconds=0.2, checkpoints=3, video=False, device="cpu",
+                     sections={"ga": {"population": 6}, "nlopt": {"population": 3}})
+
+
+def _rendering_available() -> bool:
+    from crawlies.render import RenderError
+    from crawlies.render.context import open_offscreen
+
+    try:
+        open_offscreen(16, 16).delete()
+    except RenderError:
+        return False
+    return True
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_cli_compare_writes_all_four_outputs(tmp_path, capsys):
+    """`crawlies compare` on a tiny budget writes results.csv, summary.md, convergence.png and best_grid.mp4."""
+    config = tmp_path / "compare.toml"
+    config.write_text('optimizers = ["ga", "cmaes"]\nseeds = [0, 1]\n[ga]\npopulation = 6\n')
+    out = tmp_path / "out"
+    code = cli.main(["compare", "--config", str(config), "--out", str(out), "--creatures", "quadruped-2d",
+                     "--budget", "24", "--seconds", "0.2", "--checkpoints", "3", "--device", "cpu"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "done  ga / quadruped-2d / walk / seed 0" in captured.err and "won" in captured.out
+    rows = _rows(out / "results.csv")
+    assert tuple(rows[0]) == RESULT_COLUMNS and len(rows) == 2 * 2 * 3
+    assert {r["status"] for r in rows} == {"ok"} and {r["rollouts"] for r in rows} == {"8", "16", "24"}
+    summary = (out / "summary.md").read_text()
+    assert "crawlies compare --config" in summary and "| cmaes |" in summary and "won" in summary
+    assert (out / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    if _rendering_available():
+        assert (out / "best_grid.mp4").stat().st_size > 1000
+    else:
+        assert not (out / "best_grid.mp4").exists()
+
+
+def test_interrupted_compare_resumes_without_redoing_finished_runs(tmp_path):
+    """A compare stopped after its first run continues with the rest on rerun, and ends as an uninterrupted one."""
+    out = tmp_path / "interrupted"
+
+    def stop_after_first(event):
+        if event.kind == "done":
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        compare(TINY, out=out, progress=stop_after_first)
+    finished = [Path(s.result_path) for s in plan_runs(TINY, out) if Path(s.result_path).exists()]
+    assert len(finished) == 1
+    stamp = finished[0].stat().st_mtime_ns
+    events = []
+    result = compare(TINY, out=out, progress=events.append)
+    assert [e.kind for e in events] == ["skip", "done", "done", "done"]
+    assert result.ran == 3 and result.skipped == 1 and finished[0].stat().st_mtime_ns == stamp
+    fresh = compare(TINY, out=tmp_path / "fresh")
+    columns = ("optimizer", "seed", "rollouts", "best_fitness", "status")
+    assert [[r[c] for c in columns] for r in _rows(out / "results.csv")] == [
+        [r[c] for c in columns] for r in _rows(tmp_path / "fresh" / "results.csv")]
+    assert fresh.ran == 4
+
+
+def test_failing_run_is_recorded_and_the_rest_go_on(tmp_path):
+    """A run that raises is recorded as failed (status column, summary); the others finish; retry_failed reruns it."""
+    config = replace(TINY, seeds=(0,), controllers={"nlopt:LN_BOBYQA": "opcodes"})  # NLopt needs a vector genome
+    result = compare(config, out=tmp_path)
+    status = {d["spec"]["optimizer"]: d["status"] for d in result.runs}
+    assert status == {"ga": "ok", "nlopt:LN_BOBYQA": "failed"}
+    assert "vector" in result.runs[1]["message"]
+    assert {r["status"] for r in _rows(tmp_path / "results.csv") if r["optimizer"] == "ga"} == {"ok"}
+    assert "## Failed runs" in (tmp_path / "summary.md").read_text()
+    assert compare(config, out=tmp_path).ran == 0
+    assert compare(config, out=tmp_path, retry_failed=True).ran == 1
+
+
+def test_run_resumes_from_its_own_checkpoint(tmp_path, monkeypatch):
+    """A run killed mid-way resumes from its checkpoint and ends with the uninterrupted trace."""
+    config = replace(TINY, seeds=(0,), optimizers=("nlopt:LN_BOBYQA",), budget=30, checkpoint_seconds=1e-9)
+    spec = plan_runs(config, tmp_path / "a")[0]
+    full = execute_run(plan_runs(config, tmp_path / "b")[0])
+    saves = []
+    original = cmp._CheckpointSaver.__call__
+
+    def crash_after_three(self, progress):
+        original(self, progress)
+        saves.append(progress.record.iteration)
+        if len(saves) == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmp._CheckpointSaver, "__call__", crash_after_three)
+    with pytest.raises(KeyboardInterrupt):
+        execute_run(spec)
+    assert spec.checkpoint_path.exists() and not Path(spec.result_path).exists()
+    monkeypatch.setattr(cmp._CheckpointSaver, "__call__", original)
+    resumed = execute_run(spec)
+    assert resumed["resumed"] and not spec.checkpoint_path.exists()
+    assert [(r, b) for r, _, b in resumed["trace"]] == [(r, b) for r, _, b in full["trace"]]
+    assert resumed["best_genome"] == full["best_genome"]
+
+
+def test_configuration_errors_name_the_key_and_the_allowed_ones(tmp_path, capsys):
+    """Unknown keys, sections, fields, optimizers: ValueErrors listing the allowed ones; the CLI prints one line."""
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['bugdet'\]; allowed: \[.*'budget'"):
+        config_from_table({"bugdet": 10})
+    with pytest.raises(ValueError, match=r"\[ga\]: unknown key\(s\) \['populaton'\]; allowed: \[.*'population'"):
+        config_from_table({"ga": {"populaton": 10}})
+    with pytest.raises(ValueError, match=r"optimizers: unknown \['nlopt:LN_FOO'\]; allowed: \[.*'nlopt:LN_BOBYQA'"):
+        config_from_table({"optimizers": ["nlopt:LN_FOO"]})
+    with pytest.raises(ValueError, match="seeds"):
+        config_from_table({"seeds": []})
+    bad = tmp_path / "bad.toml"
+    bad.write_text("wokers = 2\n")
+    assert cli.main(["compare", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bad.toml" in err and "allowed" in err
+
+
+def test_sections_fill_counts_with_the_budget():
+    """Counts a section leaves out become the budget; [nlopt] applies to every NLopt algorithm, its own section wins."""
+    from crawlies.optim.compare import optimizer_config
+    from crawlies.optim.parameter_problem import REFINEMENT_SETTINGS
+
+    config = config_from_table({"budget": 500, "optimizers": ["ga", "hybrid", "nlopt:LN_SBPLX", "nlopt:LN_BOBYQA"],
+                                "nlopt": {"population": 5}, "nlopt:LN_BOBYQA": {"population": 2},
+                                "hybrid": {"ga": {"population": 12}}})
+    assert optimizer_config(config, "ga").generations == 500
+    assert optimizer_config(config, "nlopt:LN_SBPLX").population == 5
+    assert optimizer_config(config, "nlopt:LN_BOBYQA").population == 2
+    hybrid = optimizer_config(config, "hybrid")
+    assert hybrid.ga.population == 12 and hybrid.ga.generations == 500 and hybrid.gradient == REFINEMENT_SETTINGS
+    assert config.controller_of("ga") == "opcodes" and config.controller_of("nlopt:LN_SBPLX") == "cpg"
+
+
+def test_run_comparison_script_smoke(tmp_path):
+    """scripts/run_comparison.py --smoke writes a comparison whose summary quotes its command."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    try:
+        import run_comparison
+    finally:
+        sys.path.remove(str(REPO / "scripts"))
+    assert run_comparison.main(["--smoke", "--out", str(tmp_path)]) == 0
+    summary = (tmp_path / "summary.md").read_text()
+    assert "python scripts/run_comparison.py --smoke" in summary and (tmp_path / "results.csv").exists()
+
+
+def test_worker_processes_give_the_serial_results(tmp_path):
+    """workers=2 runs in spawned processes and writes the same results as one process (CPU)."""
+    serial = compare(TINY, out=tmp_path / "serial")
+    parallel = compare(replace(TINY, workers=2), out=tmp_path / "parallel")
+    assert parallel.ran == 4
+    assert [(d["trace"][-1][0], d["best_fitness"]) for d in parallel.runs] == [
+        (d["trace"][-1][0], d["best_fitness"]) for d in serial.runs]
