@@ -25,9 +25,9 @@ from crawlies.runs import read_log  # noqa: E402
 
 SMALL = {"population": 8, "generations": 4, "seconds": 0.5, "device": "cpu", "seed": 3}
 ISLANDS = {"islands": 2, "migration_interval": 2, "migrants": 2}
-#: 4 runs of ~1-2 s each on one core; a checkpoint after every iteration, so a killed run has one.
+#: 4 runs of a few seconds each on one core; a checkpoint after every iteration, so a killed run has one.
 COMPARE = {"optimizers": ("ga", "cmaes"), "creatures": ("worm-2d",), "tasks": ("walk",), "seeds": (0, 1),
-           "budget": 240, "seconds": 2.0, "checkpoints": 4, "device": "cpu", "video": False,
+           "budget": 320, "seconds": 3.0, "checkpoints": 4, "device": "cpu", "video": False,
            "checkpoint_seconds": 1e-3, "sections": {"ga": {"population": 8}}}
 
 
