@@ -83,3 +83,16 @@ def test_no_traceback_for_bad_flags():
     res = subprocess.run([sys.executable, "-m", "crawlies", "simulate", "worm-2d", "--bogus"],
                          capture_output=True, text=True)
     assert res.returncode == 2 and "Traceback" not in res.stderr and "--bogus" in res.stderr
+
+
+def test_render_plays_back_an_exported_clip(capsys, tmp_path):
+    """`crawlies render clip.glb` re-renders an exported glTF clip into a decodable MP4."""
+    import imageio.v3 as iio
+
+    traj_path, clip, video = tmp_path / "t.npz", tmp_path / "clip.glb", tmp_path / "clip.mp4"
+    assert _run(capsys, "simulate", "worm-2d", "--seconds", "0.5", "--actuate", "random", "--out", str(traj_path),
+                "--device", "cpu")[0] == 0
+    assert _run(capsys, "export", str(traj_path), "--out", str(clip))[0] == 0
+    assert _run(capsys, "render", str(clip), "--out", str(video), "--size", "160x120", "--no-shadows")[0] == 0
+    frames = iio.imread(video)
+    assert frames.shape[0] >= 15 and frames.shape[1:] == (120, 160, 3)
