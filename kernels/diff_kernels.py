@@ -23,6 +23,7 @@ from crawlies.kernels.model import Model
 from crawlies.kernels.physics import (
     SimParams,
     angular_force,
+    claw_force,
     ground_normal,
     integrate_node,
     muscle_natural_next,
@@ -231,31 +232,14 @@ def claws_kernel(
     anchor: wp.array2d(dtype=wp.vec3),
     force: wp.array2d(dtype=wp.vec3),
 ):
-    # Mirrors physics.claw_update (which mutates State in place) with the grip state in history rows.
     k = wp.tid()
     w = claw_world[k]
     node = m.claw_node[k]
-    x = q[row, node]
-    held = anchor[row, k]
-    gripping = grip[row, k]
     closed = command[row, m.world_channel_start[w] + m.claw_channel[k]] > 0.0
-    if not closed:
-        gripping = 0
-    elif gripping == 0 and penetration(p, x, m.node_radius[node]) > -p.claw_contact_margin:
-        gripping = 1
-        held = x
-    new_anchor = held
-    if gripping != 0:
-        stretch = x - held
-        f = -stretch * m.claw_stiffness[k] - qd[row, node] * m.claw_damping[k]
-        fmag = wp.length(f)
-        limit = m.claw_strength[k]
-        if fmag > limit:
-            f = f * (limit / fmag)
-            sl = wp.length(stretch)
-            if sl > 0.0:
-                new_anchor = x - stretch * (wp.min(sl, limit / m.claw_stiffness[k]) / sl)
-        wp.atomic_add(force, row, node, f)
+    f, new_anchor, gripping = claw_force(p, q[row, node], qd[row, node], anchor[row, k], grip[row, k], closed,
+                                         m.node_radius[node], m.claw_stiffness[k], m.claw_damping[k],
+                                         m.claw_strength[k])
+    wp.atomic_add(force, row, node, f)
     grip[row + 1, k] = gripping
     anchor[row + 1, k] = new_anchor
 

@@ -278,30 +278,42 @@ def contact_force(p: SimParams, q: wp.vec3, qd: wp.vec3, mass: float, radius: fl
 
 
 @wp.func
-def claw_update(m: Model, s: State, p: SimParams, k: int, chan0: int):
-    """Grip, hold or release claw k; accumulate its anchor force."""
-    node = m.claw_node[k]
-    q = s.node_q[node]
-    closed = s.channel_command[chan0 + m.claw_channel[k]] > 0.0
+def claw_force(p: SimParams, q: wp.vec3, qd: wp.vec3, anchor: wp.vec3, grip: int, closed: bool, radius: float,
+               stiffness: float, damping: float, strength: float):
+    """One claw's grip law: (force on its node [N], new anchor [m], new grip flag).
+
+    An open claw lets go; a closed one grips where it touches the ground (within the contact margin)
+    and is then held by an anchor spring; beyond ``strength`` the grip point slides so the spring
+    carries exactly the strength.
+    """
+    f = wp.vec3(0.0)
     if not closed:
-        s.claw_grip[k] = 0
-        return
-    if s.claw_grip[k] == 0:
-        if penetration(p, q, m.node_radius[node]) > -p.claw_contact_margin:
-            s.claw_grip[k] = 1
-            s.claw_anchor[k] = q
-        else:
-            return
-    stretch = q - s.claw_anchor[k]
-    f = -stretch * m.claw_stiffness[k] - s.node_qd[node] * m.claw_damping[k]
+        return f, anchor, 0
+    if grip == 0:
+        if penetration(p, q, radius) <= -p.claw_contact_margin:
+            return f, anchor, 0
+        grip = 1
+        anchor = q
+    stretch = q - anchor
+    f = -stretch * stiffness - qd * damping
     fmag = wp.length(f)
-    limit = m.claw_strength[k]
-    if fmag > limit:
-        # Slip: the grip point is dragged so the anchor spring carries exactly the strength.
-        f = f * (limit / fmag)
+    if fmag > strength:
+        f = f * (strength / fmag)
         sl = wp.length(stretch)
         if sl > 0.0:
-            s.claw_anchor[k] = q - stretch * (wp.min(sl, limit / m.claw_stiffness[k]) / sl)
+            anchor = q - stretch * (wp.min(sl, strength / stiffness) / sl)
+    return f, anchor, grip
+
+
+@wp.func
+def claw_update(m: Model, s: State, p: SimParams, k: int, chan0: int):
+    """Grip, hold or release claw k (see :func:`claw_force`); accumulate its anchor force."""
+    node = m.claw_node[k]
+    closed = s.channel_command[chan0 + m.claw_channel[k]] > 0.0
+    f, anchor, grip = claw_force(p, s.node_q[node], s.node_qd[node], s.claw_anchor[k], s.claw_grip[k], closed,
+                                 m.node_radius[node], m.claw_stiffness[k], m.claw_damping[k], m.claw_strength[k])
+    s.claw_anchor[k] = anchor
+    s.claw_grip[k] = grip
     wp.atomic_add(s.node_f, node, f)
 
 

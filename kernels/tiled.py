@@ -25,6 +25,7 @@ from crawlies.kernels.physics import (
     SimParams,
     State,
     angular_force,
+    claw_force,
     integrate_node,
     muscle_natural_next,
     penetration,
@@ -247,23 +248,10 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                 if ch >= 0:
                     power += wp.abs(pw) / 3.0
             if claw >= 0:
-                if tcmd[base + m.claw_channel[claw]] > 0.0:
-                    if grip == 0 and penetration(p, q, radius) > -p.claw_contact_margin:
-                        grip = 1
-                        anchor = q
-                    if grip != 0:
-                        stretch = q - anchor
-                        fcl = -stretch * m.claw_stiffness[claw] - qd * m.claw_damping[claw]
-                        fmag = wp.length(fcl)
-                        limit = m.claw_strength[claw]
-                        if fmag > limit:
-                            fcl = fcl * (limit / fmag)
-                            sl = wp.length(stretch)
-                            if sl > 0.0:
-                                anchor = q - stretch * (wp.min(sl, limit / m.claw_stiffness[claw]) / sl)
-                        f = f + fcl
-                else:
-                    grip = 0
+                closed = tcmd[base + m.claw_channel[claw]] > 0.0
+                fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
+                                               m.claw_damping[claw], m.claw_strength[claw])
+                f = f + fcl
         q_new, qd_new = integrate_node(p, q, qd, f, mass, radius, friction, dims)
         bad = float(0.0)
         my = float(0.0)
