@@ -181,9 +181,13 @@ def compile_model(creatures: CreatureSpec | Sequence[CreatureSpec], device: str)
     m.node_mass = f32(cat("node_mass"))
     m.node_radius = f32(cat("node_radius"))
     m.node_friction = f32(cat("node_friction"))
-    sp = [a["spring"] for a in per_world]
-    spring = np.concatenate(sp) if sp else np.zeros((0, 9))
-    spring_off = np.concatenate([np.full(len(a), node_offset[w]) for w, a in enumerate(sp)])
+    def family(key: str) -> tuple[np.ndarray, np.ndarray]:
+        """One element family's table over all worlds and each row's world node offset."""
+        parts = [a[key] for a in per_world]
+        offsets = np.concatenate([np.full(len(t), node_offset[w]) for w, t in enumerate(parts)])
+        return np.concatenate(parts), offsets
+
+    spring, spring_off = family("spring")
     m.spring_a = i32(spring[:, 0] + spring_off)
     m.spring_b = i32(spring[:, 1] + spring_off)
     m.spring_rest_length = f32(spring[:, 2])
@@ -193,9 +197,7 @@ def compile_model(creatures: CreatureSpec | Sequence[CreatureSpec], device: str)
     m.spring_min_ratio = f32(spring[:, 6])
     m.spring_max_ratio = f32(spring[:, 7])
     m.spring_time_constant = f32(spring[:, 8])
-    an_parts = [a["angular"] for a in per_world]
-    an = np.concatenate(an_parts)
-    an_off = np.concatenate([np.full(len(a), node_offset[w]) for w, a in enumerate(an_parts)])
+    an, an_off = family("angular")
     m.angular_a = i32(an[:, 0] + an_off)
     m.angular_b = i32(an[:, 1] + an_off)
     m.angular_c = i32(an[:, 2] + an_off)
@@ -204,9 +206,7 @@ def compile_model(creatures: CreatureSpec | Sequence[CreatureSpec], device: str)
     m.angular_damping = f32(an[:, 5])
     m.angular_range = f32(an[:, 6])
     m.angular_channel = i32(an[:, 7])
-    cl_parts = [a["claw"] for a in per_world]
-    cl = np.concatenate(cl_parts)
-    cl_off = np.concatenate([np.full(len(a), node_offset[w]) for w, a in enumerate(cl_parts)])
+    cl, cl_off = family("claw")
     m.claw_node = i32(cl[:, 0] + cl_off)
     m.claw_strength = f32(cl[:, 1])
     m.claw_stiffness = f32(cl[:, 2])
