@@ -26,6 +26,9 @@ from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.simulate import resolve_device, simulate
 from crawlies.kernels.tasks import Score, Task, score
 
+#: Forward paths an :class:`Evaluator` can use (see its ``path`` argument).
+PATHS = ("auto", "unrolled", "fused", "tiled", "per-step")
+
 
 @dataclass(frozen=True)
 class EvaluationStats:
@@ -43,8 +46,10 @@ class Evaluator:
         seconds: Evaluation duration [s].
         device: Warp device (``None``: CUDA if present).
         tree_config: Size limits expression trees are compiled against (default :class:`TreeConfig`).
-        path: ``"auto"`` (block-per-world tiled kernel on CUDA, fused kernel on the CPU), ``"fused"``,
-            ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
+        path: ``"auto"`` (block-per-world tiled kernel on CUDA, the morphology-specialised unrolled kernel
+            on the CPU), ``"unrolled"`` (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic
+            thread-per-world kernel), ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
+            On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
         threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
             on one core; launches release the GIL). ``None``: one per core. Results are identical
             to one thread, since worlds never interact.
@@ -69,12 +74,13 @@ class Evaluator:
         self.steps = self.options.steps_for(seconds)
         self.device = resolve_device(device)
         self.params = sim_params(self.options)
-        if path not in ("auto", "fused", "tiled", "per-step"):
-            raise ValueError(f"path: expected auto, fused, tiled or per-step, got {path!r}")
-        self.path = ("tiled" if self.device.startswith("cuda") else "fused") if path == "auto" else path
+        if path not in PATHS:
+            raise ValueError(f"path: expected one of {', '.join(PATHS)}, got {path!r}")
+        self.path = ("tiled" if self.device.startswith("cuda") else "unrolled") if path == "auto" else path
         self.tree_config = tree_config
         self._models: dict[int, CompiledModel] = {}
         self._tiled: dict[int, object] = {}
+        self._unrolled: dict[int, object] = {}
         self.rollouts = 0
         self.last = EvaluationStats(0, 0.0)
         if threads is None:
@@ -86,7 +92,12 @@ class Evaluator:
 
     def _model(self, count: int) -> CompiledModel:
         if count not in self._models:
-            self._models[count] = compile_model([self.creature] * count, self.device)
+            self._models[count] = cm = compile_model([self.creature] * count, self.device)
+            if self.path == "unrolled":
+                from crawlies.kernels.unrolled import build_unrolled
+
+                self._unrolled[count] = um = build_unrolled(cm)
+                wp.load_module(um.kernel.module, device=self.device)  # compile here, not in a worker thread
         return self._models[count]
 
     def evaluate(self, programs: Sequence[Program]) -> Score:
@@ -119,6 +130,10 @@ class Evaluator:
             if len(programs) not in self._tiled:
                 self._tiled[len(programs)] = build_incidence(cm)
             state = rollout_tiled(self._tiled[len(programs)], control, self.params, new_state(cm), self.steps)
+        elif self.path == "unrolled":
+            from crawlies.kernels.unrolled import rollout_unrolled
+
+            state = rollout_unrolled(self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps)
         else:
             state = rollout(cm, control, self.params, self.steps, fused=self.path == "fused").state
         wp.synchronize_device(self.device)

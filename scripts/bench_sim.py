@@ -1,5 +1,7 @@
-"""Simulator throughput: spring-steps per second of the fused forward rollout, the simple per-step path
-and the NumPy reference, measured side by side in one run.
+"""Simulator throughput: spring-steps per second of every forward path (the morphology-specialised
+unrolled kernel, the generic fused kernel, the tiled block-per-world kernel on CUDA), the simple
+per-step path and the NumPy reference, measured side by side in one run; plus one GA generation's
+evaluation time and the device memory a world needs.
 
     python scripts/bench_sim.py                      # CPU: populations 1, 64, 1024
     python scripts/bench_sim.py --device cuda        # adds 4k .. 256k on the GPU
@@ -21,6 +23,8 @@ import time
 
 import numpy as np
 
+PATHS = ("unrolled", "tiled", "fused", "per-step")
+
 
 def _controls(spec, count: int, seed: int):
     from crawlies.kernels.controllers import CpgConfig, CpgProgram
@@ -32,34 +36,51 @@ def _controls(spec, count: int, seed: int):
     ]
 
 
-def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats: int = 1, block_dim: int = 64) -> float:
-    """Best wall time [s] of ``steps`` steps for ``count`` worlds (compile and warm-up excluded).
-
-    ``path``: ``fused`` (one thread per world), ``per-step`` (one launch per step) or ``tiled``
-    (one block per world; CUDA).
-    """
-    import warp as wp
-
+def _setup(spec, count: int, steps: int, device: str, seed: int = 0):
     from crawlies.kernels.control import compile_control
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import new_state, rollout
-    from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
     cm = compile_model([spec] * count, device)
-    control = compile_control(cm, _controls(spec, count, 0), steps * 1e-3)
-    params = sim_params(SimOptions())
-    tm = build_incidence(cm, block_dim=block_dim) if path == "tiled" else None
+    return cm, compile_control(cm, _controls(spec, count, seed), steps * 1e-3), sim_params(SimOptions())
+
+
+def _launcher(path: str, cm, control, params, block_dim: int = 64):
+    """A function (state, steps) running one rollout of ``path`` on a compiled population."""
+    from crawlies.kernels.rollout import rollout
+
+    if path == "tiled":
+        from crawlies.kernels.tiled import build_incidence, rollout_tiled
+
+        tm = build_incidence(cm, block_dim=block_dim)
+        return lambda state, n: rollout_tiled(tm, control, params, state, n)
+    if path == "unrolled":
+        from crawlies.kernels.unrolled import build_unrolled, rollout_unrolled
+
+        um = build_unrolled(cm)
+        return lambda state, n: rollout_unrolled(um, control, params, state, n, block_dim=block_dim)
+    return lambda state, n: rollout(cm, control, params, n, fused=path == "fused", state=state)
+
+
+def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats: int = 1, block_dim: int = 64) -> float:
+    """Best wall time [s] of ``steps`` steps for ``count`` worlds (compile and warm-up excluded).
+
+    ``path``: ``unrolled`` (morphology-specialised, one thread per world), ``fused`` (generic, one thread
+    per world), ``per-step`` (one launch per step) or ``tiled`` (one block per world; CUDA).
+    """
+    import warp as wp
+
+    from crawlies.kernels.rollout import new_state
+
+    cm, control, params = _setup(spec, count, steps, device)
+    launch = _launcher(path, cm, control, params, block_dim)
 
     def run(n_steps):
         state = new_state(cm)
         wp.synchronize_device(device)
         t0 = time.perf_counter()
-        if tm is not None:
-            rollout_tiled(tm, control, params, state, n_steps)
-        else:
-            rollout(cm, control, params, n_steps, fused=path == "fused", state=state)
+        launch(state, n_steps)
         wp.synchronize_device(device)
         return time.perf_counter() - t0
 
@@ -67,7 +88,36 @@ def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats:
     return min(run(steps) for _ in range(repeats))
 
 
-def bench_generation(spec, population: int, device: str, seconds: float = 10.0) -> float:
+def memory_per_world(spec, count: int, device: str) -> tuple[float, float | None]:
+    """Bytes of device arrays per world an evaluation allocates (model, state, op-code controller), and,
+    on CUDA, the measured drop in free device memory per world when they are allocated."""
+    import warp as wp
+
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.controllers import OpcodeProgram
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.rollout import new_state
+
+    rng = np.random.default_rng(0)
+    progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(count)]
+    gpu = device.startswith("cuda")
+    wp.synchronize_device(device)
+    free0 = wp.get_device(device).free_memory if gpu else None
+    cm = compile_model([spec] * count, device)
+    control = compile_control(cm, progs, 10.0)
+    state = new_state(cm)
+    wp.synchronize_device(device)
+    measured = None if not gpu else (free0 - wp.get_device(device).free_memory) / count
+    total = 0
+    for struct in (cm.model, control, state):
+        for name in struct._cls.vars:
+            a = getattr(struct, name)
+            if isinstance(a, wp.array):
+                total += a.capacity
+    return total / count, measured
+
+
+def bench_generation(spec, population: int, device: str, seconds: float = 10.0, path: str = "auto") -> float:
     """Wall time [s] of one GA generation's evaluation: ``population`` op-code genomes × ``seconds``."""
     from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.evaluate import Evaluator
@@ -75,7 +125,7 @@ def bench_generation(spec, population: int, device: str, seconds: float = 10.0) 
 
     rng = np.random.default_rng(0)
     progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(population)]
-    ev = Evaluator(spec, Task("walk"), seconds=seconds, device=device)
+    ev = Evaluator(spec, Task("walk"), seconds=seconds, device=device, path=path)
     ev.evaluate(progs[:2])
     ev.evaluate(progs)
     return ev.last.seconds
@@ -93,28 +143,24 @@ def bench_numpy(spec, count: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
-def bench_sharded(spec, count: int, steps: int, threads: int) -> float:
-    """CPU: the fused kernel over ``threads`` shards launched from as many Python threads."""
+def bench_sharded(spec, count: int, steps: int, threads: int, path: str = "unrolled") -> float:
+    """CPU: ``path`` over ``threads`` shards launched from as many Python threads (as the Evaluator does)."""
     from concurrent.futures import ThreadPoolExecutor
 
     import warp as wp
 
-    from crawlies.kernels.control import compile_control
-    from crawlies.kernels.model import compile_model
-    from crawlies.kernels.options import SimOptions
-    from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import rollout
+    from crawlies.kernels.rollout import new_state
 
     bounds = np.linspace(0, count, threads + 1).round().astype(int)
-    params = sim_params(SimOptions())
     shards = []
     for a, b in itertools.pairwise(bounds):
-        cm = compile_model([spec] * int(b - a), "cpu")
-        shards.append((cm, compile_control(cm, _controls(spec, int(b - a), int(a)), steps * 1e-3)))
+        cm, control, params = _setup(spec, int(b - a), steps, "cpu", seed=int(a))
+        shards.append((cm, _launcher(path, cm, control, params)))
     with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(lambda sc: rollout(sc[0], sc[1], params, 2), shards))
+        list(pool.map(lambda sh: sh[1](new_state(sh[0]), 2), shards))
+        states = [new_state(cm) for cm, _ in shards]
         t0 = time.perf_counter()
-        list(pool.map(lambda sc: rollout(sc[0], sc[1], params, steps), shards))
+        list(pool.map(lambda k: shards[k][1](states[k], steps), range(threads)))
         wp.synchronize_device("cpu")
         return time.perf_counter() - t0
 
@@ -129,12 +175,18 @@ def main(argv: list[str] | None = None) -> int:
         "--generation",
         type=int,
         default=None,
-        help="also time one GA generation of this many genomes x 10 s (default: 256 CPU, 4096 GPU)",
+        help="also time one GA generation of this many genomes x 10 s (default: 256 CPU, 4096 GPU; 0: skip)",
     )
-    parser.add_argument("--block-dim", type=int, default=64, help="tiled path: threads per block (default 64)")
-    parser.add_argument("--no-fused", action="store_true", help="GPU: skip the thread-per-world fused path")
+    parser.add_argument(
+        "--block-dim", type=int, default=64, help="CUDA threads per block of the tiled and unrolled paths (default 64)"
+    )
+    parser.add_argument(
+        "--paths",
+        default=None,
+        help=f"comma-separated paths to time, of {', '.join(PATHS)} "
+        "(default: unrolled,fused,per-step on the CPU; unrolled,tiled,fused,per-step on CUDA)",
+    )
     parser.add_argument("--no-numpy", action="store_true", help="skip the NumPy reference")
-    parser.add_argument("--no-per-step", action="store_true", help="skip the one-launch-per-step path")
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, for tests")
     parser.add_argument("--out", default=None, help="append a Markdown table to this file")
     args = parser.parse_args(argv)
@@ -155,80 +207,111 @@ def main(argv: list[str] | None = None) -> int:
         pops = [1, 64, 1024]
     steps = 50 if args.smoke else args.steps
     springs = spec.spring_count
+    paths = (
+        [p for p in args.paths.split(",") if p]
+        if args.paths
+        else (["unrolled", "tiled", "fused", "per-step"] if gpu else ["unrolled", "fused", "per-step"])
+    )
+    for p in paths:
+        if p not in PATHS:
+            parser.error(f"--paths: expected a comma-separated subset of {', '.join(PATHS)}, got {p!r}")
     rows = []
     for n in pops:
-        rate = lambda t, k=steps, n=n: None if t is None else n * k * springs / t  # noqa: E731
-        main_path = "tiled" if gpu else "fused"
-        t_main = bench_warp(
-            spec, n, steps, device, path=main_path, repeats=1 if args.smoke else 2, block_dim=args.block_dim
-        )
-        t_fused = bench_warp(spec, n, steps, device, path="fused") if gpu and not args.no_fused else None
-        t_step = None
-        if not args.no_per_step and not (gpu is False and n > 1024 and not args.smoke):
-            t_step = bench_warp(spec, n, min(steps, 200) if n >= 65536 else steps, device, path="per-step")
-            t_step = t_step * steps / (min(steps, 200) if n >= 65536 else steps)
-        t_two = bench_sharded(spec, n, steps, 2) if (not gpu and n >= 2) else None
+        row = {"population": n}
+        for path in paths:
+            k = steps
+            if path == "per-step" and n >= 65536:
+                k = min(steps, 200)  # launch-bound: a shorter run gives the same rate
+            if path in ("per-step", "fused") and not gpu and n > 1024 and not args.smoke:
+                row[path] = None
+                continue
+            t = bench_warp(spec, n, k, device, path=path, repeats=1 if args.smoke else 2, block_dim=args.block_dim)
+            row[path] = n * k * springs / t
+        row["two_threads"] = None
+        if not gpu and n >= 2 and "unrolled" in paths:
+            row["two_threads"] = n * steps * springs / bench_sharded(spec, n, steps, 2)
         ref_steps = max(steps // 10, 5)
-        t_ref = None if (args.no_numpy or n > 4096) else bench_numpy(spec, n, ref_steps)
-        row = {
-            "population": n,
-            "main": rate(t_main),
-            "fused": rate(t_fused),
-            "per_step": rate(t_step),
-            "two_threads": rate(t_two),
-            "numpy": None if t_ref is None else n * ref_steps * springs / t_ref,
-            "world_s_per_s": n * steps * 1e-3 / t_main,
-            "path": main_path,
-        }
+        row["numpy"] = None
+        if not (args.no_numpy or n > 4096):
+            row["numpy"] = n * ref_steps * springs / bench_numpy(spec, n, ref_steps)
         rows.append(row)
+        cols = [*paths, "two_threads", "numpy"]
+        best = max(row[p] or 0.0 for p in paths)
         print(
             f"{n:>8} worlds  "
-            + "  ".join(
-                f"{k} {row[k] / 1e6:9.1f} M"
-                for k in ("main", "fused", "per_step", "two_threads", "numpy")
-                if row[k] is not None
-            )
-            + f"  spring-steps/s  ({row['world_s_per_s']:.1f} world-s/s, main = {main_path})",
+            + "  ".join(f"{c} {row[c] / 1e6:9.1f} M" for c in cols if row.get(c) is not None)
+            + f"  spring-steps/s  ({n and best / springs * 1e-3:,.0f} world-s/s at best)",
             flush=True,
         )
-    gen = None
-    if not args.smoke:
+    gen = []
+    if not args.smoke and args.generation != 0:
         population = args.generation or (4096 if gpu else 256)
-        gen = (population, bench_generation(spec, population, device))
-        print(f"GA generation: {population} x {spec.name} x 10 s evaluated in {gen[1]:.3f} s", flush=True)
+        for path in ["auto", *([p for p in ("unrolled", "tiled") if p in paths] if gpu else [])]:
+            t = bench_generation(spec, population, device, path=path)
+            gen.append((population, path, t))
+            print(f"GA generation ({path} path): {population} x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
+        if gpu and population != 256:
+            t = bench_generation(spec, 256, device, path="auto")
+            gen.append((256, "auto", t))
+            print(f"GA generation (auto path): 256 x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
+    mem = memory_per_world(spec, 4096 if not args.smoke else 8, device)
+    print(
+        f"device memory per world: {mem[0]:,.0f} B allocated"
+        + (f", {mem[1]:,.0f} B measured" if mem[1] is not None else ""),
+        flush=True,
+    )
     if args.out:
-        _write(args, rows, spec, device, steps, gen)
+        _write(args, rows, paths, spec, device, steps, gen, mem)
     return 0
 
 
-def _write(args, rows, spec, device, steps, gen) -> None:
+def _write(args, rows, paths, spec, device, steps, gen, mem) -> None:
     import warp as wp
 
-    name = wp.get_device(device).name if device.startswith("cuda") else platform.processor() or platform.machine()
+    gpu = device.startswith("cuda")
+    name = wp.get_device(device).name if gpu else platform.processor() or platform.machine()
     fmt = lambda v: "-" if v is None else f"{v / 1e6:,.1f}"  # noqa: E731
+    cols = [*paths, "two_threads", "numpy"]
+    titles = {
+        "unrolled": "unrolled (specialised)",
+        "fused": "fused (generic)",
+        "tiled": "tiled (block/world)",
+        "per-step": "per-step launches",
+        "two_threads": "2 CPU threads (unrolled)",
+        "numpy": "NumPy reference",
+    }
     lines = [
         f"\n## {spec.name} ({spec.node_count} nodes, {spec.spring_count} springs) on {device} ({name})\n",
         f"- date: {datetime.date.today().isoformat()}; warp {wp.config.version}; python {platform.python_version()}",
         f"- command: `python scripts/bench_sim.py {' '.join(sys.argv[1:])}`",
-        f"- {steps} steps per rollout, random CPG actuation; M spring-steps/s (higher is better); "
-        f"main path = {rows[0]['path']}"
-        + (f" (block_dim {args.block_dim})" if rows[0]["path"] == "tiled" else "")
+        f"- {steps} steps per rollout, random CPG actuation; M spring-steps/s (higher is better)"
+        + (f"; CUDA block_dim {args.block_dim}" if gpu else "")
         + "\n",
-        "| population | main path | fused (thread/world) | per-step launches | 2 CPU threads | NumPy reference "
-        "| main / per-step | main / NumPy | world-s per s |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| population | "
+        + " | ".join(titles[c] for c in cols)
+        + " | best / per-step | 2 threads / 1 | world-s per s |",
+        "|---:|" + "---:|" * (len(cols) + 3),
     ]
     for r in rows:
-        ratio = lambda a, b, r=r: f"{r[a] / r[b]:.1f}×" if r[a] and r[b] else "-"  # noqa: E731
+        best = max((r[p] or 0.0) for p in paths)
+        step = r.get("per-step")
+        one, two = r.get("unrolled"), r["two_threads"]
         lines.append(
-            f"| {r['population']:,} | {fmt(r['main'])} | {fmt(r['fused'])} | {fmt(r['per_step'])} | "
-            f"{fmt(r['two_threads'])} | {fmt(r['numpy'])} | {ratio('main', 'per_step')} | "
-            f"{ratio('main', 'numpy')} | {r['world_s_per_s']:,.0f} |"
+            f"| {r['population']:,} | "
+            + " | ".join(fmt(r.get(c)) for c in cols)
+            + f" | {f'{best / step:.1f}×' if step else '-'} | "
+            + (f"{two / one:.2f}× | " if two and one else "- | ")
+            + f"{best / spec.spring_count * 1e-3:,.0f} |"
         )
-    if gen:
+    for population, path, t in gen:
         lines.append(
-            f"\nOne GA generation ({gen[0]:,} op-code genomes × {spec.name} × 10 s, fitness included): {gen[1]:.3f} s"
+            f"\nOne GA generation ({population:,} op-code genomes × {spec.name} × 10 s, fitness included, "
+            f"Evaluator path {path}): {t:.3f} s"
         )
+    lines.append(
+        f"\nDevice memory per world (model + state + op-code controller arrays, 4,096 worlds): {mem[0]:,.0f} B"
+        + (f"; measured drop in free device memory: {mem[1]:,.0f} B per world" if mem[1] is not None else "")
+    )
     with open(args.out, "a") as fh:
         fh.write("\n".join(lines) + "\n")
 

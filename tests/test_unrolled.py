@@ -1,0 +1,148 @@
+"""The morphology-specialised (unrolled) rollout gives the generic fused kernel's results.
+
+On the CPU both run the same force laws in the same order, so the final state must match bit for bit;
+on a GPU the compilers may contract floating point differently, so agreement is to float tolerance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from crawlies.creatures import CreatureBuilder
+from crawlies.creatures.format import load_creature
+from crawlies.creatures.library import BUILTIN_CREATURES
+from crawlies.kernels.control import compile_control
+from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeProgram, TreeProgram
+from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.model import compile_model
+from crawlies.kernels.options import SimOptions
+from crawlies.kernels.physics import sim_params
+from crawlies.kernels.rollout import new_state, rollout
+from crawlies.kernels.tasks import Task
+from crawlies.kernels.unrolled import build_unrolled, kernel_source, rollout_unrolled
+
+STATE_FIELDS = (
+    "node_q",
+    "node_qd",
+    "spring_natural",
+    "claw_anchor",
+    "claw_grip",
+    "channel_command",
+    "world_failed",
+    "world_failed_step",
+    "world_work",
+    "world_com_max_y",
+)
+
+
+def _programs(kind, spec, n, rng):
+    if kind == "cpg":
+        cfg = CpgConfig()
+        return [
+            CpgProgram.from_vector(rng.random(cfg.dimension(spec.channel_count)), spec.channel_count) for _ in range(n)
+        ]
+    if kind == "opcodes":
+        return [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(n)]
+    return [TreeProgram.random(rng, spec.channel_count) for _ in range(n)]
+
+
+def _both(spec, progs, steps, device, options=None):
+    cm = compile_model([spec] * len(progs), device)
+    control = compile_control(cm, progs, steps * 1e-3)
+    params = sim_params(options or SimOptions())
+    fused = rollout(cm, control, params, steps).state
+    unrolled = rollout_unrolled(build_unrolled(cm), control, params, new_state(cm), steps)
+    wp.synchronize_device(device)
+    return {f: getattr(fused, f).numpy() for f in STATE_FIELDS}, {f: getattr(unrolled, f).numpy() for f in STATE_FIELDS}
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN_CREATURES))
+def test_unrolled_is_bit_identical_to_fused_on_cpu_for_every_builtin(name):
+    spec = load_creature(name)
+    progs = _programs("opcodes", spec, 3, np.random.default_rng(0))
+    fused, unrolled = _both(spec, progs, 400, "cpu")
+    for f in STATE_FIELDS:
+        np.testing.assert_array_equal(unrolled[f], fused[f], err_msg=f)
+    assert not fused["world_failed"].any()  # the comparison covered real motion, not frozen worlds
+    assert np.abs(fused["node_q"] - spec.rest_positions[None].repeat(3, 0).reshape(-1, 3)).max() > 1e-3
+
+
+@pytest.mark.parametrize("kind", ["cpg", "opcodes", "trees"])
+@pytest.mark.parametrize("name", ["crab-3d", "inchworm-2d"])
+def test_unrolled_matches_fused_for_every_controller(device, name, kind):
+    """Claws (crab) and angular springs (inchworm), each controller kind incl. sensor-fed trees."""
+    spec = load_creature(name)
+    progs = _programs(kind, spec, 5, np.random.default_rng(1))
+    fused, unrolled = _both(spec, progs, 300, device)
+    for f in STATE_FIELDS:
+        if device == "cpu":
+            np.testing.assert_array_equal(unrolled[f], fused[f], err_msg=f)
+        elif kind != "trees":  # sensor feedback amplifies rounding differences on the GPU
+            np.testing.assert_allclose(unrolled[f].astype(float), fused[f].astype(float), atol=1e-3, err_msg=f)
+
+
+def test_unrolled_flags_failed_worlds_like_fused(device):
+    """A world that blows up stops at the same step, with the same flags, as in the fused kernel."""
+    b = CreatureBuilder(2, "unstable")
+    i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
+    b.muscle(i, j, stiffness=1e7, rest_length=0.1)
+    spec = b.build()
+    progs = _programs("cpg", spec, 3, np.random.default_rng(2))
+    fused, unrolled = _both(spec, progs, 500, device)
+    assert fused["world_failed"].all()
+    np.testing.assert_array_equal(unrolled["world_failed"], fused["world_failed"])
+    np.testing.assert_array_equal(unrolled["world_failed_step"], fused["world_failed_step"])
+
+
+def test_evaluator_unrolled_scores_equal_fused_and_replay():
+    """The CPU default path scores exactly what the fused kernel (used by replay) scores."""
+    spec = load_creature("quadruped-2d")
+    progs = _programs("opcodes", spec, 16, np.random.default_rng(3))
+    auto = Evaluator(spec, Task("walk"), seconds=1.0, device="cpu")
+    assert auto.path == "unrolled"
+    fused = Evaluator(spec, Task("walk"), seconds=1.0, device="cpu", path="fused")
+    a, f = auto.evaluate(progs), fused.evaluate(progs)
+    np.testing.assert_array_equal(a.fitness, f.fitness)
+    np.testing.assert_array_equal(a.work, f.work)
+    _, replayed = auto.replay(progs[5])
+    assert replayed.fitness[0] == a.fitness[5]
+
+
+def test_unrolled_continues_from_a_state_like_one_long_rollout():
+    """Two launches of 150 steps (step0 carried) equal one of 300: the kernel round-trips its state."""
+    spec = load_creature("crab-3d")
+    progs = _programs("opcodes", spec, 2, np.random.default_rng(4))
+    cm = compile_model([spec] * 2, "cpu")
+    control = compile_control(cm, progs, 0.3)
+    params = sim_params(SimOptions())
+    um = build_unrolled(cm)
+    once = rollout_unrolled(um, control, params, new_state(cm), 300)
+    twice = rollout_unrolled(um, control, params, new_state(cm), 150)
+    rollout_unrolled(um, control, params, twice, 150, step0=150)
+    for f in STATE_FIELDS:
+        np.testing.assert_array_equal(getattr(twice, f).numpy(), getattr(once, f).numpy(), err_msg=f)
+
+
+def test_unrolled_rejects_mixed_populations_and_bad_parameters():
+    a, b = load_creature("worm-2d"), load_creature("quadruped-2d")
+    with pytest.raises(ValueError, match="share one morphology"):
+        build_unrolled(compile_model([a, b], "cpu"))
+    with pytest.raises(ValueError, match="steps"):
+        cm = compile_model([a], "cpu")
+        rollout_unrolled(
+            build_unrolled(cm),
+            compile_control(cm, _programs("cpg", a, 1, np.random.default_rng(0)), 0.1),
+            sim_params(SimOptions()),
+            new_state(cm),
+            -1,
+        )
+
+
+def test_generated_source_bakes_parameters_as_float32_literals():
+    spec = load_creature("worm-2d")
+    src = kernel_source(spec, "k")
+    k = spec.bones[0].stiffness
+    assert repr(float(np.float32(k))) in src
+    assert "s.node_q[n0 + 0]" in src and "m.spring_a" not in src  # element tables are not read
