@@ -18,8 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from crawlies.kernels import diff_adjoints as da
 from crawlies.kernels import diff_kernels as dk
-from crawlies.kernels.control import Control
+from crawlies.kernels.control import CONTROL_CPG, Control
 from crawlies.kernels.model import CompiledModel
 from crawlies.kernels.physics import SimParams
 
@@ -103,21 +104,37 @@ class DiffBuffers:
             wp.copy(getattr(self, name).grad[row], self.carried_adjoint[name])
 
 
+#: Kernel arguments that change from launch to launch, filled in per step / segment.
+_PER_LAUNCH = ("row", "step", "start", "rows")
+
+
+def _per_launch_index(kernel) -> dict[str, int]:
+    """Kernel argument index of each of :data:`_PER_LAUNCH` that the kernel takes."""
+    return {a.label: i for i, a in enumerate(kernel.adj.args) if a.label in _PER_LAUNCH}
+
+
 @dataclass
 class _Call:
-    """One kernel launch with ``row`` / ``step`` / ``start`` arguments filled in per step."""
+    """One kernel launch with ``row`` / ``step`` / ``start`` arguments filled in per step.
+
+    ``adjoint_kernel`` (with ``adjoint_dim`` and ``adjoint_inputs``): a hand-written reverse pass of
+    :mod:`crawlies.kernels.diff_adjoints` the replay engine launches instead of Warp's generated adjoint.
+    """
 
     kernel: object
     dim: tuple[int, ...]
     inputs: list
     outputs: list
     per_step: bool
+    adjoint_kernel: object | None = None
+    adjoint_dim: tuple[int, ...] = ()
+    adjoint_inputs: list | None = None
     forward: wp.Launch | None = None
     adjoint: wp.Launch | None = None
 
     def __post_init__(self) -> None:
-        #: Kernel argument index of each of row / step / start that the kernel takes.
-        self.index = {a.label: i for i, a in enumerate(self.kernel.adj.args) if a.label in ("row", "step", "start")}
+        self.index = _per_launch_index(self.kernel)
+        self.adjoint_index = _per_launch_index(self.adjoint_kernel or self.kernel)
 
     def arguments(self, row: int, step: int) -> list:
         values = {"row": row, "step": step, "start": step}
@@ -137,9 +154,10 @@ class SegmentLaunches:
         self.calls: list[_Call] = []
         if cm.channel_count:
             self._add(dk.commands_kernel, (b.segment_steps, cm.channel_count),
-                      [m, b.channel_world, control, params, float(temperature), 0], [b.command], per_step=False)
+                      [m, b.channel_world, control, params, float(temperature), 0], [b.command], per_step=False,
+                      adjoint=self._cpg_adjoint(b, control, params) if adjoint else None)
         self._add(dk.springs_kernel, (cm.spring_count,), [m, b.spring_world, params, b.q, b.qd, b.command, 0],
-                  [b.natural, b.force, b.power])
+                  [b.natural, b.force, b.power], adjoint=self._springs_adjoint(b, params) if adjoint else None)
         if cm.angular_count:
             self._add(dk.angular_kernel, (cm.angular_count,), [m, b.angular_world, b.q, b.qd, b.command, 0],
                       [b.force, b.power])
@@ -156,24 +174,48 @@ class SegmentLaunches:
                 args = call.arguments(0, 0)
                 call.forward = wp.launch(call.kernel, dim=call.dim, inputs=args, outputs=call.outputs,
                                          device=self.device, record_cmd=True)
-                if adjoint:
+                if adjoint and call.adjoint_kernel is not None:
+                    call.adjoint = wp.launch(call.adjoint_kernel, dim=call.adjoint_dim, inputs=call.adjoint_inputs,
+                                             device=self.device, record_cmd=True)
+                elif adjoint:
                     call.adjoint = wp.launch(
                         call.kernel, dim=call.dim, inputs=args, outputs=call.outputs, device=self.device,
                         adj_inputs=[adjoints.get_adjoint(a) for a in args],
                         adj_outputs=[adjoints.get_adjoint(a) for a in call.outputs], adjoint=True, record_cmd=True,
                     )
 
-    def _add(self, kernel, dim, inputs, outputs, *, per_step: bool = True) -> None:
-        self.calls.append(_Call(kernel, dim, inputs, outputs, per_step))
+    def _add(self, kernel, dim, inputs, outputs, *, per_step: bool = True, adjoint: tuple | None = None) -> None:
+        """``adjoint``: (kernel, dim, inputs) of a hand-written reverse pass for the replay engine."""
+        custom = adjoint or (None, (), None)
+        self.calls.append(_Call(kernel, dim, inputs, outputs, per_step, *custom))
+
+    @staticmethod
+    def _springs_adjoint(b: DiffBuffers, params: SimParams) -> tuple:
+        m = b.cm.model
+        inputs = [m.spring_a, m.spring_b, m.spring_channel, m.spring_rest_length, m.spring_stiffness, m.spring_damping,
+                  m.spring_min_ratio, m.spring_max_ratio, m.spring_time_constant, m.world_channel_start,
+                  b.spring_world, float(params.dt), b.q, b.qd, b.command, b.natural, 0, b.force.grad, b.power.grad,
+                  b.natural.grad, b.q.grad, b.qd.grad, b.command.grad]
+        return da.springs_adjoint_kernel, (b.cm.spring_count,), inputs
+
+    @staticmethod
+    def _cpg_adjoint(b: DiffBuffers, control: Control, params: SimParams) -> tuple | None:
+        if control.kind != CONTROL_CPG:
+            return None
+        arrays = [control.cpg_frequency, control.cpg_amplitude, control.cpg_phase, control.cpg_offset]
+        inputs = [*arrays, float(params.dt), int(params.control_every), 0, 0, b.command.grad, *(a.grad for a in arrays)]
+        return da.cpg_commands_adjoint_kernel, (b.cm.channel_count,), inputs
 
     def _run(self, call: _Call, launch: wp.Launch | None, row: int, step: int, length: int) -> None:
         if launch is None:  # tape engine
             dim = (length, call.dim[1]) if not call.per_step else call.dim
             wp.launch(call.kernel, dim=dim, inputs=call.arguments(row, step), outputs=call.outputs, device=self.device)
             return
-        for name, i in call.index.items():
-            launch.set_param_at_index(i, {"row": row, "step": step, "start": step}[name])
-        if not call.per_step:
+        custom = launch is call.adjoint and call.adjoint_kernel is not None
+        values = {"row": row, "step": step, "start": step, "rows": length}
+        for name, i in (call.adjoint_index if custom else call.index).items():
+            launch.set_param_at_index(i, values[name])
+        if not call.per_step and not custom:
             launch.set_dim((length, call.dim[1]))
         launch.launch()
 

@@ -1,0 +1,211 @@
+"""Hand-written adjoint kernels of the differentiable rollout's hottest per-step kernels.
+
+Warp's generated adjoint of a kernel replays the kernel's forward arithmetic, then differentiates it
+statement by statement through every struct field and address it touched; on the CPU that costs 3–4×
+the forward (benchmarks/diff.md). For the two kernels that dominate a CPU gradient — the spring law
+(with the muscle activation lag and the actuator power) and the CPG commands — this module writes the
+reverse pass directly: one closed-form chain rule per element, arrays passed without the ``Model`` /
+``Control`` structs, and for the commands one thread per channel that sums its adjoints over the
+segment's rows instead of one atomic add per (row, channel).
+
+The ``"replay"`` engine of :mod:`crawlies.kernels.diff_launch` launches these in place of the generated
+adjoints of :func:`~crawlies.kernels.diff_kernels.springs_kernel` and
+:func:`~crawlies.kernels.diff_kernels.commands_kernel` (CPG); the ``"tape"`` engine keeps Warp's generated
+ones, so the two engines check each other (tests/test_diff_adjoints.py also checks every function here
+against central differences and against Warp's generated adjoint).
+
+Conventions follow Warp's generated adjoints at kinks: ``clamp`` passes the gradient inside its bounds,
+``abs`` takes the sign of its argument (+ at 0), ``length`` has no gradient at 0.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from crawlies.kernels.physics import TWO_PI, muscle_natural_next
+
+
+@wp.func
+def spring_force_adjoint(
+    qa: wp.vec3,
+    qb: wp.vec3,
+    va: wp.vec3,
+    vb: wp.vec3,
+    natural: float,
+    stiffness: float,
+    damping: float,
+    adj_force: wp.vec3,
+    adj_rel_v: float,
+):
+    """Reverse pass of :func:`~crawlies.kernels.physics.spring_force`.
+
+    Given d L / d (force on a [1/N], rate of length change [s/m]), return d L / d (qb − qa) [1/m],
+    d L / d (vb − va) [s/m] and d L / d natural [1/m]; node a gets minus the first two, node b plus.
+    """
+    d = qb - qa
+    length = wp.length(d)
+    clamped = wp.max(length, 1.0e-9)
+    direction = d / clamped
+    dv = vb - va
+    rel_v = wp.dot(dv, direction)
+    magnitude = stiffness * (length - natural) + damping * rel_v
+    adj_magnitude = wp.dot(adj_force, direction)
+    adj_rv = adj_rel_v + damping * adj_magnitude
+    adj_direction = adj_force * magnitude + dv * adj_rv
+    adj_d = adj_direction / clamped
+    adj_length = stiffness * adj_magnitude
+    if length > 1.0e-9:
+        adj_length = adj_length - wp.dot(adj_direction, d) / (clamped * clamped)
+    if length > 0.0:
+        adj_d = adj_d + d * (adj_length / length)
+    return adj_d, direction * adj_rv, -stiffness * adj_magnitude
+
+
+@wp.func
+def muscle_natural_next_adjoint(
+    command: float, min_ratio: float, max_ratio: float, rest: float, time_constant: float, dt: float, adj_next: float
+):
+    """Reverse pass of :func:`~crawlies.kernels.physics.muscle_natural_next`: d L / d (natural, command)."""
+    gain = dt / (time_constant + dt)
+    slope = float(0.0)  # d target ratio / d command, zero where the clamp holds it
+    if command >= -1.0 and command <= 1.0:
+        if command >= 0.0:
+            slope = max_ratio - 1.0
+        else:
+            slope = 1.0 - min_ratio
+    return adj_next * (1.0 - gain), adj_next * gain * slope * rest
+
+
+@wp.kernel(enable_backward=False)
+def springs_adjoint_kernel(
+    # model
+    spring_a: wp.array(dtype=wp.int32),
+    spring_b: wp.array(dtype=wp.int32),
+    spring_channel: wp.array(dtype=wp.int32),
+    spring_rest_length: wp.array(dtype=wp.float32),
+    spring_stiffness: wp.array(dtype=wp.float32),
+    spring_damping: wp.array(dtype=wp.float32),
+    spring_min_ratio: wp.array(dtype=wp.float32),
+    spring_max_ratio: wp.array(dtype=wp.float32),
+    spring_time_constant: wp.array(dtype=wp.float32),
+    world_channel_start: wp.array(dtype=wp.int32),
+    spring_world: wp.array(dtype=wp.int32),
+    dt: float,
+    # state in (the forward's)
+    q: wp.array2d(dtype=wp.vec3),
+    qd: wp.array2d(dtype=wp.vec3),
+    command: wp.array2d(dtype=wp.float32),
+    natural: wp.array2d(dtype=wp.float32),
+    row: int,
+    # adjoints in
+    adj_force: wp.array2d(dtype=wp.vec3),
+    adj_power: wp.array2d(dtype=wp.float32),
+    # adjoints in (row + 1) and out (row)
+    adj_natural: wp.array2d(dtype=wp.float32),
+    # adjoints out
+    adj_q: wp.array2d(dtype=wp.vec3),
+    adj_qd: wp.array2d(dtype=wp.vec3),
+    adj_command: wp.array2d(dtype=wp.float32),
+):
+    """Adjoint of one step of :func:`~crawlies.kernels.diff_kernels.springs_kernel`, one thread per spring."""
+    i = wp.tid()
+    a = spring_a[i]
+    b = spring_b[i]
+    ch = spring_channel[i]
+    w = spring_world[i]
+    length = natural[row, i]
+    u = float(0.0)
+    g = int(0)
+    if ch >= 0:
+        g = world_channel_start[w] + ch
+        u = command[row, g]
+        length = muscle_natural_next(
+            length, u, spring_rest_length[i], spring_min_ratio[i], spring_max_ratio[i], spring_time_constant[i], dt
+        )
+    xa = q[row, a]
+    xb = q[row, b]
+    va = qd[row, a]
+    vb = qd[row, b]
+    k = spring_stiffness[i]
+    c = spring_damping[i]
+    adj_f = adj_force[row, a] - adj_force[row, b]
+    adj_rv = float(0.0)
+    if ch >= 0:
+        # power = |(|f| · rel_v)|, recomputed as the forward did
+        d = xb - xa
+        dist = wp.length(d)
+        direction = d / wp.max(dist, 1.0e-9)
+        rel_v = wp.dot(vb - va, direction)
+        f = direction * (k * (dist - length) + c * rel_v)
+        f_norm = wp.length(f)
+        adj_p = adj_power[row, w]
+        if f_norm * rel_v < 0.0:
+            adj_p = -adj_p
+        adj_rv = adj_p * f_norm
+        if f_norm > 0.0:
+            adj_f = adj_f + f * (adj_p * rel_v / f_norm)
+    adj_d, adj_dv, adj_len = spring_force_adjoint(xa, xb, va, vb, length, k, c, adj_f, adj_rv)
+    wp.atomic_sub(adj_q, row, a, adj_d)
+    wp.atomic_add(adj_q, row, b, adj_d)
+    wp.atomic_sub(adj_qd, row, a, adj_dv)
+    wp.atomic_add(adj_qd, row, b, adj_dv)
+    adj_len = adj_len + adj_natural[row + 1, i]
+    if ch >= 0:
+        adj_prev, adj_u = muscle_natural_next_adjoint(
+            u, spring_min_ratio[i], spring_max_ratio[i], spring_rest_length[i], spring_time_constant[i], dt, adj_len
+        )
+        adj_natural[row, i] = adj_natural[row, i] + adj_prev
+        wp.atomic_add(adj_command, row, g, adj_u)
+    else:
+        adj_natural[row, i] = adj_natural[row, i] + adj_len
+
+
+@wp.kernel(enable_backward=False)
+def cpg_commands_adjoint_kernel(
+    # control
+    frequency: wp.array(dtype=wp.float32),
+    amplitude: wp.array(dtype=wp.float32),
+    phase: wp.array(dtype=wp.float32),
+    offset: wp.array(dtype=wp.float32),
+    dt: float,
+    control_every: int,
+    start: int,
+    rows: int,
+    # adjoints in
+    adj_command: wp.array2d(dtype=wp.float32),
+    # adjoints out
+    adj_frequency: wp.array(dtype=wp.float32),
+    adj_amplitude: wp.array(dtype=wp.float32),
+    adj_phase: wp.array(dtype=wp.float32),
+    adj_offset: wp.array(dtype=wp.float32),
+):
+    """Adjoint of a segment of CPG commands u = clamp(offset + amplitude · sin(2π f t + phase), −1, 1).
+
+    One thread per channel sums over the segment's ``rows`` rows, so each parameter gets one add.
+    """
+    g = wp.tid()
+    f = frequency[g]
+    amp = amplitude[g]
+    ph = phase[g]
+    off = offset[g]
+    d_f = float(0.0)
+    d_amp = float(0.0)
+    d_ph = float(0.0)
+    d_off = float(0.0)
+    for row in range(rows):
+        step = start + row
+        t = float(step - step % control_every) * dt
+        arg = TWO_PI * f * t + ph
+        s = wp.sin(arg)
+        u = off + amp * s
+        if u >= -1.0 and u <= 1.0:
+            adj = adj_command[row, g]
+            d_off += adj
+            d_amp += adj * s
+            d_arg = adj * amp * wp.cos(arg)
+            d_ph += d_arg
+            d_f += d_arg * TWO_PI * t
+    adj_frequency[g] = adj_frequency[g] + d_f
+    adj_amplitude[g] = adj_amplitude[g] + d_amp
+    adj_phase[g] = adj_phase[g] + d_ph
+    adj_offset[g] = adj_offset[g] + d_off

@@ -1,0 +1,170 @@
+"""Hand-written adjoints (kernels/diff_adjoints.py) against central differences and Warp's generated adjoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from crawlies.creatures.library import builtin_creature
+from crawlies.kernels.controllers import CpgConfig, CpgProgram
+from crawlies.kernels.diff import DiffSimulator, GradientSettings
+from crawlies.kernels.diff_adjoints import muscle_natural_next_adjoint, spring_force_adjoint
+from crawlies.kernels.physics import muscle_natural_next, spring_force
+from crawlies.kernels.tasks import Task
+
+#: float32 central differences with h = 1e-3 on O(1) inputs: round-off ~1e-4 relative.
+FD_RTOL = 1e-2
+#: The same chain rule evaluated in another order (float32).
+GENERATED_RTOL = 1e-5
+#: Weights of the scalar L = w_f · force + w_v · rel_v whose gradient the spring tests take.
+W_FORCE = wp.constant(wp.vec3(0.3, -0.7, 0.2))
+W_REL_V = wp.constant(0.6)
+W_NATURAL = wp.constant(0.8)
+
+
+@wp.kernel
+def _spring_loss(x: wp.array2d(dtype=wp.float32), loss: wp.array(dtype=wp.float32)):
+    """Row i of x: qa, qb, va, vb (3 each), natural, stiffness, damping."""
+    i = wp.tid()
+    qa = wp.vec3(x[i, 0], x[i, 1], x[i, 2])
+    qb = wp.vec3(x[i, 3], x[i, 4], x[i, 5])
+    va = wp.vec3(x[i, 6], x[i, 7], x[i, 8])
+    vb = wp.vec3(x[i, 9], x[i, 10], x[i, 11])
+    f, rel_v = spring_force(qa, qb, va, vb, x[i, 12], x[i, 13], x[i, 14])
+    loss[i] = wp.dot(f, W_FORCE) + W_REL_V * rel_v
+
+
+@wp.kernel(enable_backward=False)
+def _spring_loss_adjoint(x: wp.array2d(dtype=wp.float32), grad: wp.array2d(dtype=wp.float32)):
+    i = wp.tid()
+    qa = wp.vec3(x[i, 0], x[i, 1], x[i, 2])
+    qb = wp.vec3(x[i, 3], x[i, 4], x[i, 5])
+    va = wp.vec3(x[i, 6], x[i, 7], x[i, 8])
+    vb = wp.vec3(x[i, 9], x[i, 10], x[i, 11])
+    adj_d, adj_dv, adj_natural = spring_force_adjoint(qa, qb, va, vb, x[i, 12], x[i, 13], x[i, 14], W_FORCE, W_REL_V)
+    for k in range(3):
+        grad[i, k] = -adj_d[k]
+        grad[i, 3 + k] = adj_d[k]
+        grad[i, 6 + k] = -adj_dv[k]
+        grad[i, 9 + k] = adj_dv[k]
+    grad[i, 12] = adj_natural
+
+
+@wp.kernel
+def _muscle_loss(x: wp.array2d(dtype=wp.float32), loss: wp.array(dtype=wp.float32)):
+    """Row i of x: natural, command, rest, min_ratio, max_ratio, time_constant, dt."""
+    i = wp.tid()
+    loss[i] = W_NATURAL * muscle_natural_next(x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4], x[i, 5], x[i, 6])
+
+
+@wp.kernel(enable_backward=False)
+def _muscle_loss_adjoint(x: wp.array2d(dtype=wp.float32), grad: wp.array2d(dtype=wp.float32)):
+    i = wp.tid()
+    adj_natural, adj_command = muscle_natural_next_adjoint(
+        x[i, 1], x[i, 3], x[i, 4], x[i, 2], x[i, 5], x[i, 6], W_NATURAL
+    )
+    grad[i, 0] = adj_natural
+    grad[i, 1] = adj_command
+
+
+def _loss(kernel, x: np.ndarray) -> np.ndarray:
+    out = wp.zeros(len(x), dtype=wp.float32, device="cpu")
+    wp.launch(kernel, dim=len(x), inputs=[wp.array(x, dtype=wp.float32, device="cpu")], outputs=[out], device="cpu")
+    return out.numpy().astype(np.float64)
+
+
+def _central_differences(kernel, x: np.ndarray, columns: int, h: float = 1e-3) -> np.ndarray:
+    g = np.zeros((len(x), columns))
+    for k in range(columns):
+        e = np.zeros_like(x)
+        e[:, k] = h
+        g[:, k] = (_loss(kernel, x + e) - _loss(kernel, x - e)) / (2 * h)
+    return g
+
+
+def _generated(kernel, x: np.ndarray) -> np.ndarray:
+    xs = wp.array(x, dtype=wp.float32, device="cpu", requires_grad=True)
+    out = wp.zeros(len(x), dtype=wp.float32, device="cpu", requires_grad=True)
+    tape = wp.Tape()
+    with tape:
+        wp.launch(kernel, dim=len(x), inputs=[xs], outputs=[out], device="cpu")
+    tape.backward(grads={out: wp.ones(len(x), dtype=wp.float32, device="cpu")})
+    return xs.grad.numpy().astype(np.float64)
+
+
+def _hand(kernel, x: np.ndarray, columns: int) -> np.ndarray:
+    grad = wp.zeros((len(x), columns), dtype=wp.float32, device="cpu")
+    wp.launch(kernel, dim=len(x), inputs=[wp.array(x, dtype=wp.float32, device="cpu"), grad], device="cpu")
+    return grad.numpy().astype(np.float64)
+
+
+def _spring_inputs(count: int = 16) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    x = np.concatenate(
+        [
+            rng.normal(0, 0.3, (count, 12)),
+            rng.uniform(0.1, 0.5, (count, 1)),
+            rng.uniform(50, 200, (count, 1)),
+            rng.uniform(0.5, 2, (count, 1)),
+        ],
+        axis=1,
+    )
+    return x.astype(np.float32)
+
+
+def test_spring_force_adjoint_matches_central_differences():
+    """spring_force_adjoint is d/d (positions, velocities, natural length) of the spring law (finite differences)."""
+    x = _spring_inputs()
+    hand = _hand(_spring_loss_adjoint, x, 13)
+    fd = _central_differences(_spring_loss, x, 13)
+    np.testing.assert_allclose(hand, fd, rtol=FD_RTOL, atol=FD_RTOL * np.abs(fd).max())
+
+
+def test_spring_force_adjoint_equals_warps_generated_adjoint():
+    """spring_force_adjoint agrees with Warp's generated adjoint of physics.spring_force to float32 round-off."""
+    x = _spring_inputs()
+    hand = _hand(_spring_loss_adjoint, x, 13)
+    generated = _generated(_spring_loss, x)[:, :13]
+    np.testing.assert_allclose(hand, generated, rtol=GENERATED_RTOL, atol=GENERATED_RTOL * np.abs(generated).max())
+
+
+@pytest.mark.parametrize(
+    "command_range", [(-0.95, -0.05), (0.05, 0.95), (1.05, 2.0)], ids=["contract", "extend", "clamped"]
+)
+def test_muscle_natural_next_adjoint_matches_central_differences_and_warp(command_range):
+    """The activation lag's adjoint: d/d (natural, command) by finite differences and Warp (0 beyond the clamp)."""
+    rng = np.random.default_rng(1)
+    n = 8
+    x = np.stack(
+        [
+            rng.uniform(0.1, 0.3, n),
+            rng.uniform(*command_range, n),
+            rng.uniform(0.1, 0.3, n),
+            rng.uniform(0.5, 0.9, n),
+            rng.uniform(1.1, 1.8, n),
+            rng.uniform(0.02, 0.1, n),
+            np.full(n, 1e-3),
+        ],
+        axis=1,
+    ).astype(np.float32)
+    hand = _hand(_muscle_loss_adjoint, x, 2)
+    fd = _central_differences(_muscle_loss, x, 2, h=1e-2)  # piecewise linear: h only has to stay inside a piece
+    np.testing.assert_allclose(hand, fd, rtol=FD_RTOL, atol=5e-6)
+    np.testing.assert_allclose(hand, _generated(_muscle_loss, x)[:, :2], rtol=GENERATED_RTOL, atol=1e-9)
+
+
+@pytest.mark.parametrize("task", ["walk", "walk-efficient"])
+def test_hand_written_adjoints_equal_the_tape_engines_generated_ones(task):
+    """Replay engine (hand-written spring and CPG adjoints) == tape engine (Warp's), across checkpoints, with power."""
+    spec = builtin_creature("quadruped-3d")
+    rng = np.random.default_rng(0)
+    progs = [
+        CpgProgram.from_vector(rng.random(CpgConfig().dimension(spec.channel_count)), spec.channel_count)
+        for _ in range(3)
+    ]
+    settings = GradientSettings(checkpoint_steps=40)
+    replay = DiffSimulator(spec, Task(task), seconds=0.2, device="cpu", settings=settings).gradient(progs)
+    tape = DiffSimulator(spec, Task(task), seconds=0.2, device="cpu", settings=settings, engine="tape")
+    for a, b in zip(replay.gradients, tape.gradient(progs).gradients, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * np.abs(b).max())
