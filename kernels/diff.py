@@ -165,8 +165,9 @@ class DiffSimulator:
         seconds: Horizon [s].
         device: Warp device (``None``: CUDA if present).
         settings: Smoothing, truncation and checkpointing.
-        engine: ``"replay"`` (recorded launches, the default) or ``"tape"`` (a ``wp.Tape`` per segment,
-            the slower reference); see :mod:`crawlies.kernels.diff_launch`.
+        engine: ``"replay"`` (recorded launches with hand-written adjoints where there are some, the default),
+            ``"replay-generated"`` (recorded launches, Warp's generated adjoints) or ``"tape"`` (a ``wp.Tape`` per
+            segment, the slower reference); see :mod:`crawlies.kernels.diff_launch`.
     """
 
     def __init__(

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from crawlies.kernels.physics import TWO_PI, muscle_natural_next
+from crawlies.kernels.physics import TWO_PI, SimParams, integrate_node, muscle_natural_next
 
 
 @wp.func
@@ -209,3 +209,107 @@ def cpg_commands_adjoint_kernel(
     adj_amplitude[g] = adj_amplitude[g] + d_amp
     adj_phase[g] = adj_phase[g] + d_ph
     adj_offset[g] = adj_offset[g] + d_off
+
+
+@wp.func
+def flat_contact_force_adjoint(
+    p: SimParams, q: wp.vec3, qd: wp.vec3, mass: float, radius: float, mu: float, adj_force: wp.vec3
+):
+    """Reverse pass of :func:`~crawlies.kernels.physics.contact_force` on flat ground (``terrain_kind`` 0).
+
+    Given d L / d (contact force [1/N]), return d L / d (position [1/m], velocity [s/m]).
+    """
+    adj_q = wp.vec3(0.0)
+    adj_qd = wp.vec3(0.0)
+    depth = radius - q[1]
+    if depth <= 0.0:
+        return adj_q, adj_qd
+    vn = qd[1]
+    raw = mass * (p.ground_stiffness * depth - p.ground_damping * vn)
+    fn = wp.max(raw, 0.0)
+    vt = wp.vec3(qd[0], 0.0, qd[2])
+    speed = wp.length(vt)
+    adj_fn = adj_force[1]
+    adj_vt = wp.vec3(0.0)
+    if speed > 0.0:
+        mu_eff = mu * p.ground_friction
+        root = wp.sqrt(speed * speed + p.friction_velocity * p.friction_velocity)
+        coulomb = mu_eff * fn * speed / root
+        cap = mass * speed / p.dt
+        ft_mag = wp.min(coulomb, cap)
+        ratio = ft_mag / speed
+        adj_vt = -adj_force * ratio
+        adj_ratio = -wp.dot(adj_force, vt)
+        adj_ft_mag = adj_ratio / speed
+        adj_speed = -adj_ratio * ratio / speed
+        if coulomb < cap:
+            adj_fn = adj_fn + adj_ft_mag * mu_eff * speed / root
+            adj_speed = adj_speed + adj_ft_mag * mu_eff * fn * p.friction_velocity * p.friction_velocity / (
+                root * root * root
+            )
+        else:
+            adj_speed = adj_speed + adj_ft_mag * mass / p.dt
+        adj_vt = adj_vt + vt * (adj_speed / speed)
+    adj_raw = float(0.0)
+    if raw > 0.0:
+        adj_raw = adj_fn
+    adj_q = wp.vec3(0.0, -adj_raw * mass * p.ground_stiffness, 0.0)
+    adj_qd = wp.vec3(adj_vt[0], -adj_raw * mass * p.ground_damping, adj_vt[2])
+    return adj_q, adj_qd
+
+
+@wp.kernel(enable_backward=False)
+def integrate_adjoint_kernel(
+    # model
+    node_mass: wp.array(dtype=wp.float32),
+    node_radius: wp.array(dtype=wp.float32),
+    node_friction: wp.array(dtype=wp.float32),
+    world_dims: wp.array(dtype=wp.int32),
+    node_world: wp.array(dtype=wp.int32),
+    p: SimParams,
+    step: int,
+    # state in (the forward's)
+    force: wp.array2d(dtype=wp.vec3),
+    q: wp.array2d(dtype=wp.vec3),
+    qd: wp.array2d(dtype=wp.vec3),
+    failed_step: wp.array(dtype=wp.int32),
+    row: int,
+    # adjoints in (row + 1) and out (row)
+    adj_q: wp.array2d(dtype=wp.vec3),
+    adj_qd: wp.array2d(dtype=wp.vec3),
+    # adjoints in
+    adj_com_sum: wp.array2d(dtype=wp.float32),
+    # adjoints out
+    adj_force: wp.array2d(dtype=wp.vec3),
+):
+    """Adjoint of one step of :func:`~crawlies.kernels.diff_kernels.integrate_kernel` with the forward contact law
+    on flat ground (no smoothing), one thread per node."""
+    i = wp.tid()
+    w = node_world[i]
+    x = q[row, i]
+    v = qd[row, i]
+    adj_x_new = adj_q[row + 1, i]
+    adj_v_new = adj_qd[row + 1, i]
+    if failed_step[w] < step:  # frozen: row + 1 is a copy of row
+        adj_q[row, i] = adj_q[row, i] + adj_x_new
+        adj_qd[row, i] = adj_qd[row, i] + adj_v_new
+        return
+    mass = node_mass[i]
+    radius = node_radius[i]
+    mu = node_friction[i]
+    dims = world_dims[w]
+    x_new, v_new = integrate_node(p, x, v, force[row, i], mass, radius, mu, dims)
+    if wp.dot(x_new, x_new) < p.max_distance * p.max_distance and wp.dot(v_new, v_new) < p.max_speed * p.max_speed:
+        adj_x = adj_x_new + wp.vec3(0.0, mass * adj_com_sum[row + 1, w], 0.0)
+        adj_v = adj_v_new + adj_x * p.dt  # through x_new = v_new dt + x
+        if dims == 2:
+            adj_v = wp.vec3(adj_v[0], adj_v[1], 0.0)
+        adj_f = adj_v * (p.dt / mass)  # through v_new = v + f dt / m
+        adj_force[row, i] = adj_force[row, i] + adj_f
+        adj_v = adj_v - adj_f * (p.air_damping * mass)
+        contact_q, contact_qd = flat_contact_force_adjoint(p, x, v, mass, radius, mu, adj_f)
+        adj_q[row, i] = adj_q[row, i] + adj_x + contact_q
+        adj_qd[row, i] = adj_qd[row, i] + adj_v + contact_qd
+    else:  # this step failed the world: row + 1 is a copy of row
+        adj_q[row, i] = adj_q[row, i] + adj_x_new
+        adj_qd[row, i] = adj_qd[row, i] + adj_v_new

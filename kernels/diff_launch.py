@@ -3,12 +3,15 @@
 :class:`DiffBuffers` holds one segment of per-step histories (values and adjoints) and the checkpoints
 of a batch. :class:`SegmentLaunches` runs a segment's kernels forward and their adjoints in reverse.
 
-Two engines run the same launches. ``"replay"`` (default) records each launch once as a
-``warp.Launch`` (forward and adjoint, the adjoint containers built once by ``wp.Tape.get_adjoint``)
-and replays it with only the row and step arguments changed: per launch that costs a few µs of Python
-instead of the ~100 µs a ``wp.Tape`` spends rebuilding struct adjoints on every recorded launch.
+Three engines run the same forward launches. ``"replay"`` (default) records each launch once as a
+``warp.Launch`` and replays it with only the row and step arguments changed: per launch that costs a
+few µs of Python instead of the ~100 µs a ``wp.Tape`` spends rebuilding struct adjoints on every
+recorded launch. Its reverse pass launches the hand-written adjoints of
+:mod:`crawlies.kernels.diff_adjoints` (springs, CPG commands, and integration with the forward contact
+law on flat ground) and Warp's generated adjoints for the rest. ``"replay-generated"`` replays the
+same way with Warp's generated adjoint of every kernel (built once by ``wp.Tape.get_adjoint``).
 ``"tape"`` records the segment on a ``wp.Tape`` and calls ``backward()`` — the reference the tests
-compare the replay engine with.
+compare the others with.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from crawlies.kernels.control import CONTROL_CPG, Control
 from crawlies.kernels.model import CompiledModel
 from crawlies.kernels.physics import SimParams
 
-ENGINES = ("replay", "tape")
+ENGINES = ("replay", "replay-generated", "tape")
 NEVER_FAILED = 2**31 - 1
 #: Histories whose adjoint is carried from one segment into the previous one.
 CARRIED = ("q", "qd", "natural", "anchor")
@@ -164,11 +167,13 @@ class SegmentLaunches:
         if cm.claw_count:
             self._add(dk.claws_kernel, (cm.claw_count,), [m, b.claw_world, params, b.q, b.qd, b.command, 0],
                       [b.grip, b.anchor, b.force])
+        custom_integrate = adjoint and contact_width == 0.0 and params.terrain_kind == 0
         self._add(dk.integrate_kernel, (cm.node_count,),
                   [m, b.node_world, params, params_no_contact, float(contact_width), 0, b.force, 0],
-                  [b.q, b.qd, b.com_sum, b.failed_step])
+                  [b.q, b.qd, b.com_sum, b.failed_step],
+                  adjoint=self._integrate_adjoint(b, params) if custom_integrate else None)
         self._tape: wp.Tape | None = None
-        if engine == "replay":
+        if engine != "tape":
             adjoints = wp.Tape()
             for call in self.calls:
                 args = call.arguments(0, 0)
@@ -186,7 +191,7 @@ class SegmentLaunches:
 
     def _add(self, kernel, dim, inputs, outputs, *, per_step: bool = True, adjoint: tuple | None = None) -> None:
         """``adjoint``: (kernel, dim, inputs) of a hand-written reverse pass for the replay engine."""
-        custom = adjoint or (None, (), None)
+        custom = adjoint if adjoint is not None and self.engine == "replay" else (None, (), None)
         self.calls.append(_Call(kernel, dim, inputs, outputs, per_step, *custom))
 
     @staticmethod
@@ -197,6 +202,13 @@ class SegmentLaunches:
                   b.spring_world, float(params.dt), b.q, b.qd, b.command, b.natural, 0, b.force.grad, b.power.grad,
                   b.natural.grad, b.q.grad, b.qd.grad, b.command.grad]
         return da.springs_adjoint_kernel, (b.cm.spring_count,), inputs
+
+    @staticmethod
+    def _integrate_adjoint(b: DiffBuffers, params: SimParams) -> tuple:
+        m = b.cm.model
+        inputs = [m.node_mass, m.node_radius, m.node_friction, m.world_dims, b.node_world, params, 0, b.force, b.q,
+                  b.qd, b.failed_step, 0, b.q.grad, b.qd.grad, b.com_sum.grad, b.force.grad]
+        return da.integrate_adjoint_kernel, (b.cm.node_count,), inputs
 
     @staticmethod
     def _cpg_adjoint(b: DiffBuffers, control: Control, params: SimParams) -> tuple | None:

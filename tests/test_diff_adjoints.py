@@ -9,8 +9,9 @@ import warp as wp
 from crawlies.creatures.library import builtin_creature
 from crawlies.kernels.controllers import CpgConfig, CpgProgram
 from crawlies.kernels.diff import DiffSimulator, GradientSettings
-from crawlies.kernels.diff_adjoints import muscle_natural_next_adjoint, spring_force_adjoint
-from crawlies.kernels.physics import muscle_natural_next, spring_force
+from crawlies.kernels.diff_adjoints import flat_contact_force_adjoint, muscle_natural_next_adjoint, spring_force_adjoint
+from crawlies.kernels.options import SimOptions
+from crawlies.kernels.physics import SimParams, contact_force, muscle_natural_next, sim_params, spring_force
 from crawlies.kernels.tasks import Task
 
 #: float32 central differences with h = 1e-3 on O(1) inputs: round-off ~1e-4 relative.
@@ -68,34 +69,55 @@ def _muscle_loss_adjoint(x: wp.array2d(dtype=wp.float32), grad: wp.array2d(dtype
     grad[i, 1] = adj_command
 
 
-def _loss(kernel, x: np.ndarray) -> np.ndarray:
+@wp.kernel
+def _contact_loss(x: wp.array2d(dtype=wp.float32), p: SimParams, loss: wp.array(dtype=wp.float32)):
+    """Row i of x: position, velocity (3 each), mass, radius, friction coefficient."""
+    i = wp.tid()
+    q = wp.vec3(x[i, 0], x[i, 1], x[i, 2])
+    qd = wp.vec3(x[i, 3], x[i, 4], x[i, 5])
+    loss[i] = wp.dot(contact_force(p, q, qd, x[i, 6], x[i, 7], x[i, 8]), W_FORCE)
+
+
+@wp.kernel(enable_backward=False)
+def _contact_loss_adjoint(x: wp.array2d(dtype=wp.float32), p: SimParams, grad: wp.array2d(dtype=wp.float32)):
+    i = wp.tid()
+    q = wp.vec3(x[i, 0], x[i, 1], x[i, 2])
+    qd = wp.vec3(x[i, 3], x[i, 4], x[i, 5])
+    adj_q, adj_qd = flat_contact_force_adjoint(p, q, qd, x[i, 6], x[i, 7], x[i, 8], W_FORCE)
+    for k in range(3):
+        grad[i, k] = adj_q[k]
+        grad[i, 3 + k] = adj_qd[k]
+
+
+def _loss(kernel, x: np.ndarray, *extra) -> np.ndarray:
     out = wp.zeros(len(x), dtype=wp.float32, device="cpu")
-    wp.launch(kernel, dim=len(x), inputs=[wp.array(x, dtype=wp.float32, device="cpu")], outputs=[out], device="cpu")
+    xs = wp.array(x, dtype=wp.float32, device="cpu")
+    wp.launch(kernel, dim=len(x), inputs=[xs, *extra], outputs=[out], device="cpu")
     return out.numpy().astype(np.float64)
 
 
-def _central_differences(kernel, x: np.ndarray, columns: int, h: float = 1e-3) -> np.ndarray:
+def _central_differences(kernel, x: np.ndarray, columns: int, *extra, h: float = 1e-3) -> np.ndarray:
     g = np.zeros((len(x), columns))
     for k in range(columns):
         e = np.zeros_like(x)
         e[:, k] = h
-        g[:, k] = (_loss(kernel, x + e) - _loss(kernel, x - e)) / (2 * h)
+        g[:, k] = (_loss(kernel, x + e, *extra) - _loss(kernel, x - e, *extra)) / (2 * h)
     return g
 
 
-def _generated(kernel, x: np.ndarray) -> np.ndarray:
+def _generated(kernel, x: np.ndarray, *extra) -> np.ndarray:
     xs = wp.array(x, dtype=wp.float32, device="cpu", requires_grad=True)
     out = wp.zeros(len(x), dtype=wp.float32, device="cpu", requires_grad=True)
     tape = wp.Tape()
     with tape:
-        wp.launch(kernel, dim=len(x), inputs=[xs], outputs=[out], device="cpu")
+        wp.launch(kernel, dim=len(x), inputs=[xs, *extra], outputs=[out], device="cpu")
     tape.backward(grads={out: wp.ones(len(x), dtype=wp.float32, device="cpu")})
     return xs.grad.numpy().astype(np.float64)
 
 
-def _hand(kernel, x: np.ndarray, columns: int) -> np.ndarray:
+def _hand(kernel, x: np.ndarray, columns: int, *extra) -> np.ndarray:
     grad = wp.zeros((len(x), columns), dtype=wp.float32, device="cpu")
-    wp.launch(kernel, dim=len(x), inputs=[wp.array(x, dtype=wp.float32, device="cpu"), grad], device="cpu")
+    wp.launch(kernel, dim=len(x), inputs=[wp.array(x, dtype=wp.float32, device="cpu"), *extra, grad], device="cpu")
     return grad.numpy().astype(np.float64)
 
 
@@ -154,9 +176,51 @@ def test_muscle_natural_next_adjoint_matches_central_differences_and_warp(comman
     np.testing.assert_allclose(hand, _generated(_muscle_loss, x)[:, :2], rtol=GENERATED_RTOL, atol=1e-9)
 
 
+def _contact_inputs(speeds: tuple[float, float], count: int = 16) -> np.ndarray:
+    """Nodes 0.5–3 mm deep (radius 2 cm), sinking or rising, sliding at a speed in ``speeds`` [m/s]."""
+    rng = np.random.default_rng(2)
+    speed, angle = rng.uniform(*speeds, count), rng.uniform(0, 2 * np.pi, count)
+    x = np.stack(
+        [
+            rng.normal(0, 0.3, count),
+            0.02 - rng.uniform(5e-4, 3e-3, count),
+            rng.normal(0, 0.3, count),
+            speed * np.cos(angle),
+            rng.uniform(-0.05, 0.05, count),
+            speed * np.sin(angle),
+            rng.uniform(0.2, 1.0, count),
+            np.full(count, 0.02),
+            rng.uniform(0.5, 1.0, count),
+        ],
+        axis=1,
+    )
+    return x.astype(np.float32)
+
+
+def test_flat_contact_force_adjoint_matches_central_differences():
+    """flat_contact_force_adjoint is d/d (position, velocity) of the contact law while sliding (finite differences)."""
+    p = sim_params(SimOptions())
+    x = _contact_inputs((0.05, 0.5))
+    hand = _hand(_contact_loss_adjoint, x, 6, p)
+    fd = _central_differences(_contact_loss, x, 6, p, h=1e-4)
+    np.testing.assert_allclose(hand, fd, rtol=FD_RTOL, atol=FD_RTOL * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("speeds", [(0.05, 0.5), (1e-5, 1e-4), (0.0, 0.0)], ids=["sliding", "stopping", "still"])
+def test_flat_contact_force_adjoint_equals_warps_generated_adjoint(speeds):
+    """Sliding, friction capped to stop the node within a step, at rest, and clear of the ground: as Warp's adjoint."""
+    p = sim_params(SimOptions())
+    x = _contact_inputs(speeds)
+    x[:4, 1] = 0.03  # above the ground: no force, no gradient
+    hand = _hand(_contact_loss_adjoint, x, 6, p)
+    generated = _generated(_contact_loss, x, p)[:, :6]
+    assert np.all(hand[:4] == 0)
+    np.testing.assert_allclose(hand, generated, rtol=GENERATED_RTOL, atol=GENERATED_RTOL * np.abs(generated).max())
+
+
 @pytest.mark.parametrize("task", ["walk", "walk-efficient"])
 def test_hand_written_adjoints_equal_the_tape_engines_generated_ones(task):
-    """Replay engine (hand-written spring and CPG adjoints) == tape engine (Warp's), across checkpoints, with power."""
+    """Replay engine (hand-written spring, CPG, contact adjoints) == Warp's generated ones (tape, replay-generated)."""
     spec = builtin_creature("quadruped-3d")
     rng = np.random.default_rng(0)
     progs = [
@@ -165,6 +229,7 @@ def test_hand_written_adjoints_equal_the_tape_engines_generated_ones(task):
     ]
     settings = GradientSettings(checkpoint_steps=40)
     replay = DiffSimulator(spec, Task(task), seconds=0.2, device="cpu", settings=settings).gradient(progs)
-    tape = DiffSimulator(spec, Task(task), seconds=0.2, device="cpu", settings=settings, engine="tape")
-    for a, b in zip(replay.gradients, tape.gradient(progs).gradients, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * np.abs(b).max())
+    for engine in ("tape", "replay-generated"):
+        reference = DiffSimulator(spec, Task(task), seconds=0.2, device="cpu", settings=settings, engine=engine)
+        for a, b in zip(replay.gradients, reference.gradient(progs).gradients, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * np.abs(b).max(), err_msg=engine)
