@@ -168,6 +168,12 @@ class Optimizer(ABC):
     def next_batch_size(self) -> int:
         """Size of the batch the next :meth:`ask` returns (known without consuming randomness)."""
 
+    @property
+    def next_batch_rollouts(self) -> int:
+        """Most rollouts the next ask/tell round may charge: its batch plus any backward passes the optimizer
+        pulls from the problem while told (default: the batch alone). The run loop's budget check reads this."""
+        return self.next_batch_size
+
     def population_fitness(self) -> NDArray[np.float64]:
         """Fitness the trace summarises each iteration (default: the last told batch)."""
         return self._last_fitness
@@ -403,8 +409,9 @@ def run(
     Args:
         problem: What to optimize.
         optimizer: A fresh optimizer (set up here from ``seed``, or restored from ``resume``).
-        budget_rollouts: Most rollouts to spend; the run stops before a batch that would exceed it
-            (``None``: no limit, so the optimizer must end on its own).
+        budget_rollouts: Most rollouts to spend; the run stops before a batch that could exceed it, backward
+            passes included (:attr:`Optimizer.next_batch_rollouts`; ``None``: no limit, so the optimizer must end
+            on its own).
         seed: Seeds the optimizer's generator (required unless resuming).
         callbacks: Called after every iteration with a :class:`Progress`; a truthy return stops the run.
         resume: Continue from this checkpoint instead of starting afresh.
@@ -428,11 +435,10 @@ def run(
         if optimizer.done:
             status, message = Status.OPTIMIZER_DONE, optimizer.stop_reason
             break
-        if budget_rollouts is not None and rollouts + optimizer.next_batch_size > budget_rollouts:
+        cost = optimizer.next_batch_rollouts
+        if budget_rollouts is not None and rollouts + cost > budget_rollouts:
             status = Status.BUDGET_EXHAUSTED
-            message = (
-                f"{rollouts} of {budget_rollouts} rollouts spent; the next batch needs {optimizer.next_batch_size}"
-            )
+            message = f"{rollouts} of {budget_rollouts} rollouts spent; the next batch may need {cost}"
             break
         candidates = optimizer.ask()
         fitness = problem.evaluate(candidates)

@@ -17,7 +17,8 @@ Gradients come from ``tell(..., grad=...)``; if the caller passes none, a proble
 :mod:`crawlies.optim.parameter_problem`), and any other problem gets central finite differences:
 ``ask`` then appends ±h probes along every coordinate (2·dimension extra rows per start). Under
 :func:`~crawlies.optim.base.run`, which passes no gradient, those backward passes are counted by the
-problem after the budget check, so a run may overshoot its rollout budget by up to one batch.
+problem while told; ``next_batch_rollouts`` (one per start on top of the batch) lets the budget check
+count them beforehand, so a run never overshoots its rollout budget.
 
 A start whose step has shrunk below ``min_learning_rate`` restarts from a random point of the box.
 """
@@ -202,6 +203,11 @@ class GradientOptimizer(Optimizer):
     def next_batch_size(self) -> int:
         d = self.problem.dimension if self.problem is not None else 0
         return self.config.starts * (1 + 2 * d if self._finite_differences else 1)
+
+    @property
+    def next_batch_rollouts(self) -> int:
+        """The batch plus, told without ``grad``, at most one backward pass per start."""
+        return self.next_batch_size + (0 if self._finite_differences else self.config.starts)
 
     @property
     def done(self) -> bool:

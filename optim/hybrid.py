@@ -14,8 +14,9 @@ loop scores them, and ``tell`` accepts or backtracks. Then the results are writt
 - Baldwinian: only the fitness is credited; the genome stays as evolved.
 
 Budgets count rollouts: each candidate the run loop scores is one; each gradient (the backward pass of
-one refined candidate) is charged as one more to ``problem.rollouts`` (after the run loop's budget
-check, so a refinement step may overshoot the budget by up to ``refine_count``).
+one refined candidate) is charged as one more to ``problem.rollouts``, and ``next_batch_rollouts``
+includes them (a GA generation that starts a refinement: up to ``refine_count`` more), so the run loop's
+budget check never lets a run overshoot.
 """
 
 from __future__ import annotations
@@ -100,6 +101,16 @@ class HybridOptimizer(Optimizer):
     @property
     def next_batch_size(self) -> int:
         return len(self._refine["rows"]) if self._refine is not None else self.ga.next_batch_size
+
+    @property
+    def next_batch_rollouts(self) -> int:
+        """The batch plus the backward passes its tell may charge (one per refined elite that needs a gradient)."""
+        if self._refine is not None:
+            rows = len(self._refine["rows"])
+            return rows + (rows if self._refine["steps_left"] > 1 else 0)
+        generation = self.ga.generation + 1  # the generation this batch completes
+        refines = generation > 0 and generation % self.config.refine_every == 0
+        return self.ga.next_batch_size + (min(self.config.refine_count, self.ga.config.population) if refines else 0)
 
     @property
     def done(self) -> bool:
