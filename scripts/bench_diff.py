@@ -56,7 +56,8 @@ def _best_time(fn, repeats: int) -> float:
 # -- timing --------------------------------------------------------------------------------------------
 def bench_timing(creature: str, worlds: list[int], seconds: list[float], device: str, kind: str) -> list[dict]:
     """Best wall times [s]: forward ``Evaluator`` (1 CPU thread; the tiled kernel on CUDA), the diff path's forward
-    pass, and a full gradient (forward with checkpoints + recomputation + adjoints), per (worlds, seconds)."""
+    pass, and a full gradient (forward with checkpoints + recomputation + adjoints) with the hand-written adjoints
+    (``replay``) and with Warp's generated ones (``replay-generated``), per (worlds, seconds), in one process."""
     from crawlies.creatures.library import builtin_creature
     from crawlies.kernels.diff import DiffSimulator, GradientSettings
     from crawlies.kernels.evaluate import Evaluator
@@ -66,8 +67,10 @@ def bench_timing(creature: str, worlds: list[int], seconds: list[float], device:
     rows = []
     for secs in seconds:
         ev = Evaluator(spec, Task("walk"), seconds=secs, device=device, threads=1)
-        sim = DiffSimulator(spec, Task("walk"), seconds=secs, device=device,
-                            settings=GradientSettings(temperature=0.02 if kind == "opcodes" else 0.0))
+        settings = GradientSettings(temperature=0.02 if kind == "opcodes" else 0.0)
+        sim = DiffSimulator(spec, Task("walk"), seconds=secs, device=device, settings=settings)
+        generated = DiffSimulator(spec, Task("walk"), seconds=secs, device=device, settings=settings,
+                                  engine="replay-generated")
         for n in worlds:
             progs = _programs(spec, kind, n, 0)
             ev.evaluate(progs)
@@ -76,11 +79,15 @@ def bench_timing(creature: str, worlds: list[int], seconds: list[float], device:
             big = n * secs > 100
             t_diff = _best_time(lambda p=progs, d=sim: d.rollout(p), 1 if big else 3)
             t_grad = _best_time(lambda p=progs, d=sim: d.gradient(p), 1 if big else 2)
+            generated.rollout(progs)
+            t_gen = _best_time(lambda p=progs, d=generated: d.gradient(p), 1 if big else 2)
             rows.append({"controller": kind, "worlds": n, "seconds": secs, "fused": t_fused, "diff_forward": t_diff,
-                         "gradient": t_grad, "segment_steps": sim.segment_steps(n)})
+                         "gradient": t_grad, "gradient_generated": t_gen, "segment_steps": sim.segment_steps(n),
+                         "load": os.getloadavg()[0]})
             print(f"timing {creature} {kind} {n:>4} x {secs:>4} s: fused {t_fused:.3f} s, diff forward "
-                  f"{t_diff:.3f} s, gradient {t_grad:.3f} s ({t_grad / t_fused:.1f}x fused; backward "
-                  f"{(t_grad - t_diff) / t_fused:.1f}x)", flush=True)
+                  f"{t_diff:.3f} s, gradient {t_grad:.3f} s (generated adjoints {t_gen:.3f} s); backward "
+                  f"{(t_grad - t_diff) / t_diff:.2f}x diff forward (generated {(t_gen - t_diff) / t_diff:.2f}x), "
+                  f"{(t_grad - t_diff) / t_fused:.1f}x fused; load {os.getloadavg()[0]:.2f}", flush=True)
     return rows
 
 
@@ -310,7 +317,8 @@ def write_report(path: str, results: dict, args) -> None:
             f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, device {args.device}\n")
     parts = [head]
     cols = {
-        "timing": ["controller", "worlds", "seconds", "segment_steps", "fused", "diff_forward", "gradient"],
+        "timing": ["controller", "worlds", "seconds", "segment_steps", "fused", "diff_forward", "gradient",
+                   "gradient_generated", "load"],
         "memory": ["worlds", "seconds", "segment_steps", "checkpointed", "delta_mib", "wall"],
         "norms": ["controller", "variant", "horizon", "median_norm", "max_norm", "valid"],
         "refine": ["creature", "controller", "strategy", "start_best", "end_best", "mean_gain", "improved", "accepted",
@@ -321,10 +329,13 @@ def write_report(path: str, results: dict, args) -> None:
     for part, rows in results.items():
         if part == "timing":
             for r in rows:
-                r["gradient / fused"] = r["gradient"] / r["fused"]
-                r["backward / fused"] = (r["gradient"] - r["diff_forward"]) / r["fused"]
-            parts.append(f"### {part} (wall seconds; backward = gradient − diff forward)\n\n"
-                         + _table(rows, [*cols[part], "gradient / fused", "backward / fused"]) + "\n")
+                backward, generated = r["gradient"] - r["diff_forward"], r["gradient_generated"] - r["diff_forward"]
+                r["backward / diff forward"] = backward / r["diff_forward"]
+                r["generated backward / diff forward"] = generated / r["diff_forward"]
+                r["backward / fused"] = backward / r["fused"]
+            parts.append(f"### {part} (wall seconds; backward = gradient − diff forward; load = 1-min load average)\n\n"
+                         + _table(rows, [*cols[part], "backward / diff forward", "generated backward / diff forward",
+                                         "backward / fused"]) + "\n")
         else:
             parts.append(f"### {part}\n\n" + _table(rows, cols[part]) + "\n")
     with open(path, "a", encoding="utf-8") as f:
