@@ -250,6 +250,42 @@ def test_loop_clip_is_closed_and_stores_its_window(spec, tmp_path):
     np.testing.assert_allclose(stripped.positions, source, atol=window.loop_error_max * facts.body_length + 1e-5)
 
 
+def test_controller_period_finds_a_period_doubled_gait(spec):
+    """A gait repeating every 2 controller periods, almost every 1, loops exactly at 2·P given P (and at P without)."""
+    period, seconds = 0.777, 6.0
+    t = np.arange(round(seconds * FPS) + 1) / FPS
+    rng = np.random.default_rng(2)
+    rest = spec.rest_positions
+    phase = 2.0 * np.pi * t / period
+    body = (rest[None] + np.sin(phase)[:, None, None] * rng.normal(0.0, 0.03, rest.shape)
+            + 0.02 * np.sin(0.5 * phase)[:, None, None] * rng.normal(0.0, 0.03, rest.shape))
+    body[..., 0] += 0.2 * t[:, None]
+    frames = len(t)
+    gait = Trajectory(t, body, np.ones((frames, 2)), np.zeros((frames, 2)), np.zeros((frames, 1)), creature=spec)
+    free = find_loop(gait)
+    locked = find_loop(gait, controller_period=period)
+    assert free.controller_cycles is None and free.period == pytest.approx(period, abs=0.02)
+    assert locked.controller_cycles == 2 and locked.period == pytest.approx(2 * period, abs=1e-9)
+    assert locked.loop_error < 1e-4 < free.loop_error
+    # The reported error is the raw mismatch of the simulated poses at the seam, nothing blended.
+    facts = BodyFacts.of(gait)
+    ends = body_pose(*(lambda p: (p, *root_motion(p, facts)))(sample_positions(gait, np.array(
+        [locked.start_time, locked.stop_time]))))
+    raw = np.sqrt((((ends[1] - ends[0]) ** 2).sum(axis=-1)).mean()) / facts.body_length
+    assert locked.loop_error == pytest.approx(raw, rel=1e-9, abs=1e-15)
+
+
+def test_settle_skips_the_start(spec):
+    """settle=S searches only t >= S; a settle as long as the trajectory is a ValueError naming it."""
+    gait = _motion(spec, period=0.5, seconds=5.0)
+    assert find_loop(gait, settle=2.0).start_time >= 2.0
+    assert find_loop(gait, controller_period=0.5, settle=2.0).start_time >= 2.0
+    with pytest.raises(ValueError, match="settle"):
+        find_loop(gait, settle=5.0)
+    with pytest.raises(ValueError, match="controller_period"):
+        find_loop(gait, controller_period=0.0)
+
+
 def test_short_trajectory_is_a_clear_error(spec):
     """A trajectory too short to hold two cycles of the shortest period is a ValueError saying so."""
     with pytest.raises(ValueError, match="too short"):
@@ -282,6 +318,18 @@ def test_cli_export_from_a_run_directory(tmp_path, capsys):
     back = trajectory_from_gltf(tmp_path / "best.glb")
     assert back.creature.name == "quadruped-2d" and back.frame_count == 21
     assert "quadruped-2d" in capsys.readouterr().out
+    # --seconds re-simulates longer: the first 2 s are the evaluated motion, then the controller runs on.
+    assert main(["export", str(run), "--out", str(tmp_path / "longer.glb"), "--fps", "10", "--seconds", "3"]) == 0
+    longer = trajectory_from_gltf(tmp_path / "longer.glb")
+    assert longer.frame_count == 31
+    np.testing.assert_allclose(longer.positions[:21], back.positions, atol=POSITION_TOLERANCE)
+    assert main(["export", str(run), "--out", str(tmp_path / "loop.glb"), "--loop", "--force", "--seconds", "4",
+                 "--settle", "1"]) == 0
+    loop = trajectory_from_gltf(tmp_path / "loop.glb").metadata["clip"]["loop"]
+    assert loop["start_time"] >= 1.0 and loop["stop_time"] <= 4.0
+    capsys.readouterr()
+    assert main(["export", str(run), "--out", str(tmp_path / "x.glb"), "--settle", "1"]) == 2
+    assert "apply to --loop only" in capsys.readouterr().err
 
 
 def test_bench_loop_smoke(capsys):

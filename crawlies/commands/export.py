@@ -26,6 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-period", type=float, default=None,
                    help="--loop: longest period searched [s] (default: half the trajectory)")
     p.add_argument("--force", action="store_true", help="--loop: export the best window even if it is not periodic")
+    p.add_argument("--controller-period", type=float, default=None,
+                   help="--loop: the controller's period [s], so that seams k periods apart are tried (default: "
+                   "the run's controller's, when INPUT is a run; 0: do not use one)")
+    p.add_argument("--settle", type=float, default=0.0,
+                   help="--loop: skip the first SETTLE seconds (the transient from rest) (default 0)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="a run INPUT: re-simulate this many seconds instead of the evaluated duration "
+                   "(the same controller, run on; the clip is the simulated motion)")
     p.add_argument("--device", default=None, help="cpu or cuda, for re-simulating a run (default: cuda when present)")
     p.set_defaults(func=_run)
 
@@ -40,12 +48,20 @@ def _run(args) -> int:
         raise UserError(f"--out: expected a .glb or .gltf file name, got {args.out!r}")
     if not args.fps > 0:
         raise UserError(f"--fps: expected a positive rate, got {args.fps}")
-    if (args.force or args.max_period is not None) and not args.loop:
-        raise UserError("--force and --max-period apply to --loop only")
-    traj = load_trajectory(args.input, device=args.device)
+    loop_only = args.force or args.max_period is not None or args.controller_period is not None or args.settle
+    if loop_only and not args.loop:
+        raise UserError("--force, --max-period, --controller-period and --settle apply to --loop only")
+    if args.seconds is not None and not args.seconds > 0:
+        raise UserError(f"--seconds: expected a positive duration, got {args.seconds}")
+    if args.controller_period is not None and args.controller_period < 0:
+        raise UserError(f"--controller-period: expected a period >= 0 [s], got {args.controller_period}")
+    traj, period = load_gait(args.input, device=args.device, seconds=args.seconds)
+    if args.controller_period is not None:
+        period = args.controller_period or None
     window = None
     if args.loop:
-        window = find_loop(traj, min_period=args.min_period, max_period=args.max_period)
+        window = find_loop(traj, min_period=args.min_period, max_period=args.max_period, controller_period=period,
+                           settle=args.settle)
         print(window.summary())
         if not window.periodic and not args.force:
             raise UserError(f"{args.input}: no periodic window to loop ({window.reason}); "
@@ -59,6 +75,14 @@ def _run(args) -> int:
 
 def load_trajectory(path: str, *, device: str | None = None):
     """The trajectory behind an export input: a ``.npz``, an exported clip, or a run (re-simulated)."""
+    return load_gait(path, device=device)[0]
+
+
+def load_gait(path: str, *, device: str | None = None, seconds: float | None = None):
+    """The trajectory behind an export input and its controller's period [s] (None when unknown).
+
+    A run (directory or best.json) is re-simulated: for its evaluated duration, or for ``seconds``.
+    """
     from crawlies.cli import UserError
     from crawlies.creatures.trajectory import Trajectory
 
@@ -66,24 +90,41 @@ def load_trajectory(path: str, *, device: str | None = None):
     if not source.exists():
         raise FileNotFoundError(f"{path}: no such file or directory")
     suffix = source.suffix.lower()
-    if suffix == ".npz":
-        return Trajectory.load(source)
-    if suffix in (".glb", ".gltf"):
-        from crawlies.render.gltf_export import trajectory_from_gltf
-
-        return trajectory_from_gltf(source)
     if source.is_dir():
         source = source / "best.json"
         if not source.is_file():
             raise UserError(f"{path}: a run directory must contain best.json")
-    elif suffix != ".json":
+    elif suffix not in (".json", ".npz", ".glb", ".gltf"):
         raise UserError(f"{path}: expected a .npz trajectory, a .glb/.gltf clip, a run directory or best.json")
-    return _replay(source, device)
+    if source.suffix.lower() == ".json":
+        return _replay(source, device, seconds)
+    if seconds is not None:
+        raise UserError("--seconds applies to a run (directory or best.json), which is re-simulated")
+    if suffix == ".npz":
+        return Trajectory.load(source), None
+    from crawlies.render.gltf_export import trajectory_from_gltf
+
+    return trajectory_from_gltf(source), None
 
 
-def _replay(best: Path, device: str | None):
-    """Re-simulate a run's best.json (``crawlies.replay``), recording 100 frames per second."""
+def _replay(best: Path, device: str | None, seconds: float | None):
+    """Re-simulate a run's best.json (``crawlies.replay``), recording 100 frames per second; with
+    ``seconds``, the same controller runs on (or stops early) in one longer simulation from rest."""
+    import json
+    from dataclasses import replace
+
     from crawlies import replay
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.simulate import simulate
+    from crawlies.kernels.tasks import Task, controller_period
 
     result = replay(best, device=device, record=True, fps=100.0)
-    return result.trajectory
+    traj = result.trajectory
+    if seconds is not None:
+        doc = json.loads(best.read_text(encoding="utf-8"))
+        options = Task.from_dict(doc["task"]).sim_options(result.creature, SimOptions.from_dict(doc["sim"]))
+        record_every = max(1, round(1.0 / (100.0 * options.dt)))
+        longer = simulate(result.creature, controls=[result.program], seconds=seconds, options=options,
+                          device=result.device, record_every=record_every)[0]
+        traj = replace(longer, metadata={**traj.metadata, "seconds": float(seconds)})
+    return traj, controller_period(result.program)
