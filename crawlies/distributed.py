@@ -233,9 +233,9 @@ class RayIslands:
 
 def make_evolve_island(cfg: EvolveConfig, spec: CreatureSpec, *, device: str, threads: int) -> Island:
     """An island of an evolve run: its own evaluator on ``device`` (``threads`` CPU shards) and a fresh GA."""
-    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.loop_fitness import make_evaluator
 
-    evaluator = Evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=device, threads=threads)
+    evaluator = make_evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=device, threads=threads)
     return _island(cfg, evaluator)
 
 

@@ -226,10 +226,10 @@ def _store_creature(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec,
 
 
 def _make_problem(cfg: EvolveConfig, spec: CreatureSpec) -> ControllerProblem:
-    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.optim.problem import ControllerProblem
 
-    evaluator = Evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=cfg.device)
+    evaluator = make_evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=cfg.device)
     return ControllerProblem(evaluator, cfg.controller, opcodes=cfg.opcodes, trees=cfg.trees, cpg=cfg.cpg)
 
 
@@ -431,7 +431,7 @@ def replay(
     """
     from crawlies.creatures.format import spec_from_dict
     from crawlies.kernels.controllers import program_from_dict
-    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.tasks import Task
 
@@ -460,7 +460,7 @@ def replay(
         raise ValueError(f"{source}: missing field {exc}") from exc
     if not (isinstance(fps, (int, float)) and fps > 0):
         raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
-    evaluator = Evaluator(creature, task, options=options, seconds=seconds, device=_available(device))
+    evaluator = make_evaluator(creature, task, options=options, seconds=seconds, device=_available(device))
     trajectory, saved = None, None
     if out is not None or record:
         trajectory, score = evaluator.replay(program, record_every=max(1, round(1.0 / (fps * options.dt))))

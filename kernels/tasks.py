@@ -20,6 +20,8 @@ FAILED_FITNESS = -1000.0
 TASK_NAMES = ("walk", "walk-efficient", "jump", "climb", "reach")
 #: Work below this [J] counts as this much in walk-efficient, so idle creatures cannot divide by ~0.
 MIN_WORK = 0.5
+#: Shortest lag [s] the loop penalty compares poses over (shorter "periods" are jitter, not gait cycles).
+MIN_LOOP_LAG = 0.25
 
 
 @dataclass(frozen=True)
@@ -31,12 +33,20 @@ class Task:
         step_height: ``climb``: height of the step [m] (``None``: half the creature's rest height).
         step_gap: ``climb``: distance from the creature's front to the step edge [m].
         target: ``reach``: target point [m] (``None``: two body lengths ahead of the rest COM).
+        loop_weight: ``walk``: metres of distance traded per metre of loop mismatch (0: plain walk). The
+            fitness becomes distance − loop_weight × :func:`loop_mismatch`, which rewards gaits that
+            repeat themselves (loopable animation clips); it needs recorded frames, so only
+            :class:`crawlies.kernels.loop_fitness.LoopScoringEvaluator` adds it (see :func:`add_loop_penalty`;
+            a plain :class:`~crawlies.kernels.evaluate.Evaluator` scores the distance alone).
+        loop_window: ``walk`` with ``loop_weight``: the final seconds whose poses must repeat [s].
     """
 
     name: str = "walk"
     step_height: float | None = None
     step_gap: float = 0.1
     target: tuple[float, float, float] | None = None
+    loop_weight: float = 0.0
+    loop_window: float = 2.0
 
     def __post_init__(self) -> None:
         if self.name not in TASK_NAMES:
@@ -45,6 +55,12 @@ class Task:
             raise ValueError(f"task.step_height: expected a positive height [m], got {self.step_height!r}")
         if self.target is not None and (len(self.target) != 3 or not all(math.isfinite(v) for v in self.target)):
             raise ValueError(f"task.target: expected three finite coordinates [m], got {self.target!r}")
+        if not (math.isfinite(self.loop_weight) and self.loop_weight >= 0):
+            raise ValueError(f"task.loop_weight: expected a weight >= 0, got {self.loop_weight!r}")
+        if self.loop_weight > 0 and self.name != "walk":
+            raise ValueError(f"task.loop_weight: applies to the walk task only, got task {self.name!r}")
+        if not (math.isfinite(self.loop_window) and self.loop_window > 0):
+            raise ValueError(f"task.loop_window: expected a positive duration [s], got {self.loop_window!r}")
 
     @property
     def unit(self) -> str:
@@ -54,8 +70,19 @@ class Task:
     def is_distance(self) -> bool:
         return self.name != "walk-efficient"
 
+    @property
+    def scores_loops(self) -> bool:
+        """Whether the fitness includes the loop penalty (and so needs recorded frames)."""
+        return self.loop_weight > 0
+
     def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+        # The loop fields are written only when used, so plain tasks keep their old, shorter form.
+        skip = () if self.scores_loops else ("loop_weight", "loop_window")
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if getattr(self, f.name) is not None and f.name not in skip
+        }
 
     @classmethod
     def from_dict(cls, d: dict | str) -> Task:
@@ -97,6 +124,7 @@ class Score:
         body_lengths: ``distance`` in body lengths.
         height_gain: Peak COM height above rest [m].
         work: Positive actuator work [J].
+        loop_mismatch: :func:`loop_mismatch` [m] when the task scores loops, else None.
     """
 
     fitness: NDArray[np.float64]
@@ -105,6 +133,7 @@ class Score:
     body_lengths: NDArray[np.float64]
     height_gain: NDArray[np.float64]
     work: NDArray[np.float64]
+    loop_mismatch: NDArray[np.float64] | None = None
 
 
 def score(
@@ -122,6 +151,8 @@ def score(
         com_max_y: Peak COM height [m], shape (W,).
         work: Positive actuator work [J], shape (W,).
         failed: Failure flags, shape (W,).
+
+    A task that scores loops gets its loop term from :func:`add_loop_penalty` (it needs recorded frames).
     """
     rest = spec.rest_com
     distance = final_com[:, 0] - rest[0]
@@ -150,3 +181,82 @@ def score(
         height_gain=height_gain,
         work=np.asarray(work, dtype=np.float64),
     )
+
+
+def add_loop_penalty(task: Task, result: Score, mismatch: NDArray[np.float64]) -> Score:
+    """``result`` with the loop term: fitness = distance − loop_weight × ``mismatch`` [m], shape (W,).
+
+    Failed worlds, and worlds whose penalised fitness is not finite, score :data:`FAILED_FITNESS`.
+    """
+    if not task.scores_loops:
+        raise ValueError(f"add_loop_penalty: expected a task with loop_weight > 0, got {task.to_dict()}")
+    mismatch = np.asarray(mismatch, dtype=np.float64)
+    if mismatch.shape != result.fitness.shape:
+        raise ValueError(f"add_loop_penalty: mismatch: expected shape {result.fitness.shape}, got {mismatch.shape}")
+    fitness = result.distance - task.loop_weight * mismatch
+    failed = result.failed | ~np.isfinite(fitness)
+    return replace(result, fitness=np.where(failed, FAILED_FITNESS, fitness), failed=failed, loop_mismatch=mismatch)
+
+
+def controller_period(program) -> float | None:
+    """The period [s] of a controller program that has one (op-codes: its loop; CPG: one shared frequency)."""
+    frequency = getattr(program, "frequency", None)
+    if frequency is not None:
+        values = sorted(set(np.atleast_1d(frequency).tolist()))
+        return 1.0 / values[0] if len(values) == 1 and values[0] > 0 else None
+    period = getattr(program, "period", None)
+    return float(period) if period is not None and period > 0 else None
+
+
+def loop_mismatch(
+    spec: CreatureSpec,
+    times: NDArray[np.float64],
+    positions: NDArray[np.float64],
+    period: float | None,
+    *,
+    window: float,
+) -> float:
+    """How far one rollout's final ``window`` seconds are from repeating themselves [m].
+
+    The body-relative poses b(t) (node positions in the root frame of
+    :func:`crawlies.render.loop.root_motion`, the frame loop errors are measured in) over the last
+    ``window`` seconds are compared with those a lag L earlier: RMS over those frames and the nodes of
+    |b(t) − b(t − L)|, minimised over the lags L = k · ``period`` (k = 1, 2, …) that fit before the
+    window, so that only gaits locked to their controller score well; without a period, over every
+    frame lag of at least :data:`MIN_LOOP_LAG`. When no lag fits, √2 × the window's pose spread (what
+    unrelated poses give). Poses between frames are interpolated linearly.
+
+    Args:
+        spec: The creature.
+        times: Frame times [s], uniformly spaced, shape (F,).
+        positions: Node positions [m], shape (F, N, 3).
+        period: The controller's period [s], or None.
+        window: Final duration compared [s].
+    """
+    from crawlies.render.loop import BodyFacts, body_pose, root_motion
+
+    facts = BodyFacts(spec.masses, spec.rest_positions, spec.dims == 2, spec.body_length)
+    p = np.nan_to_num(np.asarray(positions, dtype=np.float64))
+    body = body_pose(p, *root_motion(p, facts))
+    step = float(times[1] - times[0])
+    last = len(times) - 1
+    span = min(last, max(1, round(window / step)))
+    late = body[last - span :]
+    room = (last - span) * step  # the longest lag that still has frames before the window [s]
+    if period is not None:
+        lags = [k * period for k in range(1, math.floor(room / period + 1e-9) + 1) if k * period >= MIN_LOOP_LAG]
+    else:
+        lags = [k * step for k in range(max(1, math.ceil(MIN_LOOP_LAG / step - 1e-9)), last - span + 1)]
+    best = math.inf
+    for lag in lags:
+        shift = lag / step
+        lower = int(math.floor(shift + 1e-9))
+        frac = shift - lower
+        end = last + 1 - lower
+        earlier = body[last - span - lower : end]
+        if frac > 1e-9:
+            earlier = (1.0 - frac) * earlier + frac * body[last - span - lower - 1 : end - 1]
+        best = min(best, float(np.sqrt(((late - earlier) ** 2).sum(axis=-1).mean())))
+    if math.isfinite(best):
+        return best
+    return float(np.sqrt(2.0 * ((late - late.mean(axis=0)) ** 2).sum(axis=-1).mean()))

@@ -1,0 +1,80 @@
+"""Loop-aware scoring: an :class:`Evaluator` for tasks whose fitness rewards gaits that repeat themselves.
+
+A plain evaluation scores from accumulators the rollout kernel keeps (final state, peak height, work);
+whether a gait repeats needs poses over time, so this evaluator records a few frames per second in the
+same fused launch (recording only reads the state: the physics and so the distance are unchanged) and
+adds :func:`crawlies.kernels.tasks.loop_mismatch` to the score. :func:`make_evaluator` picks it for a
+task with ``loop_weight > 0``; every other task gets the plain :class:`Evaluator`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import warp as wp
+
+from crawlies.creatures.spec import CreatureSpec
+from crawlies.kernels.control import compile_control
+from crawlies.kernels.controllers import Program
+from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.rollout import rollout
+from crawlies.kernels.tasks import Score, Task, add_loop_penalty, controller_period, loop_mismatch
+
+#: Frames recorded per second for the loop penalty (poses between frames are interpolated).
+LOOP_FPS = 50.0
+
+
+def make_evaluator(creature: CreatureSpec, task: Task, **kwargs) -> Evaluator:
+    """The evaluator a task needs: :class:`LoopScoringEvaluator` when it scores loops, else :class:`Evaluator`."""
+    cls = LoopScoringEvaluator if task.scores_loops else Evaluator
+    return cls(creature, task, **kwargs)
+
+
+class LoopScoringEvaluator(Evaluator):
+    """An :class:`Evaluator` that also records frames and scores how well each gait repeats itself.
+
+    Always runs the fused kernel (the one that records), on the CPU or CUDA. Scores equal a plain
+    evaluation's except for the loop term: ``fitness = distance − loop_weight × loop_mismatch``.
+    """
+
+    def __init__(self, creature: CreatureSpec, task: Task, **kwargs) -> None:
+        if not task.scores_loops:
+            raise ValueError(f"LoopScoringEvaluator: expected a task with loop_weight > 0, got {task.to_dict()}")
+        kwargs.setdefault("path", "fused")
+        super().__init__(creature, task, **kwargs)
+        self.path = "fused"
+        self.record_every = max(1, round(1.0 / (LOOP_FPS * self.options.dt)))
+        self._mismatch: dict[int, float] = {}
+
+    def evaluate(self, programs: Sequence[Program]) -> Score:
+        """Fitness and metrics for each program, the loop penalty included."""
+        programs = list(programs)
+        self._mismatch = {}
+        base = super().evaluate(programs)
+        # Keyed by program object: a program listed twice is simulated twice, identically.
+        return add_loop_penalty(self.task, base, np.array([self._mismatch[id(p)] for p in programs]))
+
+    def _run(self, programs: list[Program]):
+        cm = self._model(len(programs))
+        control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
+        result = rollout(cm, control, self.params, self.steps, record_every=self.record_every, fused=True)
+        wp.synchronize_device(self.device)
+        state = result.state
+        n = self.creature.node_count
+        frames = result.recorder.node_q.numpy().astype(np.float64)
+        frames = frames.reshape(frames.shape[0], len(programs), n, 3)
+        times = np.arange(frames.shape[0]) * (self.record_every * self.options.dt)
+        for w, program in enumerate(programs):
+            self._mismatch[id(program)] = loop_mismatch(
+                self.creature, times, frames[:, w], controller_period(program), window=self.task.loop_window
+            )
+        q = state.node_q.numpy().astype(np.float64).reshape(len(programs), n, 3)
+        m = self.creature.masses
+        final_com = (q * m[None, :, None]).sum(axis=1) / m.sum()
+        return (
+            final_com,
+            state.world_com_max_y.numpy().astype(np.float64),
+            state.world_work.numpy().astype(np.float64),
+            state.world_failed.numpy() != 0,
+        )

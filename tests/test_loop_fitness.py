@@ -1,0 +1,147 @@
+"""Loop-aware walk fitness: the loop mismatch, the task option, and the evaluator that records frames for it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crawlies.creatures.format import load_creature
+from crawlies.kernels.controllers import CpgConfig, CpgProgram
+from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.loop_fitness import LoopScoringEvaluator, make_evaluator
+from crawlies.kernels.tasks import (
+    FAILED_FITNESS,
+    Score,
+    Task,
+    add_loop_penalty,
+    controller_period,
+    loop_mismatch,
+    score,
+)
+
+FPS = 50.0
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_creature("quadruped-3d")
+
+
+def _gait(spec, *, period: float, seconds: float = 6.0, drift: float = 0.0, seed: int = 0):
+    """Times and positions of a travelling, turning gait that repeats every ``period`` (``drift``: it does not)."""
+    t = np.arange(round(seconds * FPS) + 1) / FPS
+    rng = np.random.default_rng(seed)
+    shape = rng.normal(0.0, 0.03, spec.rest_positions.shape)
+    phase = 2.0 * np.pi * t / period * (1.0 + drift * t)
+    body = spec.rest_positions[None] + np.sin(phase)[:, None, None] * shape
+    c, s = np.cos(0.2 * t), np.sin(0.2 * t)
+    rot = np.zeros((len(t), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 2], rot[:, 1, 1], rot[:, 2, 0], rot[:, 2, 2] = c, s, 1.0, -s, c
+    com = spec.rest_com
+    positions = np.einsum("fik,fnk->fni", rot, body - com) + com
+    positions[..., 0] += 0.3 * t[:, None]
+    return t, positions
+
+
+def test_loop_mismatch_is_zero_for_a_gait_locked_to_its_period(spec):
+    """A gait repeating every controller period (not a whole number of frames) has ~0 mismatch; wrong periods don't."""
+    t, p = _gait(spec, period=0.777)
+    assert loop_mismatch(spec, t, p, 0.777, window=2.0) < 1e-3 * spec.body_length
+    assert loop_mismatch(spec, t, p, 0.777 * 1.37, window=2.0) > 1e-2 * spec.body_length
+    t, p = _gait(spec, period=0.8)  # 40 frames: the frame-lag search (no period) finds it too
+    assert loop_mismatch(spec, t, p, None, window=2.0) < 1e-9
+
+
+def test_loop_mismatch_is_large_for_motion_that_does_not_repeat(spec):
+    """A gait whose frequency drifts does not repeat; a period too long for the rollout counts as no repeat."""
+    t, p = _gait(spec, period=0.8, drift=0.1)
+    assert loop_mismatch(spec, t, p, 0.8, window=2.0) > 1e-2 * spec.body_length
+    t, p = _gait(spec, period=0.8)
+    assert loop_mismatch(spec, t, p, 4.5, window=2.0) > 1e-2 * spec.body_length  # 4.5 s + 2 s > 6 s
+
+
+def test_controller_period_of_programs():
+    """CPG programs have 1 / their shared frequency as period; op-code programs the sum of their slots."""
+    config = CpgConfig()
+    program = CpgProgram.from_vector(np.full(config.dimension(4), 0.5), 4, config)
+    assert controller_period(program) == pytest.approx(1.0 / program.frequency[0])
+    assert controller_period(object()) is None
+
+
+def test_task_loop_weight_is_validated_and_round_trips():
+    """loop_weight must be >= 0 and walk only; plain tasks keep their old dict form, loop tasks round-trip."""
+    with pytest.raises(ValueError, match="loop_weight"):
+        Task("walk", loop_weight=-1.0)
+    with pytest.raises(ValueError, match="walk task only"):
+        Task("jump", loop_weight=5.0)
+    with pytest.raises(ValueError, match="loop_window"):
+        Task("walk", loop_weight=5.0, loop_window=0.0)
+    assert "loop_weight" not in Task("walk").to_dict()
+    task = Task("walk", loop_weight=20.0, loop_window=1.5)
+    assert Task.from_dict(task.to_dict()) == task and task.scores_loops and not Task("walk").scores_loops
+
+
+def test_add_loop_penalty_subtracts_the_weighted_mismatch():
+    """fitness = distance − loop_weight × mismatch; failed worlds stay failed."""
+    spec = load_creature("quadruped-2d")
+    task = Task("walk", loop_weight=10.0)
+    final_com = np.array([[1.0, 0.2, 0.0], [2.0, 0.2, 0.0]]) + np.array([spec.rest_com[0], 0.0, 0.0])
+    base = score(task, spec, final_com, np.array([0.3, 0.3]), np.ones(2), np.array([False, True]))
+    out = add_loop_penalty(task, base, np.array([0.05, 0.0]))
+    assert isinstance(out, Score)
+    np.testing.assert_allclose(out.fitness[0], 1.0 - 10.0 * 0.05)
+    assert out.fitness[1] == FAILED_FITNESS and out.failed[1]
+    np.testing.assert_array_equal(out.loop_mismatch, [0.05, 0.0])
+    with pytest.raises(ValueError, match="loop_weight > 0"):
+        add_loop_penalty(Task("walk"), base, np.zeros(2))
+
+
+def test_loop_scoring_evaluator_adds_the_penalty_to_the_plain_distance():
+    """Recording frames leaves the physics alone: same distances as a plain evaluation, minus the weighted mismatch."""
+    spec = load_creature("quadruped-2d")
+    config = CpgConfig()
+    rng = np.random.default_rng(3)
+    programs = [
+        CpgProgram.from_vector(rng.random(config.dimension(spec.channel_count)), spec.channel_count, config)
+        for _ in range(3)
+    ]
+    programs.append(programs[0])  # the same program twice scores the same
+    task = Task("walk", loop_weight=20.0, loop_window=1.0)
+    loop_eval = make_evaluator(spec, task, seconds=3.0, device="cpu", threads=1)
+    assert isinstance(loop_eval, LoopScoringEvaluator)
+    assert type(make_evaluator(spec, Task("walk"), seconds=3.0, device="cpu")) is Evaluator
+    plain = Evaluator(spec, Task("walk"), seconds=3.0, device="cpu", threads=1, path="fused").evaluate(programs)
+    scored = loop_eval.evaluate(programs)
+    np.testing.assert_array_equal(scored.distance, plain.distance)
+    assert np.all(scored.loop_mismatch > 0)
+    np.testing.assert_allclose(scored.fitness, plain.distance - 20.0 * scored.loop_mismatch, rtol=1e-12)
+    assert scored.fitness[3] == scored.fitness[0]
+    traj, again = loop_eval.replay(programs[1])
+    t = traj.times[:: loop_eval.record_every // 10]
+    expected = loop_mismatch(
+        spec, t, traj.positions[:: loop_eval.record_every // 10], controller_period(programs[1]), window=1.0
+    )
+    assert again.loop_mismatch[0] == pytest.approx(expected, rel=1e-9)
+    with pytest.raises(ValueError, match="loop_weight > 0"):
+        LoopScoringEvaluator(spec, Task("walk"), device="cpu")
+
+
+def test_evolve_with_a_loop_task_replays_its_fitness(tmp_path):
+    """A run evolved with loop_weight stores the task and replay reproduces its fitness exactly (CPU)."""
+    from crawlies import evolve, replay
+
+    run = tmp_path / "run"
+    result = evolve(
+        "quadruped-2d",
+        task={"name": "walk", "loop_weight": 20.0},
+        controller="cpg",
+        population=4,
+        generations=1,
+        seconds=2.0,
+        device="cpu",
+        out=run,
+    )
+    again = replay(run)
+    assert again.matches and again.fitness == result.fitness
+    assert again.score.loop_mismatch is not None
+    assert again.fitness == pytest.approx(again.score.distance[0] - 20.0 * again.score.loop_mismatch[0])
