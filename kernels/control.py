@@ -49,12 +49,18 @@ class Control:
 
 # -- device evaluation ---------------------------------------------------------------------------------
 @wp.func
+def opcode_phase(c: Control, w: int, t: float):
+    """(loop index, time within the loop [s]) of world w's op-code program at time t."""
+    period = c.op_period[w]
+    loop = wp.floor(t / period)
+    return loop, t - loop * period
+
+
+@wp.func
 def opcode_slot(c: Control, w: int, t: float):
     """Row of world w's op-code command tables active at time t (first-loop rows, or later-loop rows)."""
     k0 = c.op_world_start[w]
-    period = c.op_period[w]
-    loop = wp.floor(t / period)
-    phase = t - loop * period
+    loop, phase = opcode_phase(c, w, t)
     k = k0
     for j in range(k0 + 1, c.op_world_start[w + 1]):
         if c.op_slot_start[j] <= phase:
@@ -188,19 +194,34 @@ def channel_command(
     nch = m.world_channel_start[w + 1] - chan0
     u = float(0.0)
     if c.kind == 1:
-        frame = wp.min(int(t / c.table_frame_dt), c.table_frame_count - 1)
-        u = c.table_value[c.table_world_start[w] + frame * nch + (g - chan0)]
+        u = table_command(c, w, g - chan0, nch, t)
     elif c.kind == 2:
-        u = c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g])
+        u = cpg_command(c, g, t)
     elif c.kind == 3:
-        row = c.op_table_start[w] + slot * nch + (g - chan0)
-        if later_loop:
-            u = c.op_steady[row]
-        else:
-            u = c.op_first[row]
+        u = opcode_command(c, w, g - chan0, nch, slot, later_loop)
     elif c.kind == 4:
         u = tree_value(c, g, t, ratio, contact, height, tilt)
     return wp.clamp(u, -1.0, 1.0)
+
+
+# The open-loop controllers' laws, one per kind (before clamping); local channel j of nch.
+@wp.func
+def table_command(c: Control, w: int, j: int, nch: int, t: float):
+    frame = wp.min(int(t / c.table_frame_dt), c.table_frame_count - 1)
+    return c.table_value[c.table_world_start[w] + frame * nch + j]
+
+
+@wp.func
+def cpg_command(c: Control, g: int, t: float):
+    return c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g])
+
+
+@wp.func
+def opcode_command(c: Control, w: int, j: int, nch: int, slot: int, later_loop: bool):
+    row = c.op_table_start[w] + slot * nch + j
+    if later_loop:
+        return c.op_steady[row]
+    return c.op_first[row]
 
 
 @wp.func

@@ -96,8 +96,7 @@ class Evaluator:
             if self.path == "unrolled":
                 from crawlies.kernels.unrolled import build_unrolled
 
-                self._unrolled[count] = um = build_unrolled(cm)
-                wp.load_module(um.kernel.module, device=self.device)  # compile here, not in a worker thread
+                self._unrolled[count] = build_unrolled(cm)
         return self._models[count]
 
     def evaluate(self, programs: Sequence[Program]) -> Score:

@@ -146,3 +146,21 @@ def test_generated_source_bakes_parameters_as_float32_literals():
     k = spec.bones[0].stiffness
     assert repr(float(np.float32(k))) in src
     assert "s.node_q[n0 + 0]" in src and "m.spring_a" not in src  # element tables are not read
+
+
+def test_unrolled_opcode_slots_across_many_loops_match_fused():
+    """Short programs loop many times in 2 s: the incremental slot tracking restarts every loop."""
+    import dataclasses
+
+    spec = load_creature("quadruped-2d")
+    rng = np.random.default_rng(5)
+    progs = []
+    for _ in range(4):
+        p = OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws))
+        scale = 0.15 / p.period  # a 0.15 s loop: ~13 loops in 2 s
+        progs.append(
+            dataclasses.replace(p, ops=tuple(dataclasses.replace(o, duration=o.duration * scale) for o in p.ops))
+        )
+    fused, unrolled = _both(spec, progs, 2000, "cpu")
+    for f in STATE_FIELDS:
+        np.testing.assert_array_equal(unrolled[f], fused[f], err_msg=f)
