@@ -28,6 +28,10 @@ from crawlies.kernels.tasks import Score, Task, score
 
 #: Forward paths an :class:`Evaluator` can use (see its ``path`` argument).
 PATHS = ("auto", "unrolled", "fused", "tiled", "per-step")
+#: On CUDA, "auto" runs batches of at least this many worlds on the unrolled kernel (one thread per world,
+#: throughput-bound once the GPU is full) and smaller ones on the tiled kernel (a block per world, which
+#: hides per-step latency when there are too few worlds to fill the GPU); see benchmarks/sim-gpu.md.
+CUDA_UNROLLED_MIN_WORLDS = 8192
 
 
 @dataclass(frozen=True)
@@ -46,8 +50,9 @@ class Evaluator:
         seconds: Evaluation duration [s].
         device: Warp device (``None``: CUDA if present).
         tree_config: Size limits expression trees are compiled against (default :class:`TreeConfig`).
-        path: ``"auto"`` (block-per-world tiled kernel on CUDA, the morphology-specialised unrolled kernel
-            on the CPU), ``"unrolled"`` (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic
+        path: ``"auto"`` (the morphology-specialised unrolled kernel on the CPU; on CUDA the unrolled
+            kernel for batches of at least :data:`CUDA_UNROLLED_MIN_WORLDS` worlds, else the block-per-world
+            tiled kernel), ``"unrolled"`` (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic
             thread-per-world kernel), ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
             On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
         threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
@@ -76,7 +81,8 @@ class Evaluator:
         self.params = sim_params(self.options)
         if path not in PATHS:
             raise ValueError(f"path: expected one of {', '.join(PATHS)}, got {path!r}")
-        self.path = ("tiled" if self.device.startswith("cuda") else "unrolled") if path == "auto" else path
+        # CUDA "auto" is resolved per batch size (see path_for); the CPU always takes the unrolled kernel.
+        self.path = path if path != "auto" or self.device.startswith("cuda") else "unrolled"
         self.tree_config = tree_config
         self._models: dict[int, CompiledModel] = {}
         self._tiled: dict[int, object] = {}
@@ -90,10 +96,16 @@ class Evaluator:
         self.threads = 1 if self.device.startswith("cuda") else threads
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
 
+    def path_for(self, count: int) -> str:
+        """The forward path a batch of ``count`` worlds runs on."""
+        if self.path != "auto":
+            return self.path
+        return "unrolled" if count >= CUDA_UNROLLED_MIN_WORLDS else "tiled"
+
     def _model(self, count: int) -> CompiledModel:
         if count not in self._models:
             self._models[count] = cm = compile_model([self.creature] * count, self.device)
-            if self.path == "unrolled":
+            if self.path_for(count) == "unrolled":
                 from crawlies.kernels.unrolled import build_unrolled
 
                 self._unrolled[count] = build_unrolled(cm)
@@ -123,18 +135,19 @@ class Evaluator:
     def _run(self, programs: list[Program]):
         cm = self._model(len(programs))
         control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
-        if self.path == "tiled":
+        path = self.path_for(len(programs))
+        if path == "tiled":
             from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
             if len(programs) not in self._tiled:
                 self._tiled[len(programs)] = build_incidence(cm)
             state = rollout_tiled(self._tiled[len(programs)], control, self.params, new_state(cm), self.steps)
-        elif self.path == "unrolled":
+        elif path == "unrolled":
             from crawlies.kernels.unrolled import rollout_unrolled
 
             state = rollout_unrolled(self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps)
         else:
-            state = rollout(cm, control, self.params, self.steps, fused=self.path == "fused").state
+            state = rollout(cm, control, self.params, self.steps, fused=path == "fused").state
         wp.synchronize_device(self.device)
         n = self.creature.node_count
         q = state.node_q.numpy().astype(np.float64).reshape(len(programs), n, 3)

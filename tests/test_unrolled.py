@@ -164,3 +164,13 @@ def test_unrolled_opcode_slots_across_many_loops_match_fused():
     fused, unrolled = _both(spec, progs, 2000, "cpu")
     for f in STATE_FIELDS:
         np.testing.assert_array_equal(unrolled[f], fused[f], err_msg=f)
+
+
+def test_cuda_auto_path_picks_by_batch_size(cuda_device):
+    from crawlies.kernels.evaluate import CUDA_UNROLLED_MIN_WORLDS
+
+    ev = Evaluator(load_creature("worm-2d"), Task("walk"), seconds=0.1, device=cuda_device)
+    assert ev.path_for(256) == "tiled"
+    assert ev.path_for(CUDA_UNROLLED_MIN_WORLDS) == "unrolled"
+    progs = _programs("cpg", load_creature("worm-2d"), 4, np.random.default_rng(6))
+    assert np.isfinite(ev.evaluate(progs).fitness).all()
