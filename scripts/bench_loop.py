@@ -8,13 +8,19 @@ of the most periodic window that ``crawlies export --loop`` would cut, one row p
     python scripts/bench_loop.py --evolve --out benchmarks/loop.md    # write the table
 
 The quality target is a loop error below 2 % of body length for every built-in walker's evolved gait.
+Task ``walk-loop`` is ``walk`` with ``loop_weight`` (``--loop-weight``): the fitness that trades distance
+for gaits that repeat themselves (see crawlies.kernels.tasks.loop_mismatch). An evolved gait is measured
+as ``crawlies export RUN_DIR --loop`` sees it: re-simulated for 3 × the evaluated duration, and searched
+with the controller's period (seams a whole number of controller cycles apart are tried too).
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import platform
+import re
 import sys
 import tempfile
 import time
@@ -26,6 +32,8 @@ import numpy as np
 #: The built-in creatures of the ``legged`` family (see crawlies.creatures.library): the walkers.
 WALKERS = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
 TARGET = 0.02
+#: ``walk-loop``'s default loop weight: metres of distance traded per metre of loop mismatch.
+LOOP_WEIGHT = 20.0
 
 
 @dataclass(frozen=True)
@@ -35,42 +43,47 @@ class Row:
     controller_period: float | None  # [s], when the controller has one
     window: object  # LoopWindow
     seconds: float  # wall time of the loop search [s]
+    body_lengths: float | None = None  # distance walked in the evaluation [body lengths], for evolved gaits
 
 
-def _measure(traj, creature: str, source: str, controller_period: float | None) -> Row:
+def _measure(traj, creature: str, source: str, controller_period: float | None,
+             body_lengths: float | None = None) -> Row:
     from crawlies.render.loop import find_loop
 
     t0 = time.perf_counter()
-    window = find_loop(traj)
-    return Row(creature, source, controller_period, window, time.perf_counter() - t0)
+    window = find_loop(traj, controller_period=controller_period)
+    return Row(creature, source, controller_period, window, time.perf_counter() - t0, body_lengths)
 
 
 def _program_period(program) -> float | None:
-    frequency = getattr(program, "frequency", None)
-    if frequency is not None and len(set(frequency)) == 1:
-        return 1.0 / frequency[0]
-    period = getattr(program, "period", None)
-    return float(period) if period is not None else None
+    from crawlies.kernels.tasks import controller_period
+
+    return controller_period(program)
+
+
+def task_spec(name: str, loop_weight: float):
+    """A task name, ``walk-loop`` (walk with ``loop_weight``) or ``walk-loopW`` (walk with loop weight W), as
+    :func:`crawlies.evolve` takes it."""
+    match = re.fullmatch(r"walk-loop(\d+(?:\.\d+)?)?", name)
+    if match is None:
+        return name
+    return {"name": "walk", "loop_weight": float(match.group(1)) if match.group(1) else loop_weight}
 
 
 def from_files(paths: list[str]) -> list[Row]:
-    from crawlies.commands.export import load_trajectory
+    from crawlies.commands.export import load_gait
 
     rows = []
     for path in paths:
-        traj = load_trajectory(path)
-        period = None
-        if Path(path).suffix.lower() != ".npz":
-            from crawlies import replay
-
-            period = _program_period(replay(path).program)
+        traj, period = load_gait(path, loop=True)
         rows.append(_measure(traj, traj.creature.name, Path(path).name, period))
     return rows
 
 
 def from_evolution(creatures, *, task: str, controller: str, population: int, generations: int, seconds: float,
-                   seed: int, device: str | None, keep: Path | None) -> list[Row]:
+                   seed: int, device: str | None, keep: Path | None, loop_weight: float = LOOP_WEIGHT) -> list[Row]:
     from crawlies import evolve, replay
+    from crawlies.commands.export import load_gait
 
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
@@ -78,11 +91,11 @@ def from_evolution(creatures, *, task: str, controller: str, population: int, ge
         for name in creatures:
             run = root / f"{name}-{task}-{controller}-s{seed}"
             if not (run / "best.json").is_file():  # a kept run is measured again, not evolved again
-                evolve(name, task=task, controller=controller, population=population, generations=generations,
-                       seconds=seconds, seed=seed, device=device, out=run)
-            result = replay(run, device=device, record=True, fps=100.0)
-            rows.append(_measure(result.trajectory, name, f"{task} {controller} seed {seed}",
-                                 _program_period(result.program)))
+                evolve(name, task=task_spec(task, loop_weight), controller=controller, population=population,
+                       generations=generations, seconds=seconds, seed=seed, device=device, out=run)
+            distance = float(replay(run, device=device).score.body_lengths[0])
+            traj, period = load_gait(str(run), device=device, loop=True)  # what `crawlies export RUN --loop` sees
+            rows.append(_measure(traj, name, f"{task} {controller} seed {seed}", period, distance))
     return rows
 
 
@@ -113,15 +126,17 @@ def meets_target(window) -> bool:
 
 
 def table(rows: list[Row]) -> str:
-    lines = ["| creature | gait | controller period [s] | loop period [s] | loop error [% BL] | worst node [% BL] "
-             "| velocity error [BL/s] | motion [% BL] | periodicity | periodic | meets target | search [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| creature | gait | distance [BL] | controller period [s] | loop period [s] | loop error [% BL] "
+             "| worst node [% BL] | velocity error [BL/s] | motion [% BL] | periodicity | periodic | meets target "
+             "| search [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         w = r.window
         period = f"{r.controller_period:.3f}" if r.controller_period is not None else "-"
-        lines.append(f"| {r.creature} | {r.source} | {period} | {w.period:.3f} | {100 * w.loop_error:.2f} | "
-                     f"{100 * w.loop_error_max:.2f} | {w.velocity_error:.3f} | {100 * w.motion:.1f} | "
-                     f"{w.periodicity:.3f} | {'yes' if w.periodic else 'no'} | "
+        distance = f"{r.body_lengths:.2f}" if r.body_lengths is not None else "-"
+        lines.append(f"| {r.creature} | {r.source} | {distance} | {period} | {w.period:.3f} | "
+                     f"{100 * w.loop_error:.2f} | {100 * w.loop_error_max:.2f} | {w.velocity_error:.3f} | "
+                     f"{100 * w.motion:.1f} | {w.periodicity:.3f} | {'yes' if w.periodic else 'no'} | "
                      f"{'yes' if meets_target(w) else 'NO'} | {r.seconds:.2f} |")
     groups: dict[str, list[Row]] = {}
     for r in rows:
@@ -141,9 +156,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--evolve", action="store_true", help="evolve a walking gait for each creature first")
     parser.add_argument("--random-cpg", action="store_true", help="random periodic CPG controllers")
     parser.add_argument("--creatures", default=",".join(WALKERS), help="comma-separated (default: the walkers)")
-    parser.add_argument("--task", default="walk", help="--evolve: tasks, comma-separated (default walk)")
-    parser.add_argument("--controller", default="cpg",
-                        help="--evolve: controller kinds, comma-separated (default cpg)")
+    parser.add_argument("--task", default="walk-loop",
+                        help="--evolve: tasks, comma-separated; walk-loop: walk with --loop-weight, walk-loopW: with "
+                        "weight W (default walk-loop)")
+    parser.add_argument("--loop-weight", type=float, default=LOOP_WEIGHT,
+                        help=f"walk-loop: metres of distance per metre of loop mismatch (default {LOOP_WEIGHT:g})")
+    parser.add_argument("--controller", default="cpg,opcodes",
+                        help="--evolve: controller kinds, comma-separated (default cpg,opcodes)")
     parser.add_argument("--population", type=int, default=64)
     parser.add_argument("--generations", type=int, default=30)
     parser.add_argument("--seeds", type=int, default=1, help="seeds per creature (evolution or random CPG)")
@@ -156,10 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     creatures = [c for c in args.creatures.split(",") if c]
+    started, load_before = time.perf_counter(), os.getloadavg()
     rows: list[Row] = from_files(args.inputs) if args.inputs else []
     if args.smoke:
         rows += from_random_cpg(["quadruped-2d"], seeds=1, seconds=4.0, device="cpu")
-        rows += from_evolution(["quadruped-2d"], task="walk", controller="cpg", population=8, generations=1,
+        rows += from_evolution(["quadruped-2d"], task="walk-loop", controller="cpg", population=8, generations=1,
                                seconds=4.0, seed=0, device="cpu", keep=None)
     if args.evolve:
         for task in args.task.split(","):
@@ -167,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                 for seed in range(args.seeds):
                     rows += from_evolution(creatures, task=task, controller=controller, population=args.population,
                                            generations=args.generations, seconds=args.seconds, seed=seed,
-                                           device=args.device, keep=args.keep_runs)
+                                           device=args.device, keep=args.keep_runs, loop_weight=args.loop_weight)
     if args.random_cpg:
         rows += from_random_cpg(creatures, seeds=args.seeds, seconds=args.seconds, device=args.device)
     if not rows:
@@ -176,11 +196,25 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     if args.out is not None:
         command = "python scripts/bench_loop.py " + " ".join(sys.argv[1:] if argv is None else argv)
-        header = (f"# Loop error of gait clips\n\nMeasured {datetime.date.today().isoformat()} on "
-                  f"{platform.processor() or platform.machine()} ({platform.system()}), command:\n\n"
-                  f"    {command}\n\n")
+        load_after = os.getloadavg()
+        header = (f"# Loop error of gait clips\n\nMeasured {datetime.date.today().isoformat()} on {_machine()}, "
+                  f"load average {load_before[0]:.1f} at the start and {load_after[0]:.1f} at the end, "
+                  f"{(time.perf_counter() - started) / 60:.1f} min in all; command:\n\n    {command}\n\n")
         args.out.write_text(header + text + "\n", encoding="utf-8")
     return 0
+
+
+def _machine() -> str:
+    """CPU model, core count and OS, for the benchmark header."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores ({platform.system()})"
 
 
 if __name__ == "__main__":

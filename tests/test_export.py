@@ -308,7 +308,7 @@ def test_cli_export(gait, tmp_path, capsys):
 
 def test_cli_export_from_a_run_directory(tmp_path, capsys):
     """`crawlies export RUN_DIR` re-simulates the run's best.json and exports the replayed gait."""
-    from crawlies import evolve
+    from crawlies import evolve, replay
     from crawlies.cli import main
 
     run = tmp_path / "run"
@@ -327,6 +327,14 @@ def test_cli_export_from_a_run_directory(tmp_path, capsys):
                  "--settle", "1"]) == 0
     loop = trajectory_from_gltf(tmp_path / "loop.glb").metadata["clip"]["loop"]
     assert loop["start_time"] >= 1.0 and loop["stop_time"] <= 4.0
+    # A loop search re-simulates 3 × the evaluated duration by default, and knows the controller's period.
+    from crawlies.commands.export import LOOP_REPLAY_FACTOR, load_gait
+    from crawlies.kernels.tasks import controller_period
+
+    traj, period = load_gait(str(run), device="cpu", loop=True)
+    assert traj.times[-1] == pytest.approx(LOOP_REPLAY_FACTOR * 2.0) and LOOP_REPLAY_FACTOR > 1
+    np.testing.assert_allclose(traj.positions[:201:10], back.positions, atol=POSITION_TOLERANCE)  # 2 s at 10 fps
+    assert period == pytest.approx(controller_period(replay(run).program))
     capsys.readouterr()
     assert main(["export", str(run), "--out", str(tmp_path / "x.glb"), "--settle", "1"]) == 2
     assert "apply to --loop only" in capsys.readouterr().err
@@ -340,3 +348,7 @@ def test_bench_loop_smoke(capsys):
     assert bench["main"](["--smoke"]) == 0
     out = capsys.readouterr().out
     assert "| quadruped-2d | random CPG seed 0 |" in out and "gaits loop with an error below 2 %" in out
+    assert "| quadruped-2d | walk-loop cpg seed 0 |" in out  # the loop-aware fitness, evolved
+    assert bench["task_spec"]("walk-loop40", 20.0) == {"name": "walk", "loop_weight": 40.0}
+    assert bench["task_spec"]("walk-loop", 20.0) == {"name": "walk", "loop_weight": 20.0}
+    assert bench["task_spec"]("walk", 20.0) == "walk"

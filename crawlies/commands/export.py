@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+#: ``--loop`` on a run re-simulates this many times the evaluated duration (unless ``--seconds``): a 10 s
+#: evaluation holds two cycles of at most 5 s, but gaits settle late and op-code loops run up to ~9 s.
+LOOP_REPLAY_FACTOR = 3.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,7 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--loop: skip the first SETTLE seconds (the transient from rest) (default 0)")
     p.add_argument("--seconds", type=float, default=None,
                    help="a run INPUT: re-simulate this many seconds instead of the evaluated duration "
-                   "(the same controller, run on; the clip is the simulated motion)")
+                   f"(default with --loop: {LOOP_REPLAY_FACTOR:g} times it); the same controller runs on, and the "
+                   "clip is the simulated motion")
     p.add_argument("--device", default=None, help="cpu or cuda, for re-simulating a run (default: cuda when present)")
     p.set_defaults(func=_run)
 
@@ -55,7 +63,7 @@ def _run(args) -> int:
         raise UserError(f"--seconds: expected a positive duration, got {args.seconds}")
     if args.controller_period is not None and args.controller_period < 0:
         raise UserError(f"--controller-period: expected a period >= 0 [s], got {args.controller_period}")
-    traj, period = load_gait(args.input, device=args.device, seconds=args.seconds)
+    traj, period = load_gait(args.input, device=args.device, seconds=args.seconds, loop=args.loop)
     if args.controller_period is not None:
         period = args.controller_period or None
     window = None
@@ -78,10 +86,11 @@ def load_trajectory(path: str, *, device: str | None = None):
     return load_gait(path, device=device)[0]
 
 
-def load_gait(path: str, *, device: str | None = None, seconds: float | None = None):
+def load_gait(path: str, *, device: str | None = None, seconds: float | None = None, loop: bool = False):
     """The trajectory behind an export input and its controller's period [s] (None when unknown).
 
-    A run (directory or best.json) is re-simulated: for its evaluated duration, or for ``seconds``.
+    A run (directory or best.json) is re-simulated for ``seconds``; by default for its evaluated
+    duration, or :data:`LOOP_REPLAY_FACTOR` times that when the trajectory is for a ``loop`` search.
     """
     from crawlies.cli import UserError
     from crawlies.creatures.trajectory import Trajectory
@@ -97,7 +106,7 @@ def load_gait(path: str, *, device: str | None = None, seconds: float | None = N
     elif suffix not in (".json", ".npz", ".glb", ".gltf"):
         raise UserError(f"{path}: expected a .npz trajectory, a .glb/.gltf clip, a run directory or best.json")
     if source.suffix.lower() == ".json":
-        return _replay(source, device, seconds)
+        return _replay(source, device, seconds, LOOP_REPLAY_FACTOR if loop else 1.0)
     if seconds is not None:
         raise UserError("--seconds applies to a run (directory or best.json), which is re-simulated")
     if suffix == ".npz":
@@ -107,9 +116,10 @@ def load_gait(path: str, *, device: str | None = None, seconds: float | None = N
     return trajectory_from_gltf(source), None
 
 
-def _replay(best: Path, device: str | None, seconds: float | None):
-    """Re-simulate a run's best.json (``crawlies.replay``), recording 100 frames per second; with
-    ``seconds``, the same controller runs on (or stops early) in one longer simulation from rest."""
+def _replay(best: Path, device: str | None, seconds: float | None, factor: float):
+    """Re-simulate a run's best.json (``crawlies.replay``), recording 100 frames per second; for
+    ``seconds`` (default ``factor`` × the evaluated duration) the same controller runs on (or stops
+    early) in one simulation from rest, whose first seconds are the evaluated motion."""
     import json
     from dataclasses import replace
 
@@ -120,11 +130,18 @@ def _replay(best: Path, device: str | None, seconds: float | None):
 
     result = replay(best, device=device, record=True, fps=100.0)
     traj = result.trajectory
+    doc = json.loads(best.read_text(encoding="utf-8"))
+    defaulted = seconds is None and factor != 1.0
+    if defaulted:
+        seconds = factor * float(doc["seconds"])
     if seconds is not None:
-        doc = json.loads(best.read_text(encoding="utf-8"))
         options = Task.from_dict(doc["task"]).sim_options(result.creature, SimOptions.from_dict(doc["sim"]))
         record_every = max(1, round(1.0 / (100.0 * options.dt)))
         longer = simulate(result.creature, controls=[result.program], seconds=seconds, options=options,
                           device=result.device, record_every=record_every)[0]
-        traj = replace(longer, metadata={**traj.metadata, "seconds": float(seconds)})
+        if longer.failed and defaulted:  # it ran past the evaluated duration into trouble: keep what was evaluated
+            log.warning("%s: the %g s re-simulation failed at step %d; using the evaluated %g s", best, seconds,
+                        longer.failed_step, float(doc["seconds"]))
+        else:
+            traj = replace(longer, metadata={**traj.metadata, "seconds": float(seconds)})
     return traj, controller_period(result.program)
