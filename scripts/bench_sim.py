@@ -254,18 +254,19 @@ def main(argv: list[str] | None = None) -> int:
             t = bench_generation(spec, 256, device, path="auto")
             gen.append((256, "auto", t))
             print(f"GA generation (auto path): 256 x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
-    mem = memory_per_world(spec, 4096 if not args.smoke else 8, device)
+    mem_worlds = 8 if args.smoke else (65536 if gpu else 4096)
+    mem = memory_per_world(spec, mem_worlds, device)
     print(
         f"device memory per world: {mem[0]:,.0f} B allocated"
         + (f", {mem[1]:,.0f} B measured" if mem[1] is not None else ""),
         flush=True,
     )
     if args.out:
-        _write(args, rows, paths, spec, device, steps, gen, mem)
+        _write(args, rows, paths, spec, device, steps, gen, mem, mem_worlds)
     return 0
 
 
-def _write(args, rows, paths, spec, device, steps, gen, mem) -> None:
+def _write(args, rows, paths, spec, device, steps, gen, mem, mem_worlds) -> None:
     import warp as wp
 
     gpu = device.startswith("cuda")
@@ -309,8 +310,13 @@ def _write(args, rows, paths, spec, device, steps, gen, mem) -> None:
             f"Evaluator path {path}): {t:.3f} s"
         )
     lines.append(
-        f"\nDevice memory per world (model + state + op-code controller arrays, 4,096 worlds): {mem[0]:,.0f} B"
+        f"\nDevice memory per world (model + state + op-code controller arrays, {mem_worlds:,} worlds): {mem[0]:,.0f} B"
         + (f"; measured drop in free device memory: {mem[1]:,.0f} B per world" if mem[1] is not None else "")
+        + (
+            f"; so an 80 GB card (95 % usable) holds about {0.95 * 80e9 / max(mem[0], mem[1]) / 1e6:,.1f} M worlds"
+            if mem[1]
+            else ""
+        )
     )
     with open(args.out, "a") as fh:
         fh.write("\n".join(lines) + "\n")
