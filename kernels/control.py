@@ -323,16 +323,24 @@ def compile_cpg(cm: CompiledModel, programs: Sequence[CpgProgram]) -> Control:
 
 
 def opcode_tables(prog: OpcodeProgram, actuator_count: int, claw_count: int) -> tuple[np.ndarray, np.ndarray]:
-    """(first-loop, later-loop) command tables of shape (slot_count, channel_count)."""
+    """(first-loop, later-loop) command tables of shape (slot_count, channel_count).
+
+    Row k holds the commands after slot k's writes (``OpcodeProgram.slot_writes``: single ops write at
+    their own slot, wave ops one member per slot along the group). The first loop starts from zeros; every
+    later loop from the end of the previous one, which is the same state each time (writes only set).
+    """
     n_ch = actuator_count + claw_count
     cmd = np.zeros(n_ch)
+    writes = prog.slot_writes(actuator_count)
     first = np.zeros((len(prog.ops), n_ch))
-    for k, op in enumerate(prog.ops):
-        prog.apply(op, cmd, actuator_count)
+    for k, slot_writes in enumerate(writes):
+        for channel, u in slot_writes:
+            cmd[channel] = u
         first[k] = cmd
     steady = np.zeros_like(first)
-    for k, op in enumerate(prog.ops):
-        prog.apply(op, cmd, actuator_count)
+    for k, slot_writes in enumerate(writes):
+        for channel, u in slot_writes:
+            cmd[channel] = u
         steady[k] = cmd
     return first, steady
 

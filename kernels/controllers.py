@@ -9,32 +9,48 @@ per *channel* of its creature: muscles, then actuated angular springs (commands 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-CONTROLLER_FORMAT_VERSION = 1
+#: Version 2 added the wave op-codes (7-entry op lists); version 1 files (4-entry ops only) still load.
+CONTROLLER_FORMAT_VERSION = 2
+READABLE_CONTROLLER_FORMAT_VERSIONS = (1, 2)
 CONTROLLER_KINDS = ("opcodes", "trees", "cpg")
 
 # -- op-code sequences ---------------------------------------------------------------------------------
-OP_NOTHING, OP_CONTRACT, OP_EXTEND, OP_CLOSE, OP_OPEN = range(5)
-OP_NAMES = ("nothing", "contract", "extend", "close", "open")
+OP_NOTHING, OP_CONTRACT, OP_EXTEND, OP_CLOSE, OP_OPEN, OP_WAVE_CONTRACT, OP_WAVE_EXTEND = range(7)
+OP_NAMES = ("nothing", "contract", "extend", "close", "open", "wave-contract", "wave-extend")
+OP_KIND_COUNT = len(OP_NAMES)
+WAVE_KINDS = (OP_WAVE_CONTRACT, OP_WAVE_EXTEND)
+ACTUATOR_KINDS = (OP_CONTRACT, OP_EXTEND, *WAVE_KINDS)
 
 
 @dataclass(frozen=True)
 class OpcodeConfig:
     """Bounds of op-code programs.
 
+    The defaults favour short, fast loops (8 slots of at most 0.3 s): the gaits evolved within the default
+    budget cycle at about 2–5 Hz, and long slow programs were where op-code evolution used to stall
+    (benchmarks/evolve/summary.md).
+
     Attributes:
         min_ops, max_ops: Program length bounds.
         min_duration, max_duration: Slot duration bounds [s].
+        wave_weight: Relative odds of each wave kind (contract, extend) among random ops, against 2 for
+            each single-muscle kind and 1 for nothing; 0 disables wave ops.
+        max_shift: Largest |shift| of a wave op [slots].
+        max_hold: Largest hold of a wave op [slots] (applied modulo the program length).
     """
 
     min_ops: int = 2
-    max_ops: int = 24
-    min_duration: float = 0.05
-    max_duration: float = 0.6
+    max_ops: int = 8
+    min_duration: float = 0.03
+    max_duration: float = 0.3
+    wave_weight: float = 2.0
+    max_shift: int = 2
+    max_hold: int = 12
 
     def __post_init__(self) -> None:
         if not 1 <= self.min_ops <= self.max_ops:
@@ -43,23 +59,64 @@ class OpcodeConfig:
             raise ValueError(
                 f"OpcodeConfig: expected 0 < min_duration <= max_duration, got {self.min_duration}, {self.max_duration}"
             )
+        if not (isinstance(self.wave_weight, (int, float)) and self.wave_weight >= 0):
+            raise ValueError(f"OpcodeConfig.wave_weight: expected a number >= 0, got {self.wave_weight!r}")
+        for name in ("max_shift", "max_hold"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"OpcodeConfig.{name}: expected an integer >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)
 class Op:
     """One time slot: apply ``kind`` to channel ``target`` at the slot's start, then hold for ``duration``.
 
+    A wave op (OP_WAVE_CONTRACT / OP_WAVE_EXTEND) addresses a group of actuators instead of one: the
+    ``count`` actuators ``(target + k · stride) mod actuator_count`` for k = 0 … count − 1, member k
+    written at the start of slot ``s_k = (i + k · shift) mod n`` of every loop (i: this op's slot, n: the
+    program's length). ``shift`` 0 sets the whole group at once (a symmetric pair, a rail, every leg's
+    same muscle); ``shift`` ±1, ±2 writes a phase-shifted copy of the command along the group, one
+    member per slot — a travelling wave of contraction along a chain in one op. With ``hold`` > 0 each
+    member is also written the opposite command at slot ``(s_k + hold) mod n`` (its antagonist phase),
+    so one op is a whole contract/extend cycle of every member.
+
     Attributes:
-        kind: One of OP_NOTHING, OP_CONTRACT, OP_EXTEND (actuator ``target``), OP_CLOSE, OP_OPEN (claw ``target``).
-        target: Actuator index (contract/extend) or claw index (close/open); 0 for nothing.
+        kind: One of OP_NOTHING, OP_CONTRACT, OP_EXTEND (actuator ``target``), OP_CLOSE, OP_OPEN (claw
+            ``target``), OP_WAVE_CONTRACT, OP_WAVE_EXTEND (actuator group from ``target``).
+        target: Actuator index (contract/extend, first wave member) or claw index (close/open); 0 for nothing.
         magnitude: Command magnitude in [0, 1] (contract → -magnitude, extend → +magnitude).
         duration: Slot duration [s].
+        stride: Wave ops: index step between group members (>= 1); 1 for the other kinds.
+        count: Wave ops: group size in [1, actuator_count]; 1 for the other kinds.
+        shift: Wave ops: slots between consecutive members' writes (may be negative); 0 for the other kinds.
+        hold: Wave ops: slots from a member's write to its opposite write (0: none); 0 for the other kinds.
     """
 
     kind: int
     target: int
     magnitude: float
     duration: float
+    stride: int = 1
+    count: int = 1
+    shift: int = 0
+    hold: int = 0
+
+    def writes(self, slot: int, slot_count: int, actuator_count: int) -> list[tuple[int, int, float]]:
+        """(slot, channel, command) writes of this op when it sits at ``slot`` of a ``slot_count``-op program."""
+        if self.kind in (OP_CONTRACT, OP_EXTEND):
+            return [(slot, self.target, -self.magnitude if self.kind == OP_CONTRACT else self.magnitude)]
+        if self.kind in (OP_CLOSE, OP_OPEN):
+            return [(slot, actuator_count + self.target, 1.0 if self.kind == OP_CLOSE else -1.0)]
+        if self.kind in WAVE_KINDS:
+            u = -self.magnitude if self.kind == OP_WAVE_CONTRACT else self.magnitude
+            out = []
+            for k in range(self.count):
+                at, channel = (slot + k * self.shift) % slot_count, (self.target + k * self.stride) % actuator_count
+                out.append((at, channel, u))
+                if self.hold:
+                    out.append(((at + self.hold) % slot_count, channel, -u))
+            return out
+        return []
 
 
 @dataclass(frozen=True)
@@ -86,44 +143,56 @@ class OpcodeProgram:
         if not config.min_ops <= len(self.ops) <= config.max_ops:
             raise ValueError(f"opcodes: length: expected [{config.min_ops}, {config.max_ops}], got {len(self.ops)}")
         for k, op in enumerate(self.ops):
-            limit = {OP_NOTHING: 1, OP_CONTRACT: actuator_count, OP_EXTEND: actuator_count}.get(op.kind, claw_count)
-            if op.kind not in range(5):
-                raise ValueError(f"opcodes: op {k}: kind: expected 0..4, got {op.kind!r}")
+            if op.kind not in range(OP_KIND_COUNT):
+                raise ValueError(f"opcodes: op {k}: kind: expected 0..{OP_KIND_COUNT - 1}, got {op.kind!r}")
+            limit = 1 if op.kind == OP_NOTHING else actuator_count if op.kind in ACTUATOR_KINDS else claw_count
             if not 0 <= op.target < max(limit, 1) or (op.kind != OP_NOTHING and limit == 0):
                 raise ValueError(f"opcodes: op {k}: target: expected [0, {limit - 1}], got {op.target!r}")
             if not (0.0 <= op.magnitude <= 1.0):
                 raise ValueError(f"opcodes: op {k}: magnitude: expected [0, 1], got {op.magnitude!r}")
             if not (math.isfinite(op.duration) and op.duration > 0):
                 raise ValueError(f"opcodes: op {k}: duration: expected a positive number [s], got {op.duration!r}")
+            _validate_group(k, op, actuator_count, config)
 
-    def apply(self, op: Op, commands: NDArray[np.float64], actuator_count: int) -> None:
-        """Apply one op to a command vector in place."""
-        if op.kind == OP_CONTRACT:
-            commands[op.target] = -op.magnitude
-        elif op.kind == OP_EXTEND:
-            commands[op.target] = op.magnitude
-        elif op.kind == OP_CLOSE:
-            commands[actuator_count + op.target] = 1.0
-        elif op.kind == OP_OPEN:
-            commands[actuator_count + op.target] = -1.0
+    def slot_writes(self, actuator_count: int) -> list[list[tuple[int, float]]]:
+        """Per slot, the (channel, command) writes applied at its start, in op order (then member order)."""
+        n = len(self.ops)
+        out: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+        for i, op in enumerate(self.ops):
+            for slot, channel, u in op.writes(i, n, actuator_count):
+                out[slot].append((channel, u))
+        return out
 
     def commands_at(self, t: float, actuator_count: int, claw_count: int) -> NDArray[np.float64]:
-        """Reference: the command vector at time t [s], by replaying every op started at or before t."""
+        """Reference: the command vector at time t [s], by replaying every write of every slot started at or
+        before t (every loop writes the same slots)."""
         commands = np.zeros(actuator_count + claw_count)
         starts, period = self.slot_starts(), self.period
+        writes = self.slot_writes(actuator_count)
         loops = int(t // period) + 1
         for loop in range(loops):
-            for op, start in zip(self.ops, starts, strict=True):
+            for slot_writes, start in zip(writes, starts, strict=True):
                 if loop * period + start <= t:
-                    self.apply(op, commands, actuator_count)
+                    for channel, u in slot_writes:
+                        commands[channel] = u
         return commands
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "ops": [[o.kind, o.target, o.magnitude, o.duration] for o in self.ops]}
+        return {"kind": self.kind, "ops": [_op_to_list(o) for o in self.ops]}
 
     @classmethod
-    def from_dict(cls, d: dict) -> OpcodeProgram:
-        return cls(tuple(Op(int(k), int(t), float(m), float(du)) for k, t, m, du in d["ops"]))
+    def from_dict(cls, d: dict, *, format_version: int = CONTROLLER_FORMAT_VERSION) -> OpcodeProgram:
+        """Read ``{"ops": [[kind, target, magnitude, duration(, stride, count, shift, hold)], ...]}``; format
+        version 1 knows only the 4-entry form."""
+        lengths = (4,) if format_version == 1 else (4, 8)
+        ops = []
+        for k, entry in enumerate(d["ops"]):
+            if not isinstance(entry, (list, tuple)) or len(entry) not in lengths:
+                raise ValueError(f"op {k}: expected a list of {' or '.join(map(str, lengths))} numbers, got {entry!r}")
+            kind, target, magnitude, duration, *group = entry
+            ints = [int(v) for v in group]
+            ops.append(Op(int(kind), int(target), float(magnitude), float(duration), *ints))
+        return cls(tuple(ops))
 
     @classmethod
     def random(
@@ -143,24 +212,83 @@ class OpcodeProgram:
         mag = np.clip(x[:, 0], 0.0, 1.0)
         dur = np.clip(x[:, 1], config.min_duration, config.max_duration)
         return OpcodeProgram(
-            tuple(Op(o.kind, o.target, float(m), float(d)) for o, m, d in zip(self.ops, mag, dur, strict=True))
+            tuple(replace(o, magnitude=float(m), duration=float(d)) for o, m, d in zip(self.ops, mag, dur, strict=True))
         )
 
 
+def _op_to_list(op: Op) -> list:
+    if op.kind in WAVE_KINDS:
+        return [op.kind, op.target, op.magnitude, op.duration, op.stride, op.count, op.shift, op.hold]
+    return [op.kind, op.target, op.magnitude, op.duration]
+
+
+def _validate_group(k: int, op: Op, actuator_count: int, config: OpcodeConfig) -> None:
+    """Wave ops: stride >= 1, count in [1, actuator_count], |shift| <= max_shift, hold in [0, max_hold];
+    other kinds: the defaults."""
+    if op.kind not in WAVE_KINDS:
+        if (op.stride, op.count, op.shift, op.hold) != (1, 1, 0, 0):
+            raise ValueError(
+                f"opcodes: op {k}: stride, count, shift, hold: expected 1, 1, 0, 0 for a {OP_NAMES[op.kind]} op, "
+                f"got {op.stride!r}, {op.count!r}, {op.shift!r}, {op.hold!r}"
+            )
+        return
+    if op.stride < 1:
+        raise ValueError(f"opcodes: op {k}: stride: expected >= 1, got {op.stride!r}")
+    if not 1 <= op.count <= actuator_count:
+        raise ValueError(f"opcodes: op {k}: count: expected [1, {actuator_count}], got {op.count!r}")
+    if abs(op.shift) > config.max_shift:
+        raise ValueError(
+            f"opcodes: op {k}: shift: expected [-{config.max_shift}, {config.max_shift}], got {op.shift!r}"
+        )
+    if not 0 <= op.hold <= config.max_hold:
+        raise ValueError(f"opcodes: op {k}: hold: expected [0, {config.max_hold}], got {op.hold!r}")
+
+
+def wave_strides(actuator_count: int) -> list[int]:
+    """Strides a random wave op draws from: the proper divisors of the actuator count (1 for a single one).
+
+    A creature built of repeated units (cells, arms, legs) numbers its actuators unit by unit, so a divisor
+    stride addresses the same actuator of every unit — a rail, one muscle per arm — and stride 1 runs
+    along the whole body. Nothing about the creature beyond its actuator count is used.
+    """
+    return [d for d in range(1, actuator_count) if actuator_count % d == 0] or [1]
+
+
+def random_group(rng: np.random.Generator, actuator_count: int, config: OpcodeConfig) -> tuple[int, int, int, int]:
+    """(stride, count, shift, hold) of a random wave op: a divisor stride; half the time the whole chain
+    (actuator_count / stride members), else a uniform size; a uniform shift in [-max_shift, max_shift] and
+    hold in [0, max_hold]."""
+    strides = wave_strides(actuator_count)
+    stride = int(strides[int(rng.integers(len(strides)))])
+    chain = max(1, actuator_count // stride)
+    count = chain if rng.random() < 0.5 else int(rng.integers(1, chain + 1))
+    shift = int(rng.integers(-config.max_shift, config.max_shift + 1))
+    hold = int(rng.integers(config.max_hold + 1))
+    return stride, count, shift, hold
+
+
 def random_op(rng: np.random.Generator, actuator_count: int, claw_count: int, config: OpcodeConfig) -> Op:
-    """A uniformly random op valid for the given channel counts."""
-    kinds = [OP_NOTHING]
+    """A random op valid for the given channel counts."""
+    kinds, weights = [OP_NOTHING], [1.0]
     if actuator_count:
-        kinds += [OP_CONTRACT, OP_EXTEND] * 2  # actuator ops dominate, as in the seed's alphabet
+        kinds += [OP_CONTRACT, OP_EXTEND]  # actuator ops dominate, as in the seed's alphabet
+        weights += [2.0, 2.0]
+        if config.wave_weight > 0 and actuator_count > 1:
+            kinds += list(WAVE_KINDS)
+            weights += [float(config.wave_weight)] * 2
     if claw_count:
         kinds += [OP_CLOSE, OP_OPEN]
-    kind = int(kinds[int(rng.integers(len(kinds)))])
-    limit = {OP_NOTHING: 1, OP_CONTRACT: actuator_count, OP_EXTEND: actuator_count}.get(kind, claw_count)
+        weights += [1.0, 1.0]
+    w = np.asarray(weights)
+    kind = int(kinds[int(rng.choice(len(kinds), p=w / w.sum()))])
+    limit = 1 if kind == OP_NOTHING else actuator_count if kind in ACTUATOR_KINDS else claw_count
+    group = random_group(rng, actuator_count, config) if kind in WAVE_KINDS else (1, 1, 0, 0)
     return Op(
-        kind=kind,
-        target=int(rng.integers(limit)),
-        magnitude=float(rng.uniform(0.2, 1.0)),
-        duration=float(rng.uniform(config.min_duration, config.max_duration)),
+        kind,
+        int(rng.integers(limit)),
+        float(rng.uniform(0.2, 1.0)),
+        float(rng.uniform(config.min_duration, config.max_duration)),
+        *group,
     )
 
 
@@ -435,15 +563,16 @@ def program_from_dict(d: dict, *, source: str = "<dict>") -> Program:
     """Inverse of :func:`program_to_dict`; raises ``ValueError`` naming ``source`` when malformed."""
     if not isinstance(d, dict):
         raise ValueError(f"{source}: controller: expected a table, got {type(d).__name__}")
-    if d.get("format_version") != CONTROLLER_FORMAT_VERSION:
+    version = d.get("format_version")
+    if isinstance(version, bool) or version not in READABLE_CONTROLLER_FORMAT_VERSIONS:
         raise ValueError(
-            f"{source}: controller.format_version: expected {CONTROLLER_FORMAT_VERSION}, "
-            f"got {d.get('format_version')!r}"
+            f"{source}: controller.format_version: expected one of {READABLE_CONTROLLER_FORMAT_VERSIONS}, "
+            f"got {version!r}"
         )
     kind = d.get("kind")
     try:
         if kind == "opcodes":
-            return OpcodeProgram.from_dict(d)
+            return OpcodeProgram.from_dict(d, format_version=version)
         if kind == "trees":
             return TreeProgram.from_dict(d)
         if kind == "cpg":

@@ -5,7 +5,8 @@ unchanged (and are not re-evaluated: CPU rollouts are deterministic) and ``popul
 offspring replace the rest. Steady-state (GAlib's ``GASteadyStateGA``): each generation
 ``replacement_fraction × population`` offspring join the population and the same number of worst
 individuals leave (ties keep the older). Offspring come from pairs of selected parents, crossed over
-with probability ``crossover_rate`` and each mutated with probability ``mutation_rate``.
+with probability ``crossover_rate`` and each mutated with probability ``mutation_rate`` (op-code programs:
+``opcode_mutation_rate``).
 
 Generation 0 is the random initial population; ``generations`` more follow.
 """
@@ -36,7 +37,10 @@ class GAConfig:
         tournament_size: Contestants per tournament.
         rank_pressure: Linear-ranking selection pressure in [1, 2] (expected copies of the best).
         crossover_rate: Probability that a pair of parents is crossed over (else copied).
-        mutation_rate: Probability that an offspring is mutated (by one operator).
+        mutation_rate: Probability that an offspring is mutated (by one operator): trees and vectors.
+        opcode_mutation_rate: The same for op-code programs, whose slots interact through wave ops: 0.8
+            beat 0.5 on snake-3d and starfish-3d over 4 seeds each, while 0.8 lowered the CPG and tree results
+            on worm-2d (benchmarks/evolve).
         mutation_sigma: Gaussian mutation scale as a fraction of each parameter's range.
         blend_alpha: α of BLX-α crossover for vector genomes.
         steady_state: Steady-state replacement instead of generational.
@@ -54,6 +58,7 @@ class GAConfig:
     rank_pressure: float = 1.7
     crossover_rate: float = 0.9
     mutation_rate: float = 0.5
+    opcode_mutation_rate: float = 0.8
     mutation_sigma: float = 0.1
     blend_alpha: float = 0.5
     steady_state: bool = False
@@ -88,6 +93,7 @@ class GAConfig:
         number("rank_pressure", 1.0, 2.0)
         number("crossover_rate", 0.0, 1.0)
         number("mutation_rate", 0.0, 1.0)
+        number("opcode_mutation_rate", 0.0, 1.0)
         number("mutation_sigma", 0.0, math.inf)
         number("blend_alpha", 0.0, math.inf)
         if not isinstance(self.steady_state, bool):
@@ -192,9 +198,10 @@ class GeneticAlgorithm(Optimizer):
             a, b = self.population[int(i)], self.population[int(j)]
             if self.rng.random() < c.crossover_rate:
                 a, b = self._crossover(a, b)
+            rate = c.opcode_mutation_rate if self.problem.genome_kind == "opcodes" else c.mutation_rate
             for child in (a, b):
                 if len(out) < count:
-                    out.append(self._mutate(child) if self.rng.random() < c.mutation_rate else child)
+                    out.append(self._mutate(child) if self.rng.random() < rate else child)
         return out
 
     def _crossover(self, a, b):

@@ -24,12 +24,14 @@ from crawlies.kernels.controllers import (
     OP_NOTHING,
     OP_OPEN,
     OPERATORS,
+    WAVE_KINDS,
     Op,
     OpcodeConfig,
     OpcodeProgram,
     TreeConfig,
     TreeNode,
     TreeProgram,
+    random_group,
     random_op,
     random_terminal,
     random_tree,
@@ -41,6 +43,10 @@ SELECTIONS = ("tournament", "roulette", "rank")
 INTERNAL_NODE_PROBABILITY = 0.9
 #: Range of tree constants drawn by ``random_terminal`` [-]: point mutation perturbs on this scale.
 CONST_RANGE = 8.0
+#: Probability that an op-code parameter perturbation is a tempo change of the whole loop instead.
+TEMPO_PROBABILITY = 0.25
+#: Log-scale standard deviation of a tempo change per unit ``mutation_sigma`` (σ = 0.1: about ±20 %).
+TEMPO_SCALE = 2.0
 
 
 # -- selection -----------------------------------------------------------------------------------------------
@@ -115,16 +121,37 @@ def one_point_crossover(
 def replace_op(
     p: OpcodeProgram, rng: np.random.Generator, actuator_count: int, claw_count: int, config: OpcodeConfig
 ) -> OpcodeProgram:
-    """Op-code replacement: one random slot becomes a fresh random op."""
+    """Op-code replacement: one random slot becomes a fresh random op; a wave op, half the time, a neighbour
+    instead (one of its group genes — target, stride/count, shift, hold — redrawn, magnitude and duration
+    kept)."""
     k = int(rng.integers(len(p.ops)))
     ops = list(p.ops)
-    ops[k] = random_op(rng, actuator_count, claw_count, config)
+    if ops[k].kind in WAVE_KINDS and rng.random() < 0.5:
+        ops[k] = regroup_op(ops[k], rng, actuator_count, config)
+    else:
+        ops[k] = random_op(rng, actuator_count, claw_count, config)
     return OpcodeProgram(tuple(ops))
+
+
+def regroup_op(op: Op, rng: np.random.Generator, actuator_count: int, config: OpcodeConfig) -> Op:
+    """A wave op with one group gene redrawn: its first member, its stride and size, its shift or its hold."""
+    stride, count, shift, hold = random_group(rng, actuator_count, config)
+    which = int(rng.integers(4))
+    if which == 0:
+        return replace(op, target=int(rng.integers(actuator_count)))
+    if which == 1:
+        return replace(op, stride=stride, count=count)
+    if which == 2:
+        return replace(op, shift=shift)
+    return replace(op, hold=hold)
 
 
 def perturb_op(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig, sigma: float) -> OpcodeProgram:
     """Parameter perturbation: one slot's magnitude and duration get Gaussian noise of ``sigma`` × their
-    range, clipped to [0, 1] and [``min_duration``, ``max_duration``]."""
+    range, clipped to [0, 1] and [``min_duration``, ``max_duration``]; with probability
+    :data:`TEMPO_PROBABILITY` instead a tempo change (:func:`retime`)."""
+    if rng.random() < TEMPO_PROBABILITY:
+        return retime(p, rng, config, sigma)
     k = int(rng.integers(len(p.ops)))
     op = p.ops[k]
     span = config.max_duration - config.min_duration
@@ -134,6 +161,18 @@ def perturb_op(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig,
     ops = list(p.ops)
     ops[k] = replace(op, magnitude=magnitude, duration=duration)
     return OpcodeProgram(tuple(ops))
+
+
+def retime(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig, sigma: float) -> OpcodeProgram:
+    """Tempo change: every slot's duration times one factor exp(N(0, (``TEMPO_SCALE`` · ``sigma``)²)), clipped
+    to [``min_duration``, ``max_duration``] — the loop speeds up or slows down keeping its pattern."""
+    factor = float(np.exp(rng.normal(0.0, TEMPO_SCALE * sigma)))
+    return OpcodeProgram(
+        tuple(
+            replace(op, duration=float(np.clip(op.duration * factor, config.min_duration, config.max_duration)))
+            for op in p.ops
+        )
+    )
 
 
 def insert_op(
@@ -159,9 +198,11 @@ def op_is_valid(op: Op, actuator_count: int, claw_count: int) -> bool:
     if op.kind == OP_NOTHING:
         return op.target == 0
     if op.kind in (OP_CONTRACT, OP_EXTEND):
-        return 0 <= op.target < actuator_count
+        return 0 <= op.target < actuator_count and (op.stride, op.count, op.shift, op.hold) == (1, 1, 0, 0)
+    if op.kind in WAVE_KINDS:
+        return 0 <= op.target < actuator_count and op.stride >= 1 and 1 <= op.count <= actuator_count
     if op.kind in (OP_CLOSE, OP_OPEN):
-        return 0 <= op.target < claw_count
+        return 0 <= op.target < claw_count and (op.stride, op.count, op.shift, op.hold) == (1, 1, 0, 0)
     return False
 
 

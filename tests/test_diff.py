@@ -56,7 +56,8 @@ def _cpg(spec, seed: int = 1, *, offset: float = 0.0) -> CpgProgram:
 
 
 def _opcodes(spec, seed: int = 2) -> OpcodeProgram:
-    config = OpcodeConfig(min_ops=4, max_ops=6, min_duration=0.03, max_duration=0.05)
+    # Single-channel ops only: the chain rule of diff_params.opcode_table_sources predates the wave op-codes.
+    config = OpcodeConfig(min_ops=4, max_ops=6, min_duration=0.03, max_duration=0.05, wave_weight=0.0)
     return OpcodeProgram.random(np.random.default_rng(seed), spec.actuator_count, len(spec.claws), config)
 
 

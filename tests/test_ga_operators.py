@@ -255,3 +255,18 @@ def test_ga_populations_stay_valid_over_generations(steady_state):
                 _valid_opcodes(genome, problem.actuator_count, problem.claw_count, problem.opcodes)
             else:
                 genome.validate(2, problem.trees)
+
+
+def test_retime_scales_every_duration_by_one_factor_within_bounds():
+    """A tempo change multiplies all slot durations by one factor (clipped to the bounds), nothing else."""
+    rng = np.random.default_rng(5)
+    config = OpcodeConfig(min_duration=0.03, max_duration=0.3)
+    p = OpcodeProgram.random(rng, 6, 1, config)
+    for _ in range(30):
+        q = ops.retime(p, rng, config, sigma=0.1)
+        assert [(o.kind, o.target, o.magnitude) for o in q.ops] == [(o.kind, o.target, o.magnitude) for o in p.ops]
+        ratios = np.array([b.duration / a.duration for a, b in zip(p.ops, q.ops, strict=True)])
+        inside = np.array([config.min_duration < b.duration < config.max_duration for b in q.ops])
+        if inside.any():
+            np.testing.assert_allclose(ratios[inside], ratios[inside][0], rtol=1e-12)
+        q.validate(6, 1, config)
