@@ -25,6 +25,7 @@ from crawlies.kernels.physics import sim_params
 from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.simulate import resolve_device, simulate
 from crawlies.kernels.tasks import Score, Task, score
+from crawlies.kernels.unrolled import unrolled_suits
 
 #: Forward paths an :class:`Evaluator` can use (see its ``path`` argument).
 PATHS = ("auto", "unrolled", "fused", "tiled", "per-step")
@@ -52,8 +53,10 @@ class Evaluator:
         tree_config: Size limits expression trees are compiled against (default :class:`TreeConfig`).
         path: ``"auto"`` (the morphology-specialised unrolled kernel on the CPU; on CUDA the unrolled
             kernel for batches of at least :data:`CUDA_UNROLLED_MIN_WORLDS` worlds, else the block-per-world
-            tiled kernel), ``"unrolled"`` (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic
-            thread-per-world kernel), ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
+            tiled kernel; morphologies beyond :data:`~crawlies.kernels.unrolled.MAX_UNROLLED_ELEMENTS`
+            elements take the fused kernel on the CPU and the tiled one on CUDA), ``"unrolled"``
+            (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic thread-per-world kernel),
+            ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
             On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
         threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
             on one core; launches release the GIL). ``None``: one per core. Results are identical
@@ -81,8 +84,11 @@ class Evaluator:
         self.params = sim_params(self.options)
         if path not in PATHS:
             raise ValueError(f"path: expected one of {', '.join(PATHS)}, got {path!r}")
-        # CUDA "auto" is resolved per batch size (see path_for); the CPU always takes the unrolled kernel.
-        self.path = path if path != "auto" or self.device.startswith("cuda") else "unrolled"
+        # CUDA "auto" is resolved per batch size (see path_for); on the CPU it is the unrolled kernel unless
+        # the morphology is too big to be worth generating and compiling straight-line code for.
+        if path == "auto" and not self.device.startswith("cuda"):
+            path = "unrolled" if unrolled_suits(creature) else "fused"
+        self.path = path
         self.tree_config = tree_config
         self._models: dict[int, CompiledModel] = {}
         self._tiled: dict[int, object] = {}
@@ -100,7 +106,7 @@ class Evaluator:
         """The forward path a batch of ``count`` worlds runs on."""
         if self.path != "auto":
             return self.path
-        return "unrolled" if count >= CUDA_UNROLLED_MIN_WORLDS else "tiled"
+        return "unrolled" if count >= CUDA_UNROLLED_MIN_WORLDS and unrolled_suits(self.creature) else "tiled"
 
     def _model(self, count: int) -> CompiledModel:
         if count not in self._models:

@@ -36,12 +36,23 @@ from crawlies.kernels.control import (
     CONTROL_TREES,
     Control,
 )
-from crawlies.kernels.model import CompiledModel, Model, _spec_arrays
+from crawlies.kernels.model import CompiledModel, _spec_arrays
 from crawlies.kernels.physics import SimParams, State
 
 CONTROL_KINDS = (CONTROL_NONE, CONTROL_TABLE, CONTROL_CPG, CONTROL_OPCODES, CONTROL_TREES)
 _KERNELS: dict[str, object] = {}
 _LOCK = threading.RLock()
+
+
+#: Springs + angular springs + claws above which "auto" paths do not generate an unrolled kernel: its
+#: compile time grows faster than linearly (CPU, measured: 106 springs 8.5 s, 183 springs 22 s, 363 springs
+#: 81 s), while the generic kernels need none. ``path="unrolled"`` still builds it for any size.
+MAX_UNROLLED_ELEMENTS = 128
+
+
+def unrolled_suits(spec: CreatureSpec) -> bool:
+    """Whether automatic path choice should use the unrolled kernel for ``spec``."""
+    return spec.spring_count + len(spec.angular_springs) + len(spec.claws) <= MAX_UNROLLED_ELEMENTS
 
 
 def _f(x: float) -> str:
@@ -310,4 +321,12 @@ def rollout_unrolled(
     return state
 
 
-__all__ = ["Model", "UnrolledModel", "build_unrolled", "kernel_source", "rollout_unrolled", "unrolled_kernel"]
+__all__ = [
+    "MAX_UNROLLED_ELEMENTS",
+    "UnrolledModel",
+    "build_unrolled",
+    "kernel_source",
+    "rollout_unrolled",
+    "unrolled_kernel",
+    "unrolled_suits",
+]

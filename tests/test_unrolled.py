@@ -174,3 +174,13 @@ def test_cuda_auto_path_picks_by_batch_size(cuda_device):
     assert ev.path_for(CUDA_UNROLLED_MIN_WORLDS) == "unrolled"
     progs = _programs("cpg", load_creature("worm-2d"), 4, np.random.default_rng(6))
     assert np.isfinite(ev.evaluate(progs).fitness).all()
+
+
+def test_auto_path_falls_back_to_fused_for_big_morphologies():
+    from crawlies.creatures.library import chain
+    from crawlies.kernels.unrolled import MAX_UNROLLED_ELEMENTS, unrolled_suits
+
+    big = chain(40, dims=3)
+    assert big.spring_count > MAX_UNROLLED_ELEMENTS and not unrolled_suits(big)
+    assert Evaluator(big, Task("walk"), seconds=0.1, device="cpu").path == "fused"
+    assert all(unrolled_suits(load_creature(n)) for n in BUILTIN_CREATURES)
