@@ -50,6 +50,11 @@ _LOCK = threading.RLock()
 MAX_UNROLLED_ELEMENTS = 128
 
 
+#: Extra ``@wp.kernel`` options for the generated kernels (CUDA tuning experiments, e.g.
+#: ``{"launch_bounds": (64, 8)}`` or ``{"cuda_max_registers": 128}``); part of the kernel's identity.
+KERNEL_OPTIONS: dict[str, object] = {}
+
+
 def unrolled_suits(spec: CreatureSpec) -> bool:
     """Whether automatic path choice should use the unrolled kernel for ``spec``."""
     return spec.spring_count + len(spec.angular_springs) + len(spec.claws) <= MAX_UNROLLED_ELEMENTS
@@ -126,7 +131,8 @@ def kernel_source(spec: CreatureSpec, name: str, kind: int = CONTROL_CPG) -> str
     emit("                                      muscle_natural_next, spring_force)")
     emit("")
     emit("")
-    emit("@wp.kernel(enable_backward=False)")
+    extra = "".join(f", {k}={v!r}" for k, v in sorted(KERNEL_OPTIONS.items()))
+    emit(f"@wp.kernel(enable_backward=False{extra})")
     emit(f"def {name}(m: Model, c: Control, s: State, p: SimParams, step0: int, steps: int):")
     body: list[str] = [
         "w = wp.tid()",
