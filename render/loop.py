@@ -14,7 +14,8 @@ after a transient, and may change later): the candidate period L whose best wind
 repeats its first most closely is the gait period; within that window, the start whose pose and
 velocity match best one period later, refined to a fraction of a frame, is the loop's seam. The
 *loop error* is the body-relative pose mismatch at that seam: RMS over nodes of
-|b_i(stop) − b_i(start)|, in body lengths.
+|b_i(stop) − b_i(start)|, in body lengths. Given the controller's period, seams a whole number of
+controller periods apart are searched too, and the better seam is kept.
 """
 
 from __future__ import annotations
@@ -254,10 +255,10 @@ def find_loop(
     and velocity (scaled by period / 2π) match best one period later, refined to 1/40 of a frame.
 
     With ``controller_period`` P (the period of the controller that drove the motion), a gait that is
-    locked to its controller repeats after a whole number of controller cycles, so only the periods k·P
-    are tried, exactly (poses between frames are interpolated) — the controller's phase then matches at
-    the seam too: see :func:`_locked_loop`. The search above runs as well, and of the two seams (both
-    cut from the recorded motion, neither blended) the one with the smaller loop error is returned.
+    locked to its controller repeats after a whole number of controller cycles, so seams exactly k·P
+    apart are searched as well (poses between frames are interpolated; the controller's phase then
+    matches at the seam too): see :func:`_locked_loop`. Of the two seams (both cut from the recorded
+    motion, neither blended) the one with the smaller loop error is returned.
 
     Args:
         traj: A recorded rollout with uniformly spaced frames.
