@@ -93,8 +93,14 @@ def _controller_lines(kind: int, nch: int, node_count: int, claw_count: int) -> 
             "    else:",
             "        break",
             "later = loop >= 1.0",
+            # Commands only change when the slot (or first loop -> later loops) does: reload only then.
+            "if op_slot != op_last_slot or later != op_last_later:",
+            "    op_last_slot = op_slot",
+            "    op_last_later = later",
         ]
-        lines += [f"cmd{j} = wp.clamp(opcode_command(c, w, {j}, {nch}, op_slot, later), -1.0, 1.0)" for j in range(nch)]
+        lines += [
+            f"    cmd{j} = wp.clamp(opcode_command(c, w, {j}, {nch}, op_slot, later), -1.0, 1.0)" for j in range(nch)
+        ]
     elif kind == CONTROL_TREES:
         # Expression trees read their sensors from the state arrays: store what they read first.
         lines += [f"s.node_q[n0 + {i}] = q{i}" for i in range(node_count)]
@@ -158,6 +164,8 @@ def kernel_source(spec: CreatureSpec, name: str, kind: int = CONTROL_CPG) -> str
         "op_count = int(0)",
         "op_slot = int(0)",
         "op_loop = float(-1.0)",
+        "op_last_slot = int(-1)",
+        "op_last_later = bool(False)",
     ]
     if kind == CONTROL_OPCODES:
         body += ["op0 = c.op_world_start[w]", "op_count = c.op_world_start[w + 1] - op0"]
