@@ -22,7 +22,7 @@ import linecache
 import sys
 import threading
 import types
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
@@ -291,12 +291,16 @@ def _load(spec: CreatureSpec, digest: str, kind: int):
 @dataclass
 class UnrolledModel:
     cm: CompiledModel
+    loaded: dict[int, object] = field(default_factory=dict)  # controller kind -> kernel loaded on cm.device
 
     def kernel(self, kind: int):
         """The kernel for controller ``kind``, compiled and loaded on the model's device (thread-safe)."""
-        k = unrolled_kernel(self.cm.specs[0], kind)
-        with _LOCK:
-            wp.load_module(k.module, device=self.cm.device)
+        k = self.loaded.get(kind)
+        if k is None:
+            k = unrolled_kernel(self.cm.specs[0], kind)  # generating the source costs ~ms: once per kind
+            with _LOCK:
+                wp.load_module(k.module, device=self.cm.device)
+            self.loaded[kind] = k
         return k
 
 

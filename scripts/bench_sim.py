@@ -143,8 +143,9 @@ def bench_numpy(spec, count: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
-def bench_sharded(spec, count: int, steps: int, threads: int, path: str = "unrolled") -> float:
-    """CPU: ``path`` over ``threads`` shards launched from as many Python threads (as the Evaluator does)."""
+def bench_sharded(spec, count: int, steps: int, threads: int, path: str = "unrolled", repeats: int = 1) -> float:
+    """CPU: best wall time [s] of ``path`` over ``threads`` shards launched from as many Python threads (as
+    the Evaluator does)."""
     from concurrent.futures import ThreadPoolExecutor
 
     import warp as wp
@@ -158,11 +159,14 @@ def bench_sharded(spec, count: int, steps: int, threads: int, path: str = "unrol
         shards.append((cm, _launcher(path, cm, control, params)))
     with ThreadPoolExecutor(threads) as pool:
         list(pool.map(lambda sh: sh[1](new_state(sh[0]), 2), shards))
-        states = [new_state(cm) for cm, _ in shards]
-        t0 = time.perf_counter()
-        list(pool.map(lambda k: shards[k][1](states[k], steps), range(threads)))
-        wp.synchronize_device("cpu")
-        return time.perf_counter() - t0
+        best = float("inf")
+        for _ in range(repeats):
+            states = [new_state(cm) for cm, _ in shards]
+            t0 = time.perf_counter()
+            list(pool.map(lambda k, states=states: shards[k][1](states[k], steps), range(threads)))
+            wp.synchronize_device("cpu")
+            best = min(best, time.perf_counter() - t0)
+        return best
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -229,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
             row[path] = n * k * springs / t
         row["two_threads"] = None
         if not gpu and n >= 2 and "unrolled" in paths:
-            row["two_threads"] = n * steps * springs / bench_sharded(spec, n, steps, 2)
+            t = bench_sharded(spec, n, steps, 2, repeats=1 if args.smoke else 2)  # best of as many as 1 thread
+            row["two_threads"] = n * steps * springs / t
         ref_steps = max(steps // 10, 5)
         row["numpy"] = None
         if not (args.no_numpy or n > 4096):
