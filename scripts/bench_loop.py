@@ -32,8 +32,9 @@ import numpy as np
 #: The built-in creatures of the ``legged`` family (see crawlies.creatures.library): the walkers.
 WALKERS = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
 TARGET = 0.02
-#: ``walk-loop``'s default loop weight: metres of distance traded per metre of loop mismatch.
-LOOP_WEIGHT = 20.0
+#: ``walk-loop``'s default loop weight: metres of distance traded per metre of loop mismatch (at 20, 17 of
+#: the 18 benchmark CPG gaits met the target; at 40, all 36 gaits: benchmarks/loop.md).
+LOOP_WEIGHT = 40.0
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,11 @@ def _program_period(program) -> float | None:
     from crawlies.kernels.tasks import controller_period
 
     return controller_period(program)
+
+
+def task_label(name: str, loop_weight: float) -> str:
+    """The label of a task in the table and in run directory names: ``walk-loop`` becomes ``walk-loopW``."""
+    return f"walk-loop{loop_weight:g}" if name == "walk-loop" else name
 
 
 def task_spec(name: str, loop_weight: float):
@@ -88,6 +94,7 @@ def from_evolution(creatures, *, task: str, controller: str, population: int, ge
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         root = keep or Path(scratch)
+        task = task_label(task, loop_weight)
         for name in creatures:
             run = root / f"{name}-{task}-{controller}-s{seed}"
             if not (run / "best.json").is_file():  # a kept run is measured again, not evolved again

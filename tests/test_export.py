@@ -348,7 +348,7 @@ def test_bench_loop_smoke(capsys):
     assert bench["main"](["--smoke"]) == 0
     out = capsys.readouterr().out
     assert "| quadruped-2d | random CPG seed 0 |" in out and "gaits loop with an error below 2 %" in out
-    assert "| quadruped-2d | walk-loop cpg seed 0 |" in out  # the loop-aware fitness, evolved
+    assert f"| quadruped-2d | walk-loop{bench['LOOP_WEIGHT']:g} cpg seed 0 |" in out  # the loop-aware fitness
     assert bench["task_spec"]("walk-loop40", 20.0) == {"name": "walk", "loop_weight": 40.0}
     assert bench["task_spec"]("walk-loop", 20.0) == {"name": "walk", "loop_weight": 20.0}
-    assert bench["task_spec"]("walk", 20.0) == "walk"
+    assert bench["task_spec"]("walk", 20.0) == "walk" and bench["task_label"]("walk-loop", 20.0) == "walk-loop20"
