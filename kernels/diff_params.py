@@ -5,20 +5,23 @@ The differentiable rollout differentiates with respect to the arrays a compiled
 CPG frequency/amplitude/phase/offset, and for op-codes the command tables, slot starts and loop
 periods. Those are simple functions of the genome, mapped back here:
 
-- a table entry is ±magnitude of the op that last set its channel (or a claw's constant ±1), so
-  d/d magnitude_j sums the entries op j is the source of, with their signs;
+- a table entry is ±magnitude of the op whose write last set its channel (or a claw's constant ±1),
+  replayed from the ops' own writes (``Op.writes``: a wave op writes each group member, possibly in
+  other slots, and with ``hold`` the opposite command later), so d/d magnitude_j sums the entries op j
+  is the source of, with their signs;
 - slot start k is Σ_{j<k} duration_j and the period is Σ_j duration_j.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from crawlies.creatures.spec import CreatureSpec
-from crawlies.kernels.controllers import OP_CLOSE, OP_CONTRACT, OP_EXTEND, OP_OPEN, CpgConfig, OpcodeProgram
+from crawlies.kernels.controllers import CpgConfig, OpcodeProgram
 from crawlies.kernels.model import CompiledModel
 
 #: Row order of a CPG gradient, shape (4, channel_count).
@@ -48,27 +51,35 @@ def opcode_table_sources(
 
     Returns:
         source: Index of the op whose magnitude the entry is (-1: a constant).
-        sign: -1 (contract) or +1 (extend) for op-sourced entries, else 0.
+        sign: -1 or +1 for op-sourced entries (the sign of the write: a contract write is -magnitude, an
+            extend write +magnitude, a wave op's antagonist write the opposite of its member's write), else 0.
         constant: The value of constant entries (claws ±1, untouched channels 0).
 
     The tables of :func:`crawlies.kernels.control.opcode_tables` are ``sign · magnitude[source] + constant``.
+    The writes are replayed exactly as ``opcode_tables`` replays them (``OpcodeProgram.slot_writes``: per
+    slot, in op order, then member order; the last write to a channel wins), so a wave op is the source of
+    every member entry it writes, in its own slot or in the slots its shift and hold send the writes to.
     """
     n_ch = actuator_count + claw_count
     n = len(program.ops)
+    # Per slot, (channel, source op, sign, constant) in the order slot_writes applies them.
+    writes: list[list[tuple[int, int, float, float]]] = [[] for _ in range(n)]
+    for i, op in enumerate(program.ops):
+        # The writes of the op at magnitude 1 are the signs d u / d magnitude (contract -1, extend +1, a wave
+        # op's antagonist write flipped), in the same slots and order as at any magnitude.
+        for slot, channel, u in replace(op, magnitude=1.0).writes(i, n, actuator_count):
+            if channel >= actuator_count:  # claws: a constant ±1, whatever the magnitude
+                writes[slot].append((channel, -1, 0.0, float(u)))
+            else:
+                writes[slot].append((channel, i, float(u), 0.0))
     source = np.full((2, n, n_ch), -1, dtype=np.int64)
     sign = np.zeros((2, n, n_ch))
     constant = np.zeros((2, n, n_ch))
     cur_src, cur_sign, cur_const = np.full(n_ch, -1), np.zeros(n_ch), np.zeros(n_ch)
     for loop in range(2):
-        for k, op in enumerate(program.ops):
-            if op.kind in (OP_CONTRACT, OP_EXTEND):
-                cur_src[op.target] = k
-                cur_sign[op.target] = -1.0 if op.kind == OP_CONTRACT else 1.0
-                cur_const[op.target] = 0.0
-            elif op.kind in (OP_CLOSE, OP_OPEN):
-                ch = actuator_count + op.target
-                cur_src[ch], cur_sign[ch] = -1, 0.0
-                cur_const[ch] = 1.0 if op.kind == OP_CLOSE else -1.0
+        for k in range(n):
+            for channel, src, sgn, const in writes[k]:
+                cur_src[channel], cur_sign[channel], cur_const[channel] = src, sgn, const
             source[loop, k], sign[loop, k], constant[loop, k] = cur_src, cur_sign, cur_const
     return source, sign, constant
 

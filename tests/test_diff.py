@@ -19,6 +19,9 @@ from crawlies.kernels.controllers import (
     OP_EXTEND,
     OP_NOTHING,
     OP_OPEN,
+    OP_WAVE_CONTRACT,
+    OP_WAVE_EXTEND,
+    WAVE_KINDS,
     CpgConfig,
     CpgProgram,
     Op,
@@ -55,10 +58,26 @@ def _cpg(spec, seed: int = 1, *, offset: float = 0.0) -> CpgProgram:
                       tuple(offset + rng.uniform(-0.2, 0.2, c)))
 
 
-def _opcodes(spec, seed: int = 2) -> OpcodeProgram:
-    # Single-channel ops only: the chain rule of diff_params.opcode_table_sources predates the wave op-codes.
-    config = OpcodeConfig(min_ops=4, max_ops=6, min_duration=0.03, max_duration=0.05, wave_weight=0.0)
+def _opcodes(spec, seed: int = 2, *, waves: bool = True) -> OpcodeProgram:
+    """4-6 short slots; with ``waves`` the default alphabet (wave op-codes included), else single-channel ops."""
+    config = OpcodeConfig(min_ops=4, max_ops=6, min_duration=0.03, max_duration=0.05,
+                          wave_weight=OpcodeConfig().wave_weight if waves else 0.0)
     return OpcodeProgram.random(np.random.default_rng(seed), spec.actuator_count, len(spec.claws), config)
+
+
+def _opcode_central_differences(sim: DiffSimulator, programs: list[OpcodeProgram], h: float) -> list[np.ndarray]:
+    """Per program, d fitness / d ``parameters()`` from one batched rollout of ± h probes."""
+    loose = OpcodeConfig(min_duration=1e-3, max_duration=10.0)
+    probes = [prog.with_parameters(prog.parameters() + s * h * e, loose) for prog in programs
+              for e in np.eye(prog.parameters().size) for s in (1, -1)]
+    f = sim.rollout(probes).score.fitness
+    out, row = [], 0
+    for prog in programs:
+        d = prog.parameters().size
+        pairs = f[row : row + 2 * d].reshape(d, 2)
+        out.append((pairs[:, 0] - pairs[:, 1]) / (2 * h))
+        row += 2 * d
+    return out
 
 
 def _cpg_central_differences(sim: DiffSimulator, program: CpgProgram, h: float = 1e-3) -> np.ndarray:
@@ -114,6 +133,50 @@ def test_opcode_table_sources_rebuild_the_forward_tables():
     np.testing.assert_array_equal(rebuilt, np.stack(opcode_tables(prog, 2, 1)))
 
 
+def _wave_programs(actuators: int, claws: int) -> list[OpcodeProgram]:
+    """Hand-written wave programs (shifted, negatively shifted, antagonist writes, overwrites of single ops and
+    of each other, wrap-around) and random ones of the wave-heavy alphabet."""
+    hand = [
+        # A 3-member wave (shift 1, hold 2) overwritten at slot 1 by a single op on its second member, and a
+        # whole-group extend wave (shift 0) that a later contract wave (shift -1, hold 3) partly overwrites.
+        OpcodeProgram((Op(OP_WAVE_CONTRACT, 0, 0.3, 0.1, 1, 3, 1, 2), Op(OP_EXTEND, 1, 0.6, 0.1),
+                       Op(OP_WAVE_EXTEND, 0, 0.8, 0.1, 2, 2, 0, 0), Op(OP_CLOSE, 0, 1.0, 0.1),
+                       Op(OP_WAVE_CONTRACT, 3, 0.45, 0.1, 1, 4, -1, 3), Op(OP_NOTHING, 0, 0.5, 0.1))),
+        # Holds longer than the program (applied modulo its length), a shift of 2, one-member waves.
+        OpcodeProgram((Op(OP_WAVE_EXTEND, 1, 0.7, 0.1, 3, 2, 2, 7), Op(OP_WAVE_CONTRACT, 2, 0.2, 0.1, 1, 1, 0, 4),
+                       Op(OP_OPEN, 0, 1.0, 0.1))),
+    ]
+    rng = np.random.default_rng(5)
+    config = OpcodeConfig(min_ops=2, max_ops=9, wave_weight=4.0, max_hold=9)
+    return hand + [OpcodeProgram.random(rng, actuators, claws, config) for _ in range(40)]
+
+
+def test_opcode_table_sources_are_the_magnitude_jacobian_with_wave_ops():
+    """With wave op-codes, sign · magnitude[source] + constant rebuilds opcode_tables, and d table / d magnitude_j
+    (central differences; the tables are linear in the magnitudes) is sign where source == j."""
+    actuators, claws, h = 6, 2, 0.05
+    programs = _wave_programs(actuators, claws)
+    assert sum(op.kind in WAVE_KINDS and op.hold > 0 and op.shift != 0 for p in programs for op in p.ops) > 10
+    for p, prog in enumerate(programs):
+        prog.validate(actuators, claws, OpcodeConfig(min_ops=2, max_ops=9, max_hold=9))
+        # Distinct magnitudes away from the [0, 1] clip, so each entry's source is identifiable.
+        x = prog.parameters().reshape(-1, 2)
+        x[:, 0] = np.linspace(0.2, 0.8, len(prog.ops))
+        prog = prog.with_parameters(x.ravel())
+        source, sign, constant = opcode_table_sources(prog, actuators, claws)
+        magnitudes = x[:, 0]
+        rebuilt = np.where(source >= 0, sign * magnitudes[np.maximum(source, 0)], 0.0) + constant
+        np.testing.assert_allclose(rebuilt, np.stack(opcode_tables(prog, actuators, claws)), rtol=0, atol=1e-12,
+                                   err_msg=f"program {p}")
+        for j in range(len(prog.ops)):
+            e = np.zeros_like(x)
+            e[j, 0] = h
+            up = np.stack(opcode_tables(prog.with_parameters((x + e).ravel()), actuators, claws))
+            down = np.stack(opcode_tables(prog.with_parameters((x - e).ravel()), actuators, claws))
+            np.testing.assert_allclose((up - down) / (2 * h), np.where(source == j, sign, 0.0), rtol=0, atol=1e-9,
+                                       err_msg=f"program {p}, op {j}")
+
+
 # -- forward agreement -----------------------------------------------------------------------------------
 def test_diff_path_follows_the_fused_trajectory_for_cpg(device, biped):
     """Per-step positions of the differentiable path equal simulate()'s (fused kernel) for CPG controllers."""
@@ -153,22 +216,39 @@ def test_cpg_gradient_matches_central_differences(biped, task):
         assert _relative_error(grad[row], fd[row]) < FD_RTOL, f"{task}: {name}: {grad[row]} vs {fd[row]}"
 
 
-def test_opcode_gradient_matches_central_differences(biped):
-    """d fitness / d op-code magnitudes and durations (smooth slot boundaries) match central differences."""
+@pytest.mark.parametrize("waves", [False, True], ids=["single-ops", "wave-ops"])
+def test_opcode_gradient_matches_central_differences(biped, waves):
+    """d fitness / d op-code magnitudes and durations (smooth slot boundaries) match central differences, for
+    single-channel programs and for programs with wave op-codes (shifted waves with antagonist writes)."""
     # No claws here (a claw grips when its command crosses 0: an event whose timing has no gradient), and
     # smoothed contact: shifting a slot shifts touchdowns, across which hard-contact differences are rough.
-    prog = _opcodes(biped)
+    prog = _opcodes(biped, waves=waves)
+    if waves:
+        assert any(op.kind in WAVE_KINDS and op.shift != 0 and op.hold > 0 for op in prog.ops)
     sim = DiffSimulator(biped, Task("walk"), seconds=0.15, device="cpu",
                         settings=GradientSettings(temperature=0.01, contact_smoothing=3e-3))
     grad = sim.gradient([prog]).gradients[0]
-    x, h = prog.parameters(), 1e-3
-    loose = OpcodeConfig(min_duration=1e-3, max_duration=10.0)
-    probes = [prog.with_parameters(x + s * h * np.eye(x.size)[i], loose) for i in range(x.size) for s in (1, -1)]
-    f = sim.rollout(probes).score.fitness.reshape(-1, 2)
-    fd = (f[:, 0] - f[:, 1]) / (2 * h)
+    # A wave op switches several muscles at one slot start, so the fitness curves faster in the durations
+    # (touchdowns move): their differences need the smaller step (at 1e-3 they are off by ~15 % here).
+    fd = _opcode_central_differences(sim, [prog], h=1e-4 if waves else 1e-3)[0]
     for start, name in ((0, "magnitude"), (1, "duration")):
         assert np.linalg.norm(fd[start::2]) > 0, name
         assert _relative_error(grad[start::2], fd[start::2]) < FD_RTOL, f"{name}: {grad[start::2]} vs {fd[start::2]}"
+
+
+def test_wave_opcode_magnitude_gradients_match_central_differences(biped):
+    """d fitness / d magnitude matches central differences for six random wave-op programs (one batch): every
+    wave op is credited with the entries it writes, in its own slot and in the slots its shift and hold reach."""
+    programs = [_opcodes(biped, seed) for seed in range(6)]
+    assert all(any(op.kind in WAVE_KINDS for op in prog.ops) for prog in programs)
+    sim = DiffSimulator(biped, Task("walk"), seconds=0.15, device="cpu",
+                        settings=GradientSettings(temperature=0.01, contact_smoothing=3e-3))
+    grads = sim.gradient(programs).gradients
+    fds = _opcode_central_differences(sim, programs, h=1e-3)
+    for seed, (prog, grad, fd) in enumerate(zip(programs, grads, fds, strict=True)):
+        waves = [j for j, op in enumerate(prog.ops) if op.kind in WAVE_KINDS]
+        assert np.linalg.norm(fd[0::2][waves]) > 0, f"seed {seed}"
+        assert _relative_error(grad[0::2], fd[0::2]) < FD_RTOL, f"seed {seed}: {grad[0::2]} vs {fd[0::2]}"
 
 
 def test_smoothed_contact_gradient_matches_its_own_central_differences(biped):

@@ -71,9 +71,8 @@ def test_opcode_problem_pads_structures_and_keeps_padding_gradient_zero(biped_ev
     """Rows map to their own structure; padding beyond a shorter program has zero gradient and no effect."""
     spec = biped_evaluator.creature
     rng = np.random.default_rng(2)
-    # Single-channel ops (the differentiable path's chain rule, diff_params, has no magnitude sources for wave
-    # ops), short enough that several slots act within the 0.15 s horizon.
-    brief = {"min_duration": 0.03, "max_duration": 0.05, "wave_weight": 0.0}
+    # Slots short enough that several act within the 0.15 s horizon (wave op-codes included).
+    brief = {"min_duration": 0.03, "max_duration": 0.05}
     short = OpcodeProgram.random(rng, spec.actuator_count, 0, OpcodeConfig(min_ops=2, max_ops=2, **brief))
     long = OpcodeProgram.random(rng, spec.actuator_count, 0, OpcodeConfig(min_ops=5, max_ops=5, **brief))
     problem = OpcodeParameterProblem(biped_evaluator, [short, long], settings=GradientSettings(temperature=0.01))
@@ -160,10 +159,6 @@ def test_grad_refines_a_cpg_walker(biped_evaluator):
 
 
 # -- hybrid ----------------------------------------------------------------------------------------------
-#: Op-codes the differentiable path's chain rule covers (diff_params has no magnitude sources for wave ops).
-SINGLE_OPS = OpcodeConfig(wave_weight=0.0)
-
-
 def _hybrid(lamarckian: bool = True, generations: int = 4) -> HybridOptimizer:
     return HybridOptimizer(HybridConfig(
         ga=GAConfig(population=8, generations=generations, elite_count=2), refine_every=2, refine_count=2,
@@ -178,7 +173,7 @@ def worm_evaluator():
 def test_hybrid_improves_over_its_initial_population(worm_evaluator):
     """GA + Lamarckian refinement ends above generation 0's best, with gradient rollouts in the budget."""
     opt = _hybrid()
-    problem = ControllerProblem(worm_evaluator, "opcodes", opcodes=SINGLE_OPS)
+    problem = ControllerProblem(worm_evaluator, "opcodes")
     result = run(problem, opt, seed=0)
     assert result.best_fitness > result.trace[0].best
     assert opt.refinements == 2
@@ -189,7 +184,7 @@ def test_hybrid_improves_over_its_initial_population(worm_evaluator):
 def test_baldwinian_credits_fitness_but_keeps_genomes(worm_evaluator):
     """Baldwinian refinement raises the elites' fitness and leaves their genomes as evolved."""
     opt = _hybrid(lamarckian=False, generations=2)
-    problem = ControllerProblem(worm_evaluator, "opcodes", opcodes=SINGLE_OPS)
+    problem = ControllerProblem(worm_evaluator, "opcodes")
     opt.setup(problem, seed=1)
     for _ in range(3):  # generations 0, 1, 2 (refinement starts after generation 2)
         batch = opt.ask()
@@ -204,7 +199,7 @@ def test_baldwinian_credits_fitness_but_keeps_genomes(worm_evaluator):
 
 def test_hybrid_checkpoint_resumes_exactly(worm_evaluator):
     """A hybrid run stopped mid-refinement and resumed from JSON ends exactly like the uninterrupted run."""
-    full = run(ControllerProblem(worm_evaluator, "opcodes", opcodes=SINGLE_OPS), _hybrid(), seed=2)
+    full = run(ControllerProblem(worm_evaluator, "opcodes"), _hybrid(), seed=2)
     saved = {}
 
     def stop(progress):
@@ -213,8 +208,8 @@ def test_hybrid_checkpoint_resumes_exactly(worm_evaluator):
             return True
         return None
 
-    run(ControllerProblem(worm_evaluator, "opcodes", opcodes=SINGLE_OPS), _hybrid(), seed=2, callbacks=[stop])
-    resumed = run(ControllerProblem(worm_evaluator, "opcodes", opcodes=SINGLE_OPS), _hybrid(),
+    run(ControllerProblem(worm_evaluator, "opcodes"), _hybrid(), seed=2, callbacks=[stop])
+    resumed = run(ControllerProblem(worm_evaluator, "opcodes"), _hybrid(),
                   resume=RunCheckpoint.from_dict(saved["c"]))
     assert _trace(resumed) == _trace(full)
     assert resumed.best_fitness == full.best_fitness
