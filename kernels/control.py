@@ -6,6 +6,7 @@ tables into flat arrays; :func:`eval_controller` writes ``State.channel_command`
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -369,6 +370,7 @@ def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeProgram]) -> Con
     return c
 
 
+@functools.cache
 def _loose_opcode_config():
     from crawlies.kernels.controllers import OpcodeConfig
 
