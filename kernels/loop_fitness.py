@@ -18,7 +18,7 @@ from crawlies.creatures.spec import CreatureSpec
 from crawlies.kernels.control import compile_control
 from crawlies.kernels.controllers import Program
 from crawlies.kernels.evaluate import Evaluator
-from crawlies.kernels.rollout import rollout
+from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.tasks import Score, Task, add_loop_penalty, controller_period, loop_mismatch
 
 #: Frames recorded per second for the loop penalty (poses between frames are interpolated).
@@ -34,16 +34,15 @@ def make_evaluator(creature: CreatureSpec, task: Task, **kwargs) -> Evaluator:
 class LoopScoringEvaluator(Evaluator):
     """An :class:`Evaluator` that also records frames and scores how well each gait repeats itself.
 
-    Always runs the fused kernel (the one that records), on the CPU or CUDA. Scores equal a plain
-    evaluation's except for the loop term: ``fitness = distance − loop_weight × loop_mismatch``.
+    Records with the unrolled kernel where the plain evaluation would use it (the CPU) and with the fused
+    kernel otherwise (the tiled kernel does not record); both give the same frames on the CPU. Scores equal
+    a plain evaluation's except for the loop term: ``fitness = distance − loop_weight × loop_mismatch``.
     """
 
     def __init__(self, creature: CreatureSpec, task: Task, **kwargs) -> None:
         if not task.scores_loops:
             raise ValueError(f"LoopScoringEvaluator: expected a task with loop_weight > 0, got {task.to_dict()}")
-        kwargs.setdefault("path", "fused")
         super().__init__(creature, task, **kwargs)
-        self.path = "fused"
         self.record_every = max(1, round(1.0 / (LOOP_FPS * self.options.dt)))
         self._mismatch: dict[int, float] = {}
 
@@ -58,11 +57,24 @@ class LoopScoringEvaluator(Evaluator):
     def _run(self, programs: list[Program]):
         cm = self._model(len(programs))
         control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
-        result = rollout(cm, control, self.params, self.steps, record_every=self.record_every, fused=True)
+        if self.path_for(len(programs)) == "unrolled":
+            from crawlies.kernels.unrolled import rollout_unrolled
+
+            recorded = wp.zeros((self.steps // self.record_every + 1, cm.node_count), dtype=wp.vec3, device=self.device)
+            state = rollout_unrolled(
+                self._unrolled[len(programs)],
+                control,
+                self.params,
+                new_state(cm),
+                self.steps,
+                record=(recorded, self.record_every),
+            )
+        else:
+            result = rollout(cm, control, self.params, self.steps, record_every=self.record_every, fused=True)
+            state, recorded = result.state, result.recorder.node_q
         wp.synchronize_device(self.device)
-        state = result.state
         n = self.creature.node_count
-        frames = result.recorder.node_q.numpy().astype(np.float64)
+        frames = recorded.numpy().astype(np.float64)
         frames = frames.reshape(frames.shape[0], len(programs), n, 3)
         times = np.arange(frames.shape[0]) * (self.record_every * self.options.dt)
         for w, program in enumerate(programs):

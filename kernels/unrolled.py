@@ -139,7 +139,8 @@ def kernel_source(spec: CreatureSpec, name: str, kind: int = CONTROL_CPG) -> str
     emit("")
     extra = "".join(f", {k}={v!r}" for k, v in sorted(KERNEL_OPTIONS.items()))
     emit(f"@wp.kernel(enable_backward=False{extra})")
-    emit(f"def {name}(m: Model, c: Control, s: State, p: SimParams, step0: int, steps: int):")
+    emit(f"def {name}(m: Model, c: Control, s: State, p: SimParams, step0: int, steps: int,")
+    emit("        rec_q: wp.array2d(dtype=wp.vec3), rec_every: int):")
     body: list[str] = [
         "w = wp.tid()",
         "n0 = m.world_node_start[w]",
@@ -169,6 +170,9 @@ def kernel_source(spec: CreatureSpec, name: str, kind: int = CONTROL_CPG) -> str
     ]
     if kind == CONTROL_OPCODES:
         body += ["op0 = c.op_world_start[w]", "op_count = c.op_world_start[w + 1] - op0"]
+    # Recording node positions (frame f = after f * rec_every steps), as the fused kernel's Recorder does.
+    body.append("if rec_every > 0 and step0 == 0:")
+    body += [f"    rec_q[0, n0 + {i}] = q{i}" for i in nodes]
     body += [
         "if failed == 0:",
         "    for k in range(steps):",
@@ -242,9 +246,19 @@ def kernel_source(spec: CreatureSpec, name: str, kind: int = CONTROL_CPG) -> str
         "    failed_step = step",
         "    break",
         f"com_max = wp.max(com_max, com_y / {_f(spec.total_mass)})",
+        "if rec_every > 0 and (step + 1) % rec_every == 0:",
+        "    frame = (step + 1) / rec_every",
     ]
+    loop += [f"    rec_q[frame, n0 + {i}] = q{i}" for i in nodes]
     block(body, 4)
     block(loop, 12)
+    # A failed world is frozen: its remaining frames repeat the last state.
+    after = [
+        "if rec_every > 0 and failed != 0:",
+        "    for fr in range((failed_step + rec_every) / rec_every, rec_q.shape[0]):",
+    ]
+    after += [f"        rec_q[fr, n0 + {i}] = q{i}" for i in nodes]
+    block(after, 4)
     tail: list[str] = []
     for i in nodes:
         tail += [f"s.node_q[n0 + {i}] = q{i}", f"s.node_qd[n0 + {i}] = v{i}"]
@@ -288,6 +302,15 @@ def _load(spec: CreatureSpec, digest: str, kind: int):
     return getattr(module, name)
 
 
+_NO_FRAMES: dict[str, wp.array] = {}
+
+
+def _no_frames(device: str) -> wp.array:
+    if device not in _NO_FRAMES:
+        _NO_FRAMES[device] = wp.zeros((1, 1), dtype=wp.vec3, device=device)
+    return _NO_FRAMES[device]
+
+
 @dataclass
 class UnrolledModel:
     cm: CompiledModel
@@ -321,18 +344,33 @@ def rollout_unrolled(
     *,
     step0: int = 0,
     block_dim: int | None = None,
+    record: tuple[wp.array, int] | None = None,
 ) -> State:
-    """Run ``steps`` steps of every world from ``state`` in place (no recording).
+    """Run ``steps`` steps of every world from ``state`` in place.
+
+    ``record``: (node positions of shape (frames, node_count), every): frame f receives the positions after
+    f * every steps (frame 0 the start when ``step0`` is 0), a failed world's later frames its last state —
+    what the fused kernel's Recorder writes to ``node_q``.
 
     ``block_dim``: CUDA threads per block (default: Warp's); the kernel is register-heavy, so smaller
     blocks can fit more of them on a multiprocessor.
     """
     if steps < 0:
         raise ValueError(f"steps: expected >= 0, got {steps}")
+    if record is None:
+        rec = [_no_frames(um.cm.device), 0]
+    else:
+        frames, every = record
+        if every < 1 or frames.ndim != 2 or frames.shape[1] != um.cm.node_count:
+            raise ValueError(
+                f"record: expected (node positions of shape (frames, {um.cm.node_count}), every >= 1), "
+                f"got shape {frames.shape} and every {every}"
+            )
+        rec = [frames, int(every)]
     wp.launch(
         um.kernel(control.kind),
         dim=um.cm.world_count,
-        inputs=[um.cm.model, control, state, params, step0, steps],
+        inputs=[um.cm.model, control, state, params, step0, steps, *rec],
         device=um.cm.device,
         **({"block_dim": int(block_dim)} if block_dim and um.cm.device.startswith("cuda") else {}),
     )

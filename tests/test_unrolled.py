@@ -184,3 +184,43 @@ def test_auto_path_falls_back_to_fused_for_big_morphologies():
     assert big.spring_count > MAX_UNROLLED_ELEMENTS and not unrolled_suits(big)
     assert Evaluator(big, Task("walk"), seconds=0.1, device="cpu").path == "fused"
     assert all(unrolled_suits(load_creature(n)) for n in BUILTIN_CREATURES)
+
+
+@pytest.mark.parametrize("name", ["crab-3d", "unstable"])
+def test_unrolled_records_the_fused_recorders_positions(name):
+    """Recorded frames equal the fused Recorder's node_q, incl. a failed world's frozen frames."""
+    if name == "unstable":
+        b = CreatureBuilder(2, "unstable")
+        i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
+        b.muscle(i, j, stiffness=1e7, rest_length=0.1)
+        spec = b.build()
+    else:
+        spec = load_creature(name)
+    progs = _programs("cpg", spec, 3, np.random.default_rng(7))
+    cm = compile_model([spec] * 3, "cpu")
+    control = compile_control(cm, progs, 0.5)
+    params = sim_params(SimOptions())
+    fused = rollout(cm, control, params, 500, record_every=20)
+    frames = wp.zeros((500 // 20 + 1, cm.node_count), dtype=wp.vec3, device="cpu")
+    state = rollout_unrolled(build_unrolled(cm), control, params, new_state(cm), 500, record=(frames, 20))
+    np.testing.assert_array_equal(frames.numpy(), fused.recorder.node_q.numpy())
+    np.testing.assert_array_equal(state.node_q.numpy(), fused.state.node_q.numpy())
+    assert bool(fused.state.world_failed.numpy().all()) == (name == "unstable")
+    with pytest.raises(ValueError, match="record"):
+        rollout_unrolled(build_unrolled(cm), control, params, new_state(cm), 5, record=(frames, 0))
+
+
+def test_loop_scoring_on_the_unrolled_kernel_equals_the_fused_kernel():
+    from crawlies.kernels.loop_fitness import LoopScoringEvaluator
+
+    spec = load_creature("quadruped-2d")
+    progs = _programs("cpg", spec, 6, np.random.default_rng(8))
+    task = Task("walk", loop_weight=40.0)
+    auto = LoopScoringEvaluator(spec, task, seconds=3.0, device="cpu")
+    fused = LoopScoringEvaluator(spec, task, seconds=3.0, device="cpu", path="fused")
+    assert auto.path_for(len(progs)) == "unrolled"
+    a, f = auto.evaluate(progs), fused.evaluate(progs)
+    np.testing.assert_array_equal(a.fitness, f.fitness)
+    assert not np.array_equal(
+        a.fitness, Evaluator(spec, Task("walk"), seconds=3.0, device="cpu").evaluate(progs).fitness
+    )
