@@ -155,8 +155,11 @@ class Evaluator:
         else:
             state = rollout(cm, control, self.params, self.steps, fused=path == "fused").state
         wp.synchronize_device(self.device)
-        n = self.creature.node_count
-        q = state.node_q.numpy().astype(np.float64).reshape(len(programs), n, 3)
+        return self._accumulators(state, len(programs))
+
+    def _accumulators(self, state, count: int):
+        """(final COM, peak COM height, work, failed) per world from a rollout's final state."""
+        q = state.node_q.numpy().astype(np.float64).reshape(count, self.creature.node_count, 3)
         m = self.creature.masses
         final_com = (q * m[None, :, None]).sum(axis=1) / m.sum()
         return (

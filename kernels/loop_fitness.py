@@ -81,12 +81,4 @@ class LoopScoringEvaluator(Evaluator):
             self._mismatch[id(program)] = loop_mismatch(
                 self.creature, times, frames[:, w], controller_period(program), window=self.task.loop_window
             )
-        q = state.node_q.numpy().astype(np.float64).reshape(len(programs), n, 3)
-        m = self.creature.masses
-        final_com = (q * m[None, :, None]).sum(axis=1) / m.sum()
-        return (
-            final_com,
-            state.world_com_max_y.numpy().astype(np.float64),
-            state.world_work.numpy().astype(np.float64),
-            state.world_failed.numpy() != 0,
-        )
+        return self._accumulators(state, len(programs))

@@ -32,3 +32,19 @@ def cuda_device() -> str:
     if "cuda:0" not in DEVICES:
         pytest.skip("no CUDA device")
     return "cuda:0"
+
+
+def unstable_creature():
+    """A 2D creature that blows up within a few hundred steps (a stiff muscle on light nodes)."""
+    from crawlies.creatures import CreatureBuilder
+
+    b = CreatureBuilder(2, "unstable")
+    i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
+    b.muscle(i, j, stiffness=1e7, rest_length=0.1)
+    return b.build()
+
+
+@pytest.fixture
+def unstable_spec():
+    """See :func:`unstable_creature`."""
+    return unstable_creature()

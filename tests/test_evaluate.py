@@ -59,12 +59,9 @@ def test_every_task_scores_finite(task):
     assert np.all(s.work > 0)
 
 
-def test_failed_world_scores_penalty_never_best():
+def test_failed_world_scores_penalty_never_best(unstable_spec):
     """A world that blows up is flagged and scores FAILED_FITNESS, below every live world."""
-    b = CreatureBuilder(2, "unstable")
-    i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
-    b.muscle(i, j, stiffness=1e7, rest_length=0.1)
-    spec = b.build()
+    spec = unstable_spec
     s = Evaluator(spec, Task("walk"), seconds=0.5, device="cpu").evaluate(_programs(spec, 3))
     assert s.failed.all() and np.all(s.fitness == FAILED_FITNESS)
 

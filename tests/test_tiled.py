@@ -58,14 +58,9 @@ def test_tiled_repeat_evaluations_are_identical(device):
     np.testing.assert_array_equal(ev.evaluate(progs).fitness, ev.evaluate(progs).fitness)
 
 
-def test_tiled_flags_failed_worlds(device):
+def test_tiled_flags_failed_worlds(device, unstable_spec):
     """A world that blows up is flagged by the tiled kernel as by the fused one."""
-    from crawlies.creatures import CreatureBuilder
-
-    b = CreatureBuilder(2, "unstable")
-    i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
-    b.muscle(i, j, stiffness=1e7, rest_length=0.1)
-    spec = b.build()
+    spec = unstable_spec
     progs = _programs("cpg", spec, 3, np.random.default_rng(2))
     s = Evaluator(spec, Task("walk"), seconds=0.5, device=device, path="tiled").evaluate(progs)
     assert s.failed.all()

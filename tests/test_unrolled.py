@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
+from conftest import unstable_creature
 
-from crawlies.creatures import CreatureBuilder
 from crawlies.creatures.format import load_creature
 from crawlies.creatures.library import BUILTIN_CREATURES
 from crawlies.kernels.control import compile_control
@@ -83,12 +83,9 @@ def test_unrolled_matches_fused_for_every_controller(device, name, kind):
             np.testing.assert_allclose(unrolled[f].astype(float), fused[f].astype(float), atol=1e-3, err_msg=f)
 
 
-def test_unrolled_flags_failed_worlds_like_fused(device):
+def test_unrolled_flags_failed_worlds_like_fused(device, unstable_spec):
     """A world that blows up stops at the same step, with the same flags, as in the fused kernel."""
-    b = CreatureBuilder(2, "unstable")
-    i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
-    b.muscle(i, j, stiffness=1e7, rest_length=0.1)
-    spec = b.build()
+    spec = unstable_spec
     progs = _programs("cpg", spec, 3, np.random.default_rng(2))
     fused, unrolled = _both(spec, progs, 500, device)
     assert fused["world_failed"].all()
@@ -189,13 +186,7 @@ def test_auto_path_falls_back_to_fused_for_big_morphologies():
 @pytest.mark.parametrize("name", ["crab-3d", "unstable"])
 def test_unrolled_records_the_fused_recorders_positions(name):
     """Recorded frames equal the fused Recorder's node_q, incl. a failed world's frozen frames."""
-    if name == "unstable":
-        b = CreatureBuilder(2, "unstable")
-        i, j = b.node((0.0, 0.05), mass=0.01), b.node((0.2, 0.05), mass=0.01)
-        b.muscle(i, j, stiffness=1e7, rest_length=0.1)
-        spec = b.build()
-    else:
-        spec = load_creature(name)
+    spec = unstable_creature() if name == "unstable" else load_creature(name)
     progs = _programs("cpg", spec, 3, np.random.default_rng(7))
     cm = compile_model([spec] * 3, "cpu")
     control = compile_control(cm, progs, 0.5)
