@@ -22,5 +22,8 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
     frames = iio.imread(out / "best.mp4")
     assert frames.shape[1:] == (360, 480, 3) and frames.shape[0] >= 100
     assert frames.std() > 5  # not a blank video
+    # The demo's walk must also repeat itself (a loopable gait, not a tumble): the run records the weight.
+    assert "loop_weight = 40.0" in (out / "config.toml").read_text()
+    assert "walked" in text and "loop weight 40" in text
     # Running again continues the same run directory instead of failing or starting over.
     assert main(argv) == 0

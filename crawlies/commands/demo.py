@@ -1,7 +1,9 @@
 """``crawlies demo``: the main job — evolve a built-in creature and write its MP4 preview.
 
-Embedded defaults evolve ``quadruped-3d`` to walk with an op-code controller, then render the best
-gait (``best.mp4``), plot fitness over generations (``fitness.png``) and print where everything is.
+Embedded defaults evolve ``quadruped-3d`` to walk with an op-code controller — a walk that must also
+repeat itself (loop weight 40: plain distance rewards tumbling and hopping, which no animator wants) — then
+render the best gait (``best.mp4``), plot fitness over generations (``fitness.png``) and print where
+everything is.
 Running it again continues (or simply re-renders) the same run directory: nothing is lost.
 """
 
@@ -21,6 +23,7 @@ class DemoPreset:
     generations: int
     seconds: float
     size: tuple[int, int]
+    loop_weight: float = 40.0  # walk only
 
 
 FULL = DemoPreset("quadruped-3d", "opcodes", population=128, generations=40, seconds=10.0, size=(640, 480))
@@ -32,12 +35,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         "demo",
         help="evolve a built-in creature and render its gait to MP4 (the main job)",
         description=f"Evolve {FULL.creature} to walk ({FULL.population} individuals × {FULL.generations} generations "
-        f"× {FULL.seconds:g} s on the CPU by default, a few minutes), then write best.mp4, fitness.png and the "
-        "run directory. --quick finishes in about a minute.",
+        f"× {FULL.seconds:g} s on the CPU by default, well under a minute on 2 cores), then write best.mp4, "
+        "fitness.png and the run directory. --quick finishes in seconds.",
     )
-    p.add_argument("--quick", action="store_true", help="a small, fast run (about a minute on 2 CPU cores)")
+    p.add_argument("--quick", action="store_true", help="a small, fast run (seconds on 2 CPU cores)")
     p.add_argument("--creature", default=None, help=f"built-in name or file (default {FULL.creature})")
     p.add_argument("--task", default="walk", help="walk, walk-efficient, jump, climb or reach (default walk)")
+    p.add_argument(
+        "--loop-weight",
+        type=float,
+        default=None,
+        help=f"walk: metres of distance traded per metre of loop mismatch (default {FULL.loop_weight:g}: a gait "
+        "that repeats itself; 0: plain distance)",
+    )
     p.add_argument("--controller", choices=("opcodes", "trees", "cpg"), default=None,
                    help=f"controller representation (default {FULL.controller})")
     p.add_argument("--population", type=int, default=None, help="individuals per generation")
@@ -85,13 +95,18 @@ def _run(args) -> int:
     from crawlies.render import render_trajectory
 
     preset = QUICK if args.quick else FULL
+    loop_weight = args.loop_weight
+    if loop_weight is None:
+        loop_weight = preset.loop_weight if args.task == "walk" else 0.0
+    task = {"name": args.task, "loop_weight": loop_weight} if loop_weight else args.task
+    label = f"{args.task} (loop weight {loop_weight:g})" if loop_weight else args.task
     creature = args.creature or preset.creature
     controller = args.controller or preset.controller
     generations = args.generations if args.generations is not None else preset.generations
     out = Path(args.out or f"demo/{Path(creature).stem}-{controller}{'-quick' if args.quick else ''}")
     resume = (out / "config.toml").exists()
     start = time.perf_counter()
-    print(f"crawlies demo: evolving {creature} ({args.task}, {controller}) into {out}"
+    print(f"crawlies demo: evolving {creature} ({label}, {controller}) into {out}"
           + (" (continuing the run there)" if resume else ""), file=sys.stderr)
     progress = ProgressLine(generations)
     try:
@@ -99,7 +114,7 @@ def _run(args) -> int:
             result = evolve(out=out, resume=True, generations=generations, device=args.device, callbacks=[progress])
         else:
             result = evolve(
-                creature, task=args.task, controller=controller, population=args.population or preset.population,
+                creature, task=task, controller=controller, population=args.population or preset.population,
                 generations=generations, seed=args.seed, seconds=args.seconds or preset.seconds,
                 device=args.device, out=out, callbacks=[progress],
             )
@@ -114,9 +129,13 @@ def _run(args) -> int:
                               progress=ProgressBar("rendering best.mp4"))
     unit = "m/J" if args.task == "walk-efficient" else "m"
     plot = plot_fitness(out / "log.csv", out / "fitness.png", title=f"{traj.creature.name}: {args.task}", unit=unit)
-    body = result.metrics.get("body_lengths")
-    print(f"{traj.creature.name} evolved to {args.task}: fitness {result.fitness:.3f} {unit}"
-          + (f" ({body:.2f} body lengths)" if body is not None and args.task.startswith("walk") else "")
+    body, distance = result.metrics.get("body_lengths"), result.metrics.get("distance")
+    walked = ""
+    if body is not None and args.task.startswith("walk"):
+        walked = f" ({body:.2f} body lengths)"
+        if loop_weight:
+            walked = f" (walked {distance:.3f} m, {body:.2f} body lengths)"
+    print(f"{traj.creature.name} evolved to {label}: fitness {result.fitness:.3f} {unit}{walked}"
           + f" in {time.perf_counter() - start:.0f} s")
     for label, path in (("video", video), ("fitness plot", plot), ("run directory", out),
                         ("best genome", out / "best.json")):

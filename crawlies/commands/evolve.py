@@ -17,6 +17,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--creature", help="built-in name or creature file (.toml/.json)")
     p.add_argument("--task", help="walk, walk-efficient, jump, climb or reach (default walk)")
+    p.add_argument(
+        "--loop-weight",
+        type=float,
+        default=None,
+        help="walk only: metres of distance traded per metre of loop mismatch, so the gait repeats itself "
+        "(loopable clips; 0 or unset: plain walk)",
+    )
     p.add_argument("--controller", help="opcodes, trees or cpg (default opcodes)")
     p.add_argument("--optimizer", help="ga (default ga)")
     p.add_argument("--population", type=int, help="individuals per generation (default 64)")
@@ -89,7 +96,7 @@ def _run(args) -> int:
     try:
         result = evolve(
             args.creature,
-            task=args.task,
+            task=args.task if not args.loop_weight else {"name": args.task or "walk", "loop_weight": args.loop_weight},
             controller=args.controller,
             optimizer=args.optimizer,
             population=args.population,
