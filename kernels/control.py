@@ -268,6 +268,27 @@ def _empty_control(device: str) -> Control:
     return c
 
 
+def control_layout(c: Control) -> tuple:
+    """What a launch bound to ``c`` depends on besides array contents: every array's shape and dtype and
+    every scalar's value. Two controls of one layout can share launches (and captured graphs) by copying
+    one's arrays into the other's (:func:`copy_control`)."""
+    out = []
+    for name in Control.vars:
+        v = getattr(c, name)
+        out.append((name, v.shape, v.dtype.__name__) if isinstance(v, wp.array) else (name, v))
+    return tuple(out)
+
+
+def copy_control(dst: Control, src: Control) -> None:
+    """Copy ``src``'s array contents into ``dst``'s arrays (same :func:`control_layout`), on the device."""
+    if control_layout(dst) != control_layout(src):
+        raise ValueError("copy_control: the two controls differ in layout")
+    for name in Control.vars:
+        a, b = getattr(dst, name), getattr(src, name)
+        if isinstance(a, wp.array) and a is not b:
+            wp.copy(a, b)
+
+
 def _f32(x, device):
     return wp.array(np.ascontiguousarray(x, dtype=np.float32).ravel(), dtype=wp.float32, device=device)
 

@@ -36,7 +36,7 @@ import warp as wp
 from numpy.typing import NDArray
 
 from crawlies.creatures.spec import CreatureSpec
-from crawlies.kernels.control import Control, compile_control
+from crawlies.kernels.control import Control, compile_control, control_layout, copy_control
 from crawlies.kernels.controllers import CpgProgram, OpcodeProgram
 from crawlies.kernels.diff_launch import ENGINES, DiffBuffers, SegmentLaunches
 from crawlies.kernels.diff_params import cpg_gradients, cpg_vector_gradient, opcode_gradients
@@ -51,6 +51,8 @@ __all__ = ["DiffRollout", "DiffSimulator", "GradientResult", "GradientSettings",
 
 #: Histories of one segment may use this much memory [bytes] before the horizon is checkpointed.
 SINGLE_SEGMENT_BYTES = 256 * 2**20
+#: With graphs, the launches (and captured graphs) of this many batch layouts are kept.
+HELD_LAYOUTS = 4
 
 
 @dataclass(frozen=True)
@@ -168,6 +170,11 @@ class DiffSimulator:
         engine: ``"replay"`` (recorded launches with hand-written adjoints where there are some, the default),
             ``"replay-generated"`` (recorded launches, Warp's generated adjoints) or ``"tape"`` (a ``wp.Tape`` per
             segment, the slower reference); see :mod:`crawlies.kernels.diff_launch`.
+        graphs: Replay engines: capture each segment's launches into a Warp graph (CUDA graph on the GPU)
+            and replay it (``None``: yes for the replay engines). The graphs of the last
+            :data:`HELD_LAYOUTS` batch layouts (world count and controller array shapes) are kept, so
+            repeated gradients of same-shaped batches — every step of ``grad``, NLopt's LD_* and the
+            hybrid's refinement — capture once.
     """
 
     def __init__(
@@ -180,10 +187,14 @@ class DiffSimulator:
         device: str | None = None,
         settings: GradientSettings | None = None,
         engine: str = "replay",
+        graphs: bool | None = None,
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
+        if graphs is not None and not isinstance(graphs, bool):
+            raise ValueError(f"graphs: expected True, False or None, got {graphs!r}")
         self.creature, self.task, self.engine = creature, task, engine
+        self.graphs = engine != "tape" if graphs is None else graphs and engine != "tape"
         self.options = task.sim_options(creature, options or SimOptions())
         self.seconds = float(seconds)
         self.steps = self.options.steps_for(seconds)
@@ -199,21 +210,21 @@ class DiffSimulator:
         self.params_no_contact.ground_damping = 0.0
         self._models: dict[int, CompiledModel] = {}
         self._buffers: dict[tuple[int, int], DiffBuffers] = {}
+        #: With graphs: (buffers key, adjoint, control layout) -> (control, gradient arrays, launches).
+        self._held: dict[tuple, tuple[Control, dict[str, wp.array], SegmentLaunches]] = {}
 
     # -- public ------------------------------------------------------------------------------------------
     def rollout(self, programs: Sequence[CpgProgram | OpcodeProgram], *, keep_positions: bool = False) -> DiffRollout:
         """The differentiable path's forward pass alone (smoothed as the settings say)."""
         b = self._buffers_for(len(programs))
-        control, _ = self._control(b.cm, programs, requires_grad=False)
-        launches = self._launches(b, control, adjoint=False)
+        launches, _ = self._prepare(b, programs, adjoint=False)
         forward = self._forward(b, launches, record_last=False, keep_positions=keep_positions)
         return DiffRollout(forward["score"], forward.get("positions"))
 
     def gradient(self, programs: Sequence[CpgProgram | OpcodeProgram]) -> GradientResult:
         """d fitness / d parameters of each program (one world each), and the diff path's own score."""
         b = self._buffers_for(len(programs))
-        control, arrays = self._control(b.cm, programs, requires_grad=True)
-        launches = self._launches(b, control)
+        launches, arrays = self._prepare(b, programs, adjoint=True)
         forward = self._forward(b, launches, record_last=True, keep_positions=False)
         self._backward(b, launches, forward)
         raw = {name: a.grad.numpy().astype(np.float64) for name, a in arrays.items()}
@@ -251,28 +262,38 @@ class DiffSimulator:
             self._buffers[key] = DiffBuffers(self._model(world_count), key[1], math.ceil(self.steps / key[1]))
         return self._buffers[key]
 
-    def _control(self, cm: CompiledModel, programs, *, requires_grad: bool) -> tuple[Control, dict[str, wp.array]]:
+    def _prepare(self, b: DiffBuffers, programs, *, adjoint: bool) -> tuple[SegmentLaunches, dict[str, wp.array]]:
+        """The launches of this batch and, with ``adjoint``, the controller arrays whose ``grad`` the backward
+        pass fills. With graphs, a batch whose layout was seen before reuses that batch's launches (and
+        graphs): its controller values are copied into the held arrays and their gradients zeroed."""
         first = programs[0]
         if not isinstance(first, (CpgProgram, OpcodeProgram)):
             raise TypeError(
                 f"programs: expected CpgProgram or OpcodeProgram (differentiable), got {type(first).__name__}"
             )
-        control = compile_control(cm, list(programs), self.seconds)
-        if isinstance(first, CpgProgram):
-            names = ("cpg_frequency", "cpg_amplitude", "cpg_phase", "cpg_offset")
-        else:
-            names = ("op_first", "op_steady", "op_slot_start", "op_period")
-        arrays = {name: getattr(control, name) for name in names}
-        if requires_grad:
-            for name, a in arrays.items():
-                a.requires_grad = True
-                setattr(control, name, a)  # refresh the struct's copy of the array descriptor (its grad pointer)
-        return control, arrays
-
-    def _launches(self, b: DiffBuffers, control: Control, *, adjoint: bool = True) -> SegmentLaunches:
+        control = compile_control(b.cm, list(programs), self.seconds)
+        names = ("cpg_frequency", "cpg_amplitude", "cpg_phase", "cpg_offset") if isinstance(first, CpgProgram) \
+            else ("op_first", "op_steady", "op_slot_start", "op_period")
+        key = (b.cm.world_count, b.segment_steps, adjoint, control_layout(control))
+        if self.graphs and key in self._held:
+            held, arrays, launches = self._held.pop(key)
+            copy_control(held, control)
+            for a in arrays.values():
+                a.grad.zero_()
+            self._held[key] = (held, arrays, launches)  # most recently used last
+            return launches, arrays
+        arrays = {name: getattr(control, name) for name in names} if adjoint else {}
+        for name, a in arrays.items():
+            a.requires_grad = True
+            setattr(control, name, a)  # refresh the struct's copy of the array descriptor (its grad pointer)
         st = self.settings
-        return SegmentLaunches(b, control, self.params, self.params_no_contact, st.temperature, st.contact_smoothing,
-                               self.engine, adjoint=adjoint)
+        launches = SegmentLaunches(b, control, self.params, self.params_no_contact, st.temperature,
+                                   st.contact_smoothing, self.engine, adjoint=adjoint, graphs=self.graphs)
+        if self.graphs:
+            self._held[key] = (control, arrays, launches)
+            while len(self._held) > HELD_LAYOUTS:
+                self._held.pop(next(iter(self._held)))
+        return launches, arrays
 
     # -- passes ------------------------------------------------------------------------------------------
     def _segments(self, b: DiffBuffers) -> list[tuple[int, int]]:

@@ -12,6 +12,14 @@ law on flat ground) and Warp's generated adjoints for the rest. ``"replay-genera
 same way with Warp's generated adjoint of every kernel (built once by ``wp.Tape.get_adjoint``).
 ``"tape"`` records the segment on a ``wp.Tape`` and calls ``backward()`` — the reference the tests
 compare the others with.
+
+With ``graphs`` the replay engines capture each segment's forward launches, and its reverse launches, into
+a Warp graph the first time that segment runs (``wp.ScopedCapture``: a CUDA graph on the GPU, a recorded
+command stream replayed in C++ on the CPU) and launch the graph from then on: one launch per segment and
+direction instead of one per kernel and step, which is what kept the GPU path launch-bound. A graph keeps
+the arguments it was captured with, so :class:`SegmentLaunches` must outlive its graphs with the same
+arrays: :class:`crawlies.kernels.diff.DiffSimulator` keeps one per batch layout and copies each new
+batch's controller into its arrays.
 """
 
 from __future__ import annotations
@@ -149,11 +157,14 @@ class SegmentLaunches:
     """The kernels of one segment for a batch, a controller and settings, run forward or in reverse."""
 
     def __init__(self, b: DiffBuffers, control: Control, params: SimParams, params_no_contact: SimParams,
-                 temperature: float, contact_width: float, engine: str, *, adjoint: bool = True) -> None:
+                 temperature: float, contact_width: float, engine: str, *, adjoint: bool = True,
+                 graphs: bool = False) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
         cm, m = b.cm, b.cm.model
         self.engine, self.b, self.device = engine, b, cm.device
+        #: Captured graphs by (direction, start step, length); ``None``: launch kernel by kernel.
+        self.graphs: dict[tuple[str, int, int], object] | None = {} if graphs and engine != "tape" else None
         self.calls: list[_Call] = []
         if cm.channel_count:
             self._add(dk.commands_kernel, (b.segment_steps, cm.channel_count),
@@ -231,22 +242,37 @@ class SegmentLaunches:
             launch.set_dim((length, call.dim[1]))
         launch.launch()
 
+    def _replay(self, key: tuple[str, int, int], body) -> None:
+        """Launch the graph of ``key``, capturing ``body`` (the launches) into it the first time."""
+        graph = self.graphs.get(key)
+        if graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                body()
+            graph = self.graphs[key] = capture.graph
+        wp.capture_launch(graph)
+
     def forward(self, start: int, length: int, *, record: bool) -> None:
         """Run ``length`` steps from step ``start`` (rows 0 → length); ``record``: keep what backward needs."""
+        if self.graphs is not None:
+            self._replay(("forward", start, length), lambda: self._forward_launches(start, length))
+            return
         self._tape = wp.Tape() if (record and self.engine == "tape") else None
         if self._tape is not None:
             self._tape.__enter__()
         try:
-            for call in self.calls:
-                if not call.per_step:
-                    self._run(call, call.forward, 0, start, length)
-            for j in range(length):
-                for call in self.calls:
-                    if call.per_step:
-                        self._run(call, call.forward, j, start + j, length)
+            self._forward_launches(start, length)
         finally:
             if self._tape is not None:
                 self._tape.__exit__(None, None, None)
+
+    def _forward_launches(self, start: int, length: int) -> None:
+        for call in self.calls:
+            if not call.per_step:
+                self._run(call, call.forward, 0, start, length)
+        for j in range(length):
+            for call in self.calls:
+                if call.per_step:
+                    self._run(call, call.forward, j, start + j, length)
 
     def backward(self, start: int, length: int) -> None:
         """Adjoints of the segment just run forward, from its seeded last row back to row 0."""
@@ -254,6 +280,12 @@ class SegmentLaunches:
             self._tape.backward()
             self._tape = None
             return
+        if self.graphs is not None:
+            self._replay(("backward", start, length), lambda: self._backward_launches(start, length))
+            return
+        self._backward_launches(start, length)
+
+    def _backward_launches(self, start: int, length: int) -> None:
         for j in reversed(range(length)):
             for call in reversed(self.calls):
                 if call.per_step:

@@ -277,6 +277,44 @@ def test_checkpointed_gradient_equals_single_segment(inchworm):
     np.testing.assert_allclose(whole.score.fitness, segmented.score.fitness, rtol=0, atol=1e-7)
 
 
+@pytest.mark.parametrize("kind", ["cpg", "opcodes"])
+def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
+    """Captured graphs (CUDA graphs on the GPU) give the launch-by-launch engine's gradients and scores
+    bit for bit, also for a second batch of the same layout replayed through the first batch's graphs,
+    after a batch of another layout, and back again."""
+    make = _cpg if kind == "cpg" else _opcodes
+    a = [make(inchworm, s) for s in range(3)]
+    b = [make(inchworm, s) for s in range(3, 6)] if kind == "cpg" else [
+        p.with_parameters(p.parameters() * 0.9, OpcodeConfig(min_duration=1e-3)) for p in a]
+    other = [make(inchworm, 7)]
+    kwargs = {"seconds": 0.2, "device": device, "settings": GradientSettings(temperature=0.01, checkpoint_steps=17)}
+    graphed = DiffSimulator(inchworm, Task("walk"), graphs=True, **kwargs)
+    plain = DiffSimulator(inchworm, Task("walk"), graphs=False, **kwargs)
+    for batch in (a, b, other, a):
+        got, want = graphed.gradient(batch), plain.gradient(batch)
+        for g, w in zip(got.gradients, want.gradients, strict=True):
+            np.testing.assert_array_equal(g, w)
+        np.testing.assert_array_equal(got.score.fitness, want.score.fitness)
+        np.testing.assert_array_equal(graphed.rollout(batch).score.fitness, want.score.fitness)
+    assert not np.array_equal(graphed.gradient(a).gradients[0], graphed.gradient(b).gradients[0])
+    layouts = {key[:3] for key in graphed._held}
+    assert layouts == {(3, 17, True), (1, 17, True), (3, 17, False), (1, 17, False)}
+    launches = next(iter(graphed._held.values()))[2]
+    assert launches.graphs and all(key[0] in ("forward", "backward") for key in launches.graphs)
+
+
+def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
+    """Only the most recent HELD_LAYOUTS batch layouts keep their launches and graphs."""
+    from crawlies.kernels.diff import HELD_LAYOUTS
+
+    sim = DiffSimulator(inchworm, Task("walk"), seconds=0.02, device="cpu")
+    assert sim.graphs
+    for n in range(1, HELD_LAYOUTS + 3):
+        sim.gradient([_cpg(inchworm, s) for s in range(n)])
+    assert [key[0] for key in sim._held] == list(range(3, HELD_LAYOUTS + 3))
+    assert not DiffSimulator(inchworm, Task("walk"), engine="tape").graphs
+
+
 def test_window_as_long_as_the_horizon_is_the_exact_gradient(biped):
     """Truncated backpropagation with one window is the exact gradient; shorter windows differ but stay finite."""
     prog = [_cpg(biped)]
