@@ -7,12 +7,26 @@ tables into flat arrays; :func:`eval_controller` writes ``State.channel_command`
 from __future__ import annotations
 
 import functools
+import operator
 from collections.abc import Sequence
 
 import numpy as np
 import warp as wp
 
-from crawlies.kernels.controllers import CpgProgram, OpcodeProgram, TreeConfig, TreeProgram
+from crawlies.kernels.controllers import (
+    OP_CLOSE,
+    OP_CONTRACT,
+    OP_EXTEND,
+    OP_KIND_COUNT,
+    OP_NOTHING,
+    OP_OPEN,
+    OP_WAVE_CONTRACT,
+    OP_WAVE_EXTEND,
+    CpgProgram,
+    OpcodeProgram,
+    TreeConfig,
+    TreeProgram,
+)
 from crawlies.kernels.model import CompiledModel, Model
 from crawlies.kernels.physics import TWO_PI, SimParams, State, penetration
 
@@ -370,25 +384,123 @@ def opcode_tables(prog: OpcodeProgram, actuator_count: int, claw_count: int) -> 
 def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeProgram]) -> Control:
     c = _empty_control(cm.device)
     c.kind = CONTROL_OPCODES
+    actuators = np.array([spec.actuator_count for spec in cm.specs], dtype=np.int64)
+    claws = np.array([len(spec.claws) for spec in cm.specs], dtype=np.int64)
+    arrays = _opcode_batch(programs, actuators, claws)
+    if arrays is None:  # one program much longer than the rest: the dense tables would not pay off
+        arrays = _opcode_loop(programs, cm.specs)
+    counts, period, starts, first, steady = arrays
+    c.op_world_start = _i32(np.concatenate([[0], np.cumsum(counts)]), cm.device)
+    c.op_period = _f32(period, cm.device)
+    c.op_slot_start = _f32(starts, cm.device)
+    c.op_table_start = _i32(np.concatenate([[0], np.cumsum(counts * (actuators + claws))[:-1]]), cm.device)
+    c.op_first = _f32(first, cm.device)
+    c.op_steady = _f32(steady, cm.device)
+    return c
+
+
+def _opcode_loop(programs: Sequence[OpcodeProgram], specs) -> tuple[np.ndarray, ...]:
+    """(slot counts, periods, slot starts, first-loop tables, later-loop tables) of a batch, flattened in
+    world order, one program at a time: the reference :func:`_opcode_batch` is tested against."""
     counts, period, starts, first, steady = [], [], [], [], []
-    for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
-        try:
-            prog.validate(spec.actuator_count, len(spec.claws), _loose_opcode_config())
-        except ValueError as exc:
-            raise ValueError(f"world {w}: {exc}") from exc
+    for w, (prog, spec) in enumerate(zip(programs, specs, strict=True)):
+        _validate_world(w, prog, spec.actuator_count, len(spec.claws))
         f, s = opcode_tables(prog, spec.actuator_count, len(spec.claws))
         counts.append(len(prog.ops))
         period.append(prog.period)
         starts.append(prog.slot_starts())
         first.append(f.ravel())
         steady.append(s.ravel())
-    c.op_world_start = _i32(np.concatenate([[0], np.cumsum(counts)]), cm.device)
-    c.op_period = _f32(period, cm.device)
-    c.op_slot_start = _f32(np.concatenate(starts), cm.device)
-    c.op_table_start = _i32(np.concatenate([[0], np.cumsum([len(f) for f in first])[:-1]]), cm.device)
-    c.op_first = _f32(np.concatenate(first), cm.device)
-    c.op_steady = _f32(np.concatenate(steady), cm.device)
-    return c
+    return (np.array(counts, dtype=np.int64), np.array(period), np.concatenate(starts), np.concatenate(first),
+            np.concatenate(steady))
+
+
+def _validate_world(w: int, prog: OpcodeProgram, actuator_count: int, claw_count: int) -> None:
+    try:
+        prog.validate(actuator_count, claw_count, _loose_opcode_config())
+    except ValueError as exc:
+        raise ValueError(f"world {w}: {exc}") from exc
+
+
+_OP_FIELDS = operator.attrgetter("kind", "target", "magnitude", "duration", "stride", "count", "shift", "hold")
+#: Largest dense (world, slot, channel) table :func:`_opcode_batch` builds before leaving it to the loop.
+_DENSE_LIMIT = 2**25
+
+
+def _opcode_batch(programs: Sequence[OpcodeProgram], actuators: np.ndarray, claws: np.ndarray):
+    """:func:`_opcode_loop` for a whole batch in NumPy (a GA generation of 4,096 programs spent ~0.15 s in
+    the per-program loop): the same validation (a bad program is reported by ``OpcodeProgram.validate``'s
+    own message) and bit-identical arrays. ``None`` when the dense (world, slot, channel) tables would
+    exceed :data:`_DENSE_LIMIT` entries."""
+    w_count = len(programs)
+    counts = np.fromiter((len(p.ops) for p in programs), dtype=np.int64, count=w_count)
+    channels = actuators + claws
+    slots, width = int(counts.max(initial=0)), int(channels.max(initial=0))
+    config = _loose_opcode_config()
+    if (w_count == 0 or counts.min() < config.min_ops or slots > config.max_ops
+            or w_count * slots * max(width, 1) > _DENSE_LIMIT):
+        return None  # the loop reports bad lengths
+    ops = np.array([_OP_FIELDS(op) for p in programs for op in p.ops], dtype=np.float64).reshape(-1, 8)
+    kind, target, magnitude, duration = (ops[:, j] for j in range(4))
+    stride, count, shift, hold = (ops[:, j].astype(np.int64) for j in range(4, 8))
+    world = np.repeat(np.arange(w_count), counts)
+    slot = np.arange(len(ops)) - np.repeat(np.cumsum(counts) - counts, counts)
+    n, a, k = counts[world], actuators[world], claws[world]
+
+    # Validation: any doubt goes to the program's own validate(), which names the first bad op.
+    wave = (kind == OP_WAVE_CONTRACT) | (kind == OP_WAVE_EXTEND)
+    actuated = (kind == OP_CONTRACT) | (kind == OP_EXTEND) | wave
+    limit = np.where(kind == OP_NOTHING, 1, np.where(actuated, a, k))
+    ok = (np.isin(kind, np.arange(OP_KIND_COUNT)) & (target >= 0) & (target < np.maximum(limit, 1))
+          & ((kind == OP_NOTHING) | (limit > 0)) & (magnitude >= 0.0) & (magnitude <= 1.0)
+          & np.isfinite(duration) & (duration > 0.0))
+    ok &= np.where(wave, (stride >= 1) & (count >= 1) & (count <= a) & (np.abs(shift) <= config.max_shift)
+                   & (hold >= 0) & (hold <= config.max_hold),
+                   (stride == 1) & (count == 1) & (shift == 0) & (hold == 0))
+    for w in np.unique(world[~ok]):
+        _validate_world(int(w), programs[w], int(actuators[w]), int(claws[w]))
+    if not ok.all():
+        raise AssertionError("opcodes: the batch validation and OpcodeProgram.validate disagree")
+
+    # Writes, in the order OpcodeProgram.slot_writes applies them: by op, then member (and its antagonist).
+    members = np.where(wave, count * np.where(hold > 0, 2, 1), np.where(kind == OP_NOTHING, 0, 1))
+    e = np.repeat(np.arange(len(ops)), members)
+    j = np.arange(len(e)) - np.repeat(np.cumsum(members) - members, members)
+    held = wave[e] & (hold[e] > 0)
+    member, antagonist = np.where(held, j // 2, j), held & (j % 2 == 1)
+    u = np.select([kind[e] == OP_CONTRACT, kind[e] == OP_EXTEND, kind[e] == OP_CLOSE, kind[e] == OP_OPEN,
+                   kind[e] == OP_WAVE_CONTRACT], [-magnitude[e], magnitude[e], 1.0, -1.0, -magnitude[e]],
+                  magnitude[e])
+    u = np.where(antagonist, -u, u)
+    at = (slot[e] + member * shift[e]) % n[e]
+    at = np.where(antagonist, (at + hold[e]) % n[e], at)
+    t = target[e].astype(np.int64)
+    channel = np.where(wave[e], (t + member * stride[e]) % np.maximum(a[e], 1),
+                       np.where((kind[e] == OP_CLOSE) | (kind[e] == OP_OPEN), a[e] + t, t))
+    # The last write of each (world, slot, channel) wins: stable sort by that key keeps write order.
+    key = (world[e] * slots + at) * width + channel
+    order = np.argsort(key, kind="stable")
+    last = np.ones(len(order), dtype=bool)
+    last[:-1] = key[order][1:] != key[order][:-1]
+    table = np.full((w_count, slots, width), np.nan)
+    table.reshape(-1)[key[order][last]] = u[order][last]
+    # Commands persist: each slot's row is the latest write at or before it (first loop from zeros; later
+    # loops from the end of the previous loop, the end state of the first).
+    written = np.where(np.isnan(table), -1, np.arange(slots)[None, :, None])
+    source = np.maximum.accumulate(written, axis=1)
+    first = np.take_along_axis(table, np.maximum(source, 0), axis=1)
+    first = np.where(source >= 0, first, 0.0)
+    end = np.take_along_axis(first, (counts - 1)[:, None, None], axis=1)
+    steady = np.where(source >= 0, first, end)
+
+    rows = np.arange(slots)[None, :] < counts[:, None]
+    keep = rows[:, :, None] & (np.arange(width)[None, None, :] < channels[:, None, None])
+    d = np.zeros((w_count, slots))
+    d[rows] = duration
+    elapsed = np.cumsum(d, axis=1)  # sequential, as OpcodeProgram.slot_starts / period sum them
+    starts = np.concatenate([np.zeros((w_count, 1)), elapsed[:, :-1]], axis=1)[rows]
+    period = elapsed[np.arange(w_count), counts - 1]
+    return counts, period, starts, first[keep], steady[keep]
 
 
 @functools.cache

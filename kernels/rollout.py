@@ -96,7 +96,8 @@ def new_state(cm: CompiledModel) -> State:
     s.world_failed = wp.zeros(cm.world_count, dtype=wp.int32, device=d)
     s.world_failed_step = wp.full(cm.world_count, -1, dtype=wp.int32, device=d)
     s.world_work = wp.zeros(cm.world_count, dtype=wp.float32, device=d)
-    heights = {id(spec): spec.rest_com[1] for spec in cm.specs}  # a population repeats one spec object
+    distinct = {id(spec): spec for spec in cm.specs}  # a population repeats one spec object
+    heights = {key: spec.rest_com[1] for key, spec in distinct.items()}
     rest_com_y = np.array([heights[id(spec)] for spec in cm.specs], dtype=np.float32)
     s.world_com_max_y = wp.array(rest_com_y, dtype=wp.float32, device=d)
     return s

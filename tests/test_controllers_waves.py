@@ -208,3 +208,48 @@ def test_wave_weight_zero_draws_no_waves():
     config = OpcodeConfig(wave_weight=0.0)
     programs = [OpcodeProgram.random(rng, 8, 1, config) for _ in range(50)]
     assert not any(op.kind in WAVE_KINDS for p in programs for op in p.ops)
+
+
+# -- the batched compiler ------------------------------------------------------------------------------------
+def _mixed_batch(seed: int, count: int):
+    """``count`` random programs (wave ops, claws, nothing ops, negative shifts) over two morphologies."""
+    from crawlies.creatures.library import builtin_creature
+
+    rng = np.random.default_rng(seed)
+    specs = [_ladder(3), builtin_creature("crab-3d"), _ladder(2)]
+    config = OpcodeConfig(min_ops=1, max_ops=12, wave_weight=3.0, max_hold=12)
+    worlds = [specs[i] for i in rng.integers(0, len(specs), count)]
+    programs = [OpcodeProgram.random(rng, s.actuator_count, len(s.claws), config) for s in worlds]
+    return worlds, programs
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_batched_opcode_compiler_equals_the_program_loop(seed):
+    """The NumPy batch compiler gives the per-program loop's arrays bit for bit (mixed morphologies)."""
+    from crawlies.kernels.control import _opcode_batch, _opcode_loop
+
+    worlds, programs = _mixed_batch(seed, 64)
+    actuators = np.array([s.actuator_count for s in worlds])
+    claws = np.array([len(s.claws) for s in worlds])
+    assert any(op.kind in WAVE_KINDS and op.hold for p in programs for op in p.ops)
+    assert any(op.kind in WAVE_KINDS and op.shift < 0 for p in programs for op in p.ops)
+    batch, loop = _opcode_batch(programs, actuators, claws), _opcode_loop(programs, worlds)
+    for got, want in zip(batch, loop, strict=True):
+        assert got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+
+
+def test_batched_opcode_compiler_reports_the_bad_program_as_before():
+    """A bad op in world 5 of a batch: the error names the world and the op field, as the loop did."""
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.model import compile_model
+
+    worlds, programs = _mixed_batch(0, 8)
+    spec = worlds[5]
+    programs[5] = OpcodeProgram((Op(OP_NOTHING, 0, 0.0, 0.1), Op(OP_CONTRACT, spec.actuator_count, 0.5, 0.1)))
+    cm = compile_model(worlds, "cpu")
+    with pytest.raises(ValueError, match=r"world 5: opcodes: op 1: target"):
+        compile_control(cm, programs, 1.0)
+    programs[5] = OpcodeProgram((Op(OP_EXTEND, 0, float("nan"), 0.1),))
+    with pytest.raises(ValueError, match=r"world 5: opcodes: op 0: magnitude"):
+        compile_control(cm, programs, 1.0)
