@@ -24,6 +24,7 @@ batch's controller into its arrays.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -246,8 +247,15 @@ class SegmentLaunches:
         """Launch the graph of ``key``, capturing ``body`` (the launches) into it the first time."""
         graph = self.graphs.get(key)
         if graph is None:
-            with wp.ScopedCapture(device=self.device) as capture:
+            try:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    body()  # recorded, not run
+            except Exception as exc:  # a driver or Warp build that cannot capture: same launches, one by one
+                warnings.warn(f"graph capture failed on {self.device} ({exc}); launching kernel by kernel",
+                              RuntimeWarning, stacklevel=3)
+                self.graphs = None
                 body()
+                return
             graph = self.graphs[key] = capture.graph
         wp.capture_launch(graph)
 

@@ -303,6 +303,31 @@ def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
     assert launches.graphs and all(key[0] in ("forward", "backward") for key in launches.graphs)
 
 
+def test_failed_graph_capture_falls_back_to_launches(inchworm, monkeypatch):
+    """Where capture fails (an old driver, say), the same launches run one by one, with a warning."""
+    from crawlies.kernels import diff_launch
+
+    class Refuse:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def __enter__(self):
+            raise RuntimeError("capture not supported")
+
+        def __exit__(self, *exc):
+            return False
+
+    progs = [_cpg(inchworm, s) for s in range(2)]
+    kwargs = {"seconds": 0.05, "device": "cpu"}
+    want = DiffSimulator(inchworm, Task("walk"), graphs=False, **kwargs).gradient(progs)
+    monkeypatch.setattr(diff_launch.wp, "ScopedCapture", Refuse)
+    sim = DiffSimulator(inchworm, Task("walk"), graphs=True, **kwargs)
+    with pytest.warns(RuntimeWarning, match="graph capture failed"):
+        got = sim.gradient(progs)
+    for g, w in zip(got.gradients, want.gradients, strict=True):
+        np.testing.assert_array_equal(g, w)
+
+
 def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
     """Only the most recent HELD_LAYOUTS batch layouts keep their launches and graphs."""
     from crawlies.kernels.diff import HELD_LAYOUTS
