@@ -253,11 +253,16 @@ def main(argv: list[str] | None = None) -> int:
         population = args.generation or (4096 if gpu else 256)
         for path in ["auto", *([p for p in ("unrolled", "tiled") if p in paths] if gpu else [])]:
             t = bench_generation(spec, population, device, path=path)
-            gen.append((population, path, t))
+            gen.append((population, f" × 10 s, fitness included, Evaluator path {path}", t))
             print(f"GA generation ({path} path): {population} x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
+        # The same evaluate with 1-step rollouts: what a generation costs besides the kernel (compiling the
+        # controllers, fresh state, copies, scoring).
+        t = bench_generation(spec, population, device, seconds=0.001)
+        gen.append((population, ", host work alone: the same evaluate with 1-step rollouts", t))
+        print(f"GA generation host work: {population} x {spec.name} x 1 step evaluated in {t:.3f} s", flush=True)
         if gpu and population != 256:
             t = bench_generation(spec, 256, device, path="auto")
-            gen.append((256, "auto", t))
+            gen.append((256, " × 10 s, fitness included, Evaluator path auto", t))
             print(f"GA generation (auto path): 256 x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
     mem_worlds = 8 if args.smoke else (65536 if gpu else 4096)
     mem = memory_per_world(spec, mem_worlds, device)
@@ -309,10 +314,9 @@ def _write(args, rows, paths, spec, device, steps, gen, mem, mem_worlds) -> None
             + (f"{two / one:.2f}× | " if two and one else "- | ")
             + f"{best / spec.spring_count * 1e-3:,.0f} |"
         )
-    for population, path, t in gen:
+    for population, label, t in gen:
         lines.append(
-            f"\nOne GA generation ({population:,} op-code genomes × {spec.name} × 10 s, fitness included, "
-            f"Evaluator path {path}): {t:.3f} s"
+            f"\nOne GA generation ({population:,} op-code genomes × {spec.name}{label}): {t:.3f} s"
         )
     lines.append(
         f"\nDevice memory per world (model + state + op-code controller arrays, {mem_worlds:,} worlds): {mem[0]:,.0f} B"
