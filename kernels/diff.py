@@ -171,7 +171,7 @@ class DiffSimulator:
             ``"replay-generated"`` (recorded launches, Warp's generated adjoints) or ``"tape"`` (a ``wp.Tape`` per
             segment, the slower reference); see :mod:`crawlies.kernels.diff_launch`.
         graphs: Replay engines: capture each segment's launches into a Warp graph (CUDA graph on the GPU)
-            and replay it (``None``: yes for the replay engines). The graphs of the last
+            and replay it (``None``: on CUDA devices). The graphs of the last
             :data:`HELD_LAYOUTS` batch layouts (world count and controller array shapes) are kept, so
             repeated gradients of same-shaped batches — every step of ``grad``, NLopt's LD_* and the
             hybrid's refinement — capture once.
@@ -194,13 +194,16 @@ class DiffSimulator:
         if graphs is not None and not isinstance(graphs, bool):
             raise ValueError(f"graphs: expected True, False or None, got {graphs!r}")
         self.creature, self.task, self.engine = creature, task, engine
-        self.graphs = engine != "tape" if graphs is None else graphs and engine != "tape"
+
         self.options = task.sim_options(creature, options or SimOptions())
         self.seconds = float(seconds)
         self.steps = self.options.steps_for(seconds)
         if self.steps < 1:
             raise ValueError(f"seconds: expected at least one step ({self.options.dt} s), got {seconds!r}")
         self.device = resolve_device(device)
+        # On the CPU the kernels, not the launches, dominate but capturing costs about one extra pass and the
+        # recorded commands ~150 MiB at 256 worlds × 10 s (measured): graphs by default on CUDA only.
+        self.graphs = engine != "tape" and (self.device.startswith("cuda") if graphs is None else graphs)
         self.settings = settings or GradientSettings()
         self.params = sim_params(self.options)
         # integrate_node always adds the forward contact law; with smoothing on it gets these parameters, for

@@ -290,6 +290,7 @@ def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
     kwargs = {"seconds": 0.2, "device": device, "settings": GradientSettings(temperature=0.01, checkpoint_steps=17)}
     graphed = DiffSimulator(inchworm, Task("walk"), graphs=True, **kwargs)
     plain = DiffSimulator(inchworm, Task("walk"), graphs=False, **kwargs)
+    assert DiffSimulator(inchworm, Task("walk"), **kwargs).graphs == device.startswith("cuda")  # the default
     for batch in (a, b, other, a):
         got, want = graphed.gradient(batch), plain.gradient(batch)
         for g, w in zip(got.gradients, want.gradients, strict=True):
@@ -332,8 +333,8 @@ def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
     """Only the most recent HELD_LAYOUTS batch layouts keep their launches and graphs."""
     from crawlies.kernels.diff import HELD_LAYOUTS
 
-    sim = DiffSimulator(inchworm, Task("walk"), seconds=0.02, device="cpu")
-    assert sim.graphs
+    sim = DiffSimulator(inchworm, Task("walk"), seconds=0.02, device="cpu", graphs=True)
+    assert sim.graphs and not DiffSimulator(inchworm, Task("walk"), device="cpu").graphs  # CPU default: off
     for n in range(1, HELD_LAYOUTS + 3):
         sim.gradient([_cpg(inchworm, s) for s in range(n)])
     assert [key[0] for key in sim._held] == list(range(3, HELD_LAYOUTS + 3))
