@@ -27,8 +27,11 @@ are not differentiated (their sensors make them closed loop and piecewise).
 
 from __future__ import annotations
 
+import itertools
 import math
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,6 +178,9 @@ class DiffSimulator:
             :data:`HELD_LAYOUTS` batch layouts (world count and controller array shapes) are kept, so
             repeated gradients of same-shaped batches — every step of ``grad``, NLopt's LD_* and the
             hybrid's refinement — capture once.
+        threads: CPU only: shard each batch over this many threads, as the ``Evaluator`` does (``None``: one
+            per core). Each shard has its own buffers and the segment length of the whole batch, so results
+            are bit-identical for any thread count.
     """
 
     def __init__(
@@ -188,6 +194,7 @@ class DiffSimulator:
         settings: GradientSettings | None = None,
         engine: str = "replay",
         graphs: bool | None = None,
+        threads: int | None = None,
     ) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine: expected one of {ENGINES}, got {engine!r}")
@@ -211,34 +218,78 @@ class DiffSimulator:
         self.params_no_contact = sim_params(self.options)
         self.params_no_contact.ground_stiffness = 0.0
         self.params_no_contact.ground_damping = 0.0
+        if threads is None:
+            threads = os.cpu_count() or 1
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads: expected an integer >= 1, got {threads!r}")
+        self.threads = 1 if self.device.startswith("cuda") else threads
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self._models: dict[int, CompiledModel] = {}
-        self._buffers: dict[tuple[int, int], DiffBuffers] = {}
+        #: (shard world count, segment steps, shard index) -> buffers.
+        self._buffers: dict[tuple[int, int, int], DiffBuffers] = {}
         #: With graphs: (buffers key, adjoint, control layout) -> (control, gradient arrays, launches).
         self._held: dict[tuple, tuple[Control, dict[str, wp.array], SegmentLaunches]] = {}
 
     # -- public ------------------------------------------------------------------------------------------
     def rollout(self, programs: Sequence[CpgProgram | OpcodeProgram], *, keep_positions: bool = False) -> DiffRollout:
         """The differentiable path's forward pass alone (smoothed as the settings say)."""
-        b = self._buffers_for(len(programs))
-        launches, _ = self._prepare(b, programs, adjoint=False)
-        forward = self._forward(b, launches, record_last=False, keep_positions=keep_positions)
+        parts = self._run_shards(programs, adjoint=False, keep_positions=keep_positions)
+        forward = self._merge([f for f, _ in parts])
         return DiffRollout(forward["score"], forward.get("positions"))
 
     def gradient(self, programs: Sequence[CpgProgram | OpcodeProgram]) -> GradientResult:
         """d fitness / d parameters of each program (one world each), and the diff path's own score."""
-        b = self._buffers_for(len(programs))
-        launches, arrays = self._prepare(b, programs, adjoint=True)
-        forward = self._forward(b, launches, record_last=True, keep_positions=False)
-        self._backward(b, launches, forward)
-        raw = {name: a.grad.numpy().astype(np.float64) for name, a in arrays.items()}
-        if isinstance(programs[0], CpgProgram):
-            grads = cpg_gradients(raw, b.cm)
-        else:
-            grads = opcode_gradients(raw, list(programs), self.creature)
+        parts = self._run_shards(programs, adjoint=True, keep_positions=False)
+        forward = self._merge([f for f, _ in parts])
+        grads = [g for _, shard in parts for g in shard]
         failed = forward["score"].failed
         valid = ~failed & np.array([bool(np.all(np.isfinite(g))) for g in grads])
         grads = [g if ok else np.zeros_like(g) for g, ok in zip(grads, valid, strict=True)]
         return GradientResult(forward["score"], grads, valid)
+
+    def _run_shards(self, programs, *, adjoint: bool, keep_positions: bool) -> list[tuple[dict, list]]:
+        """Per shard of the batch: (forward pass dict, gradients). Shards are prepared one after another
+        (compiling, recording launches) and run in the thread pool."""
+        programs = list(programs)
+        if not programs:
+            raise ValueError("programs: expected at least one program, got none")
+        segment = self.segment_steps(len(programs))
+        shards = min(self.threads, max(1, len(programs) // 8))
+        bounds = np.linspace(0, len(programs), shards + 1).round().astype(int)
+        jobs = []
+        for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+            part = programs[a:b]
+            buffers = self._buffers_for(len(part), segment, i)
+            jobs.append((buffers, part, *self._prepare(buffers, part, adjoint=adjoint)))
+
+        def run(job) -> tuple[dict, list]:
+            b, part, launches, arrays = job
+            forward = self._forward(b, launches, record_last=adjoint, keep_positions=keep_positions)
+            if not adjoint:
+                return forward, []
+            self._backward(b, launches, forward)
+            raw = {name: a.grad.numpy().astype(np.float64) for name, a in arrays.items()}
+            if isinstance(part[0], CpgProgram):
+                return forward, cpg_gradients(raw, b.cm)
+            return forward, opcode_gradients(raw, part, self.creature)
+
+        if self._pool is None or len(jobs) == 1:
+            return [run(job) for job in jobs]
+        return list(self._pool.map(run, jobs))
+
+    def _merge(self, forwards: list[dict]) -> dict:
+        """One forward dict (and its score) from the shards', in world order."""
+        if len(forwards) == 1:
+            return forwards[0]
+        out = {"final_com": np.concatenate([f["final_com"] for f in forwards]),
+               "com_y": np.concatenate([f["com_y"] for f in forwards], axis=1),
+               "work": np.concatenate([f["work"] for f in forwards]),
+               "failed": np.concatenate([f["failed"] for f in forwards])}
+        out["score"] = score(self.task, self.creature, out["final_com"], out["com_y"].max(axis=0), out["work"],
+                             out["failed"])
+        if "positions" in forwards[0]:
+            out["positions"] = np.concatenate([f["positions"] for f in forwards])
+        return out
 
     def segment_steps(self, world_count: int) -> int:
         """Steps per segment (checkpoint interval, or window) for a batch of ``world_count`` worlds."""
@@ -257,12 +308,11 @@ class DiffSimulator:
             self._models[world_count] = compile_model([self.creature] * world_count, self.device)
         return self._models[world_count]
 
-    def _buffers_for(self, world_count: int) -> DiffBuffers:
-        if world_count < 1:
-            raise ValueError("programs: expected at least one program, got none")
-        key = (world_count, self.segment_steps(world_count))
+    def _buffers_for(self, world_count: int, segment_steps: int, shard: int = 0) -> DiffBuffers:
+        key = (world_count, segment_steps, shard)
         if key not in self._buffers:
-            self._buffers[key] = DiffBuffers(self._model(world_count), key[1], math.ceil(self.steps / key[1]))
+            self._buffers[key] = DiffBuffers(self._model(world_count), segment_steps,
+                                             math.ceil(self.steps / segment_steps))
         return self._buffers[key]
 
     def _prepare(self, b: DiffBuffers, programs, *, adjoint: bool) -> tuple[SegmentLaunches, dict[str, wp.array]]:
@@ -277,7 +327,7 @@ class DiffSimulator:
         control = compile_control(b.cm, list(programs), self.seconds)
         names = ("cpg_frequency", "cpg_amplitude", "cpg_phase", "cpg_offset") if isinstance(first, CpgProgram) \
             else ("op_first", "op_steady", "op_slot_start", "op_period")
-        key = (b.cm.world_count, b.segment_steps, adjoint, control_layout(control))
+        key = (b.cm.world_count, b.segment_steps, id(b), adjoint, control_layout(control))
         if self.graphs and key in self._held:
             held, arrays, launches = self._held.pop(key)
             copy_control(held, control)

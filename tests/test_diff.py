@@ -298,7 +298,7 @@ def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
         np.testing.assert_array_equal(got.score.fitness, want.score.fitness)
         np.testing.assert_array_equal(graphed.rollout(batch).score.fitness, want.score.fitness)
     assert not np.array_equal(graphed.gradient(a).gradients[0], graphed.gradient(b).gradients[0])
-    layouts = {key[:3] for key in graphed._held}
+    layouts = {(key[0], key[1], key[3]) for key in graphed._held}
     assert layouts == {(3, 17, True), (1, 17, True), (3, 17, False), (1, 17, False)}
     launches = next(iter(graphed._held.values()))[2]
     assert launches.graphs and all(key[0] in ("forward", "backward") for key in launches.graphs)
@@ -339,6 +339,28 @@ def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
         sim.gradient([_cpg(inchworm, s) for s in range(n)])
     assert [key[0] for key in sim._held] == list(range(3, HELD_LAYOUTS + 3))
     assert not DiffSimulator(inchworm, Task("walk"), engine="tape").graphs
+
+
+@pytest.mark.parametrize("kind", ["cpg", "opcodes"])
+def test_cpu_shards_give_the_single_thread_results_bit_for_bit(inchworm, kind):
+    """A batch split over 2 or 3 CPU threads gives one thread's gradients, scores and positions exactly."""
+    make = _cpg if kind == "cpg" else _opcodes
+    progs = [make(inchworm, s) for s in range(24)]
+    settings = GradientSettings(temperature=0.01, checkpoint_steps=17)
+    kwargs = {"seconds": 0.1, "device": "cpu", "settings": settings}
+    one = DiffSimulator(inchworm, Task("walk"), threads=1, **kwargs)
+    want, want_traj = one.gradient(progs), one.rollout(progs, keep_positions=True)
+    for threads in (2, 3):
+        sim = DiffSimulator(inchworm, Task("walk"), threads=threads, **kwargs)
+        got, traj = sim.gradient(progs), sim.rollout(progs, keep_positions=True)
+        assert len({key[2] for key in sim._buffers}) == threads  # the batch really was split
+        for g, w in zip(got.gradients, want.gradients, strict=True):
+            np.testing.assert_array_equal(g, w)
+        np.testing.assert_array_equal(got.score.fitness, want.score.fitness)
+        np.testing.assert_array_equal(got.valid, want.valid)
+        np.testing.assert_array_equal(traj.positions, want_traj.positions)
+    with pytest.raises(ValueError, match="threads"):
+        DiffSimulator(inchworm, Task("walk"), threads=0)
 
 
 def test_window_as_long_as_the_horizon_is_the_exact_gradient(biped):
