@@ -29,11 +29,19 @@ from pathlib import Path
 
 import numpy as np
 
-#: The built-in creatures of the ``legged`` family (see crawlies.creatures.library): the walkers.
-WALKERS = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
+
+def walkers() -> tuple[str, ...]:
+    """Every built-in creature, in library order: all of them walk (crawlers and legged alike), and
+    scripts/bench_evolve.py measures the same ten. Read lazily so ``--help`` stays fast."""
+    from crawlies.creatures.library import BUILTIN_CREATURES
+
+    return tuple(BUILTIN_CREATURES)
+
+
 TARGET = 0.02
 #: ``walk-loop``'s default loop weight: metres of distance traded per metre of loop mismatch (at 20, 17 of
-#: the 18 benchmark CPG gaits met the target; at 40, all 36 gaits: benchmarks/loop.md).
+#: the 18 legged walkers' CPG gaits met the target; at 40, all 36 of theirs, and 58 of the 60 gaits of all
+#: ten built-ins: benchmarks/loop.md).
 LOOP_WEIGHT = 40.0
 
 
@@ -162,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("inputs", nargs="*", help="run directories, best.json files or traj.npz files")
     parser.add_argument("--evolve", action="store_true", help="evolve a walking gait for each creature first")
     parser.add_argument("--random-cpg", action="store_true", help="random periodic CPG controllers")
-    parser.add_argument("--creatures", default=",".join(WALKERS), help="comma-separated (default: the walkers)")
+    parser.add_argument("--creatures", default=None,
+                        help="comma-separated (default: every built-in creature, all of them walkers)")
     parser.add_argument("--task", default="walk-loop",
                         help="--evolve: tasks, comma-separated; walk-loop: walk with --loop-weight, walk-loopW: with "
                         "weight W (default walk-loop)")
@@ -181,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="also write the table (Markdown) here")
     args = parser.parse_args(argv)
 
-    creatures = [c for c in args.creatures.split(",") if c]
+    creatures = [c for c in (args.creatures or ",".join(walkers())).split(",") if c]
     started, load_before = time.perf_counter(), os.getloadavg()
     rows: list[Row] = from_files(args.inputs) if args.inputs else []
     if args.smoke:
