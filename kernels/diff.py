@@ -56,6 +56,13 @@ __all__ = ["DiffRollout", "DiffSimulator", "GradientResult", "GradientSettings",
 SINGLE_SEGMENT_BYTES = 256 * 2**20
 #: With graphs, the launches (and captured graphs) of this many batch layouts are kept.
 HELD_LAYOUTS = 4
+#: CPU batches are sharded over threads only in shards of at least this many worlds: below it the
+#: per-launch Python of two shards, serialised by the GIL, costs more than the second core gives back
+#: (quadruped-2d CPG gradients of 1 s, 1 → 2 threads: 16 worlds 0.53×, 64 worlds 0.76×, 256 worlds 1.26×,
+#: 512 worlds 1.70×). Replaying graphs needs no Python per launch, so shards may be smaller (with
+#: ``graphs=True``, repeated calls: 64 worlds 1.69×, 256 worlds 1.84×).
+MIN_SHARD_WORLDS = 128
+MIN_SHARD_WORLDS_GRAPHS = 32
 
 
 @dataclass(frozen=True)
@@ -254,13 +261,16 @@ class DiffSimulator:
         if not programs:
             raise ValueError("programs: expected at least one program, got none")
         segment = self.segment_steps(len(programs))
-        shards = min(self.threads, max(1, len(programs) // 8))
+        per_shard = MIN_SHARD_WORLDS_GRAPHS if self.graphs else MIN_SHARD_WORLDS
+        shards = min(self.threads, max(1, len(programs) // per_shard))
         bounds = np.linspace(0, len(programs), shards + 1).round().astype(int)
-        jobs = []
+        jobs, fresh = [], False
         for i, (a, b) in enumerate(itertools.pairwise(bounds)):
             part = programs[a:b]
             buffers = self._buffers_for(len(part), segment, i)
-            jobs.append((buffers, part, *self._prepare(buffers, part, adjoint=adjoint)))
+            launches, arrays = self._prepare(buffers, part, adjoint=adjoint)
+            fresh |= launches.graphs is not None and not launches.graphs
+            jobs.append((buffers, part, launches, arrays))
 
         def run(job) -> tuple[dict, list]:
             b, part, launches, arrays = job
@@ -273,7 +283,8 @@ class DiffSimulator:
                 return forward, cpg_gradients(raw, b.cm)
             return forward, opcode_gradients(raw, part, self.creature)
 
-        if self._pool is None or len(jobs) == 1:
+        # A CPU graph capture records every launch on the device, from any thread: capture one shard at a time.
+        if self._pool is None or len(jobs) == 1 or fresh:
             return [run(job) for job in jobs]
         return list(self._pool.map(run, jobs))
 

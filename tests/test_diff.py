@@ -341,26 +341,44 @@ def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
     assert not DiffSimulator(inchworm, Task("walk"), engine="tape").graphs
 
 
+@pytest.mark.parametrize("graphs", [False, True], ids=["launches", "graphs"])
 @pytest.mark.parametrize("kind", ["cpg", "opcodes"])
-def test_cpu_shards_give_the_single_thread_results_bit_for_bit(inchworm, kind):
-    """A batch split over 2 or 3 CPU threads gives one thread's gradients, scores and positions exactly."""
+def test_cpu_shards_give_the_single_thread_results_bit_for_bit(inchworm, kind, graphs, monkeypatch):
+    """A batch split over 2 or 3 CPU threads gives one thread's gradients, scores and positions exactly, also
+    replaying graphs (captured one shard at a time, then replayed in parallel)."""
+    from crawlies.kernels import diff
+
+    monkeypatch.setattr(diff, "MIN_SHARD_WORLDS", 8)
+    monkeypatch.setattr(diff, "MIN_SHARD_WORLDS_GRAPHS", 8)
     make = _cpg if kind == "cpg" else _opcodes
     progs = [make(inchworm, s) for s in range(24)]
     settings = GradientSettings(temperature=0.01, checkpoint_steps=17)
     kwargs = {"seconds": 0.1, "device": "cpu", "settings": settings}
-    one = DiffSimulator(inchworm, Task("walk"), threads=1, **kwargs)
+    one = DiffSimulator(inchworm, Task("walk"), threads=1, graphs=False, **kwargs)
     want, want_traj = one.gradient(progs), one.rollout(progs, keep_positions=True)
     for threads in (2, 3):
-        sim = DiffSimulator(inchworm, Task("walk"), threads=threads, **kwargs)
-        got, traj = sim.gradient(progs), sim.rollout(progs, keep_positions=True)
-        assert len({key[2] for key in sim._buffers}) == threads  # the batch really was split
-        for g, w in zip(got.gradients, want.gradients, strict=True):
-            np.testing.assert_array_equal(g, w)
-        np.testing.assert_array_equal(got.score.fitness, want.score.fitness)
-        np.testing.assert_array_equal(got.valid, want.valid)
-        np.testing.assert_array_equal(traj.positions, want_traj.positions)
+        sim = DiffSimulator(inchworm, Task("walk"), threads=threads, graphs=graphs, **kwargs)
+        for _ in range(2 if graphs else 1):  # with graphs: the capturing call, then a parallel replay
+            got, traj = sim.gradient(progs), sim.rollout(progs, keep_positions=True)
+            assert len({key[2] for key in sim._buffers}) == threads  # the batch really was split
+            for g, w in zip(got.gradients, want.gradients, strict=True):
+                np.testing.assert_array_equal(g, w)
+            np.testing.assert_array_equal(got.score.fitness, want.score.fitness)
+            np.testing.assert_array_equal(got.valid, want.valid)
+            np.testing.assert_array_equal(traj.positions, want_traj.positions)
+        if graphs:
+            assert all(launches.graphs for _, _, launches in sim._held.values())  # no capture fell back
     with pytest.raises(ValueError, match="threads"):
         DiffSimulator(inchworm, Task("walk"), threads=0)
+
+
+def test_small_cpu_batches_stay_on_one_thread(inchworm):
+    """Below MIN_SHARD_WORLDS worlds per shard the batch is not split (two shards would be slower)."""
+    from crawlies.kernels.diff import MIN_SHARD_WORLDS
+
+    sim = DiffSimulator(inchworm, Task("walk"), seconds=0.01, device="cpu", threads=2)
+    sim.gradient([_cpg(inchworm, s) for s in range(2 * MIN_SHARD_WORLDS - 1)])
+    assert {key[2] for key in sim._buffers} == {0}
 
 
 def test_window_as_long_as_the_horizon_is_the_exact_gradient(biped):
