@@ -40,9 +40,10 @@ REFINEMENT_SETTINGS = GradientSettings(temperature=0.02, window_seconds=1.0)
 
 
 def diff_simulator_for(evaluator: Evaluator, settings: GradientSettings | None = None) -> DiffSimulator:
-    """The differentiable twin of ``evaluator`` (same creature, task, physics, horizon and device)."""
+    """The differentiable twin of ``evaluator`` (same creature, task, physics, horizon, device and CPU threads)."""
     return DiffSimulator(evaluator.creature, evaluator.task, options=evaluator.options, seconds=evaluator.seconds,
-                         device=evaluator.device, settings=settings or REFINEMENT_SETTINGS)
+                         device=evaluator.device, settings=settings or REFINEMENT_SETTINGS,
+                         threads=getattr(evaluator, "threads", None))
 
 
 class GradientMixin:
