@@ -24,12 +24,13 @@ import logging
 import math
 import os
 import re
-import tempfile
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from crawlies.creatures.format import temp_file_beside
 
 if TYPE_CHECKING:
     from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
@@ -361,7 +362,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` so that ``path`` holds either the old or the new content, never a mix (temp file in
     the same directory, fsync, ``os.replace``, fsync of the directory)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = temp_file_beside(path)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(text)

@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
+import secrets
 import tomllib
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -328,7 +328,7 @@ def save_creature(spec: CreatureSpec, path: str | os.PathLike[str], *, header: s
     validate_spec(spec, source=str(path))
     text = "".join(f"# {line}\n" for line in header.splitlines()) + creature_file_text(spec, suffix)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = temp_file_beside(path)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(text)
@@ -337,6 +337,19 @@ def save_creature(spec: CreatureSpec, path: str | os.PathLike[str], *, header: s
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def temp_file_beside(path: Path) -> tuple[int, Path]:
+    """(open descriptor, path) of a new, uniquely named hidden file in ``path``'s directory, to be written and
+    ``os.replace``-d onto ``path``. Created like ``open(..., "w")`` would (mode 0o666 less the umask), not
+    0o600 as ``tempfile.mkstemp`` makes it, so a file replaced this way keeps the usual permissions."""
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{path.parent}: could not create a temporary file for {path.name}")
 
 
 def load_creature(name_or_path: str | os.PathLike[str]) -> CreatureSpec:

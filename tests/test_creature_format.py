@@ -359,3 +359,25 @@ def test_unparseable_files_name_the_file(tmp_path: Path, name: str, content: byt
     path.write_bytes(content)
     with pytest.raises(CreatureFormatError, match=pattern):
         load_creature(path)
+
+
+def test_atomically_written_files_get_the_usual_permissions(tmp_path):
+    """Creature files and run-directory files written atomically get 0o666 less the umask, as open() gives,
+    not mkstemp's 0o600, and leave no temporary files behind."""
+    import os
+
+    from crawlies.creatures.format import save_creature
+    from crawlies.creatures.library import builtin_creature
+    from crawlies.runs import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        save_creature(builtin_creature("worm-2d"), tmp_path / "worm.toml")
+        atomic_write_text(tmp_path / "log.txt", "x")
+        atomic_write_text(tmp_path / "log.txt", "y")  # replacing keeps the mode too
+    finally:
+        os.umask(old)
+    for name in ("worm.toml", "log.txt"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "log.txt").read_text() == "y"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.txt", "worm.toml"]
