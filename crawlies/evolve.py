@@ -464,7 +464,8 @@ def replay(
     trajectory, saved = None, None
     if out is not None or record:
         trajectory, score = evaluator.replay(program, record_every=max(1, round(1.0 / (fps * options.dt))))
-        trajectory = replace(trajectory, metadata={"source": source, "fitness": float(score.fitness[0])})
+        trajectory = replace(trajectory, metadata={"source": source, "task": task.label,
+                                                   "fitness": float(score.fitness[0])})
         if out is not None:
             saved = trajectory.save(out)
     else:

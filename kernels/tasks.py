@@ -71,6 +71,11 @@ class Task:
         return self.name != "walk-efficient"
 
     @property
+    def label(self) -> str:
+        """Short human-readable name for captions and titles: ``walk``, ``walk (loop weight 40)``."""
+        return f"{self.name} (loop weight {self.loop_weight:g})" if self.scores_loops else self.name
+
+    @property
     def scores_loops(self) -> bool:
         """Whether the fitness includes the loop penalty (and so needs recorded frames)."""
         return self.loop_weight > 0

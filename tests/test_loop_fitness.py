@@ -143,5 +143,9 @@ def test_evolve_with_a_loop_task_replays_its_fitness(tmp_path):
     )
     again = replay(run)
     assert again.matches and again.fitness == result.fitness
+    recorded = replay(run, record=True)  # the caption and plot title name the loop-aware task
+    assert recorded.trajectory.metadata["task"] == "walk (loop weight 20)" == Task.from_dict(
+        {"name": "walk", "loop_weight": 20.0}).label
+    assert Task("jump").label == "jump"
     assert again.score.loop_mismatch is not None
     assert again.fitness == pytest.approx(again.score.distance[0] - 20.0 * again.score.loop_mismatch[0])

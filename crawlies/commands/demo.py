@@ -124,11 +124,12 @@ def _run(args) -> int:
         progress.close()
     replayed = replay(out, device=args.device, record=True, fps=100.0)
     traj = replayed.trajectory
-    traj.metadata.update({"task": args.task, "fitness": replayed.fitness})
+    traj.metadata["fitness"] = replayed.fitness  # replay's metadata names the task (with its loop weight)
     video = render_trajectory(traj, out / "best.mp4", fps=30, size=preset.size, caption=caption_for(traj, creature),
                               progress=ProgressBar("rendering best.mp4"))
     unit = "m/J" if args.task == "walk-efficient" else "m"
-    plot = plot_fitness(out / "log.csv", out / "fitness.png", title=f"{traj.creature.name}: {args.task}", unit=unit)
+    title = f"{traj.creature.name}: {traj.metadata['task']}"
+    plot = plot_fitness(out / "log.csv", out / "fitness.png", title=title, unit=unit)
     body, distance = result.metrics.get("body_lengths"), result.metrics.get("distance")
     walked = ""
     if body is not None and args.task.startswith("walk"):
