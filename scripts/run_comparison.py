@@ -11,11 +11,12 @@ if registered. Genomes: op-code programs for the GA and the hybrid (structure is
 the CPG controller's unit-box vector for every continuous optimizer.
 
 Settings (all in :func:`comparison_config`): 1000 rollouts per run (a backward pass counts as one),
-3 s evaluations (instead of the default 10 s, so that the whole comparison fits in ~25 minutes on a
-2-core CPU), GA population 32, CMA-ES with its default population and IPOP restarts, ``grad`` with
-8 starts; NLopt with 4 instances in lockstep (8 for LD_*, whose backward passes are cheaper per world
-in larger batches; 2 for CRS2/ISRES/ESCH with a population of 60, since NLopt's defaults of 10-20 × D
-points would use up the budget before the first generation).
+3 s evaluations (instead of the default 10 s, so that the whole comparison fits in minutes on a
+2-core CPU: 18 min with the first simulator, 8 min since the unrolled kernel), GA population 32,
+CMA-ES with its default population and IPOP restarts, ``grad`` with 8 starts; NLopt with 4 instances
+in lockstep (8 for LD_*, whose backward passes are cheaper per world in larger batches; 2 for
+CRS2/ISRES/ESCH with a population of 60, since NLopt's defaults of 10-20 × D points would use up the
+budget before the first generation).
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ NLOPT_GRADIENT = ("LD_LBFGS", "LD_MMA", "LD_SLSQP")
 
 
 SETTINGS_NOTES = (
-    "Evaluations last 3 s (not the default 10 s) so that the comparison fits in ~25 min on the 2-core CPU. GA "
+    "Evaluations last 3 s (not the default 10 s) so that the comparison fits in minutes on the 2-core CPU (8 min "
+    "here since the unrolled kernel). GA "
     "population 32 (elitism 2, tournaments of 3); CMA-ES with its default population (4 + 3 ln D) and IPOP restarts; "
     "grad: 8 Adam starts; NLopt: 4 instances in lockstep (8 for LD_*; 2 for CRS2/ISRES/ESCH, with a population of "
     "60), each restarting from a random point when it ends. Wall times are per run, two runs at a time on the 2 "
