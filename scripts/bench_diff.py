@@ -55,11 +55,13 @@ def _best_time(fn, repeats: int) -> float:
 
 # -- timing --------------------------------------------------------------------------------------------
 def bench_timing(creature: str, worlds: list[int], seconds: list[float], device: str, kind: str) -> list[dict]:
-    """Best wall times [s]: forward ``Evaluator`` (1 CPU thread; the tiled kernel on CUDA), the diff path's forward
-    pass, and a full gradient (forward with checkpoints + recomputation + adjoints) with the hand-written adjoints
-    (``replay``) and with Warp's generated ones (``replay-generated``), both replaying captured graphs, and the
-    hand-written one launched kernel by kernel (``graphs=False``), per (worlds, seconds), in one process. Graph
-    capture happens in the untimed first call of each batch size."""
+    """Best wall times [s], per (worlds, seconds), in one process: the forward ``Evaluator`` (1 CPU thread; the
+    tiled kernel on CUDA), the diff path's forward pass (1 thread), and a full gradient (forward with checkpoints
+    + recomputation + adjoints) with the hand-written adjoints (``replay``) launched kernel by kernel and
+    replaying captured graphs, with Warp's generated adjoints (``replay-generated``), all on 1 CPU thread, and
+    the default settings on every core (``threads=None``). ``gradient`` is the device's default (graphs on CUDA,
+    launches on the CPU); ``first_call`` is that simulator's first rollout + gradient of the batch size
+    (buffers, recorded launches and, with graphs, their capture), which the timed calls then reuse."""
     from crawlies.creatures.library import builtin_creature
     from crawlies.kernels.diff import DiffSimulator, GradientSettings
     from crawlies.kernels.evaluate import Evaluator
@@ -70,32 +72,34 @@ def bench_timing(creature: str, worlds: list[int], seconds: list[float], device:
     for secs in seconds:
         ev = Evaluator(spec, Task("walk"), seconds=secs, device=device, threads=1)
         settings = GradientSettings(temperature=0.02 if kind == "opcodes" else 0.0)
-        sim = DiffSimulator(spec, Task("walk"), seconds=secs, device=device, settings=settings)
-        generated = DiffSimulator(spec, Task("walk"), seconds=secs, device=device, settings=settings,
-                                  engine="replay-generated")
-        launched = DiffSimulator(spec, Task("walk"), seconds=secs, device=device, settings=settings, graphs=False)
+
+        def sim(secs=secs, settings=settings, **kw):
+            return DiffSimulator(spec, Task("walk"), seconds=secs, device=device, settings=settings, **kw)
+
+        default, everywhere = sim(threads=1), sim()
+        variants = {"gradient_launches": sim(threads=1, graphs=False), "gradient_graphs": sim(threads=1, graphs=True),
+                    "gradient_generated": sim(threads=1, engine="replay-generated"), "gradient_all_cores": everywhere}
         for n in worlds:
             progs = _programs(spec, kind, n, 0)
             ev.evaluate(progs)
             t_fused = _best_time(lambda p=progs, e=ev: e.evaluate(p), 3)
             big = n * secs > 100
             t0 = time.perf_counter()
-            sim.rollout(progs), sim.gradient(progs)  # buffers, launches and graphs of this batch size
-            t_capture = time.perf_counter() - t0
-            t_diff = _best_time(lambda p=progs, d=sim: d.rollout(p), 1 if big else 3)
-            t_grad = _best_time(lambda p=progs, d=sim: d.gradient(p), 1 if big else 2)
-            generated.gradient(progs)
-            t_gen = _best_time(lambda p=progs, d=generated: d.gradient(p), 1 if big else 2)
-            launched.gradient(progs)
-            t_launched = _best_time(lambda p=progs, d=launched: d.gradient(p), 1 if big else 2)
-            rows.append({"controller": kind, "worlds": n, "seconds": secs, "fused": t_fused, "diff_forward": t_diff,
-                         "gradient": t_grad, "gradient_generated": t_gen, "gradient_no_graphs": t_launched,
-                         "first_call": t_capture, "segment_steps": sim.segment_steps(n), "load": os.getloadavg()[0]})
-            print(f"timing {creature} {kind} {n:>4} x {secs:>4} s: fused {t_fused:.3f} s, diff forward "
-                  f"{t_diff:.3f} s, gradient {t_grad:.3f} s (generated adjoints {t_gen:.3f} s, no graphs "
-                  f"{t_launched:.3f} s, first call with capture {t_capture:.3f} s); backward "
-                  f"{(t_grad - t_diff) / t_diff:.2f}x diff forward (generated {(t_gen - t_diff) / t_diff:.2f}x), "
-                  f"{(t_grad - t_diff) / t_fused:.1f}x fused; load {os.getloadavg()[0]:.2f}", flush=True)
+            default.rollout(progs), default.gradient(progs)
+            row = {"controller": kind, "worlds": n, "seconds": secs, "fused": t_fused,
+                   "first_call": time.perf_counter() - t0, "segment_steps": default.segment_steps(n)}
+            row["diff_forward"] = _best_time(lambda p=progs, d=default: d.rollout(p), 1 if big else 3)
+            row["gradient"] = _best_time(lambda p=progs, d=default: d.gradient(p), 1 if big else 2)
+            for name, d in variants.items():
+                d.gradient(progs)
+                row[name] = _best_time(lambda p=progs, d=d: d.gradient(p), 1 if big else 2)
+            row["load"] = os.getloadavg()[0]
+            rows.append(row)
+            t_diff, t_grad = row["diff_forward"], row["gradient"]
+            print(f"timing {creature} {kind} {n:>4} x {secs:>4} s: fused {t_fused:.3f} s, diff forward {t_diff:.3f} s, "
+                  f"gradient {t_grad:.3f} s (" + ", ".join(f"{k[9:]} {row[k]:.3f} s" for k in variants)
+                  + f", first call {row['first_call']:.3f} s); backward {(t_grad - t_diff) / t_diff:.2f}x diff "
+                  f"forward, {(t_grad - t_diff) / t_fused:.1f}x fused; load {row['load']:.2f}", flush=True)
     return rows
 
 
@@ -326,7 +330,8 @@ def write_report(path: str, results: dict, args) -> None:
     parts = [head]
     cols = {
         "timing": ["controller", "worlds", "seconds", "segment_steps", "fused", "diff_forward", "gradient",
-                   "gradient_generated", "gradient_no_graphs", "first_call", "load"],
+                   "gradient_launches", "gradient_graphs", "gradient_generated", "gradient_all_cores", "first_call",
+                   "load"],
         "memory": ["worlds", "seconds", "segment_steps", "checkpointed", "delta_mib", "wall"],
         "norms": ["controller", "variant", "horizon", "median_norm", "max_norm", "valid"],
         "refine": ["creature", "controller", "strategy", "start_best", "end_best", "mean_gain", "improved", "accepted",
