@@ -313,3 +313,182 @@ def integrate_adjoint_kernel(
     else:  # this step failed the world: row + 1 is a copy of row
         adj_q[row, i] = adj_q[row, i] + adj_x_new
         adj_qd[row, i] = adj_qd[row, i] + adj_v_new
+
+
+# -- op-code commands with smooth slot boundaries --------------------------------------------------------
+@wp.func
+def smooth_ramp_adjoint(x: float, half_width: float):
+    """(value, d/dx, d/d half_width) of :func:`~crawlies.kernels.diff_kernels.smooth_ramp`."""
+    s = wp.clamp((x + half_width) / (2.0 * half_width), 0.0, 1.0)
+    d_s = 6.0 * s * (1.0 - s)  # 0 where the clamp is active
+    return s * s * (3.0 - 2.0 * s), d_s / (2.0 * half_width), -d_s * x / (2.0 * half_width * half_width)
+
+
+@wp.func
+def slot_duration_adjoint(
+    k0: int, n: int, j: int, w: int, adj: float, adj_slot_start: wp.array(dtype=wp.float32),
+    adj_period: wp.array(dtype=wp.float32),
+):
+    """Scatter d L / d (duration of slot j) onto the slot starts and the period it is the difference of."""
+    if adj != 0.0:
+        if j + 1 < n:
+            wp.atomic_add(adj_slot_start, k0 + j + 1, adj)
+        else:
+            wp.atomic_add(adj_period, w, adj)
+        wp.atomic_add(adj_slot_start, k0 + j, -adj)
+
+
+@wp.func
+def _duration(slot_start: wp.array(dtype=wp.float32), k0: int, n: int, period: float, j: int):
+    end = period
+    if j + 1 < n:
+        end = slot_start[k0 + j + 1]
+    return end - slot_start[k0 + j]
+
+
+@wp.kernel(enable_backward=False)
+def opcode_commands_adjoint_kernel(
+    # model
+    channel_world: wp.array(dtype=wp.int32),
+    world_channel_start: wp.array(dtype=wp.int32),
+    # control
+    op_world_start: wp.array(dtype=wp.int32),
+    op_period: wp.array(dtype=wp.float32),
+    op_slot_start: wp.array(dtype=wp.float32),
+    op_table_start: wp.array(dtype=wp.int32),
+    op_first: wp.array(dtype=wp.float32),
+    op_steady: wp.array(dtype=wp.float32),
+    tau: float,
+    dt: float,
+    control_every: int,
+    start: int,
+    rows: int,
+    # adjoints in
+    adj_command: wp.array2d(dtype=wp.float32),
+    # adjoints out
+    adj_first: wp.array(dtype=wp.float32),
+    adj_steady: wp.array(dtype=wp.float32),
+    adj_slot_start: wp.array(dtype=wp.float32),
+    adj_period: wp.array(dtype=wp.float32),
+):
+    """Adjoint of a segment of :func:`~crawlies.kernels.diff_kernels.smooth_opcode_command` (``tau > 0``).
+
+    One thread per channel walks the segment's rows. A channel's table entries are its own, so they take
+    plain adds; the slot starts and the period are shared by a world's channels and get atomic adds, which
+    happen only inside the boundary ramps (elsewhere the command is the table value and depends on nothing
+    else). ``min`` and ``clamp`` follow Warp's conventions (``min`` ties go to the second argument; ``clamp``
+    passes the gradient for low <= x < high), so this equals the generated adjoint.
+    """
+    g = wp.tid()
+    w = channel_world[g]
+    k0 = op_world_start[w]
+    n = op_world_start[w + 1] - k0
+    period = op_period[w]
+    chan0 = world_channel_start[w]
+    width = world_channel_start[w + 1] - chan0
+    base = op_table_start[w] + (g - chan0)
+    for row in range(rows):
+        adj = adj_command[row, g]
+        if adj == 0.0:
+            continue
+        step = start + row
+        t = float(step - step % control_every) * dt
+        loop = wp.floor(t / period)
+        phase = t - loop * period
+        slot = int(0)
+        for j in range(1, n):
+            if op_slot_start[k0 + j] <= phase:
+                slot = j
+        later = loop >= 1.0
+        # The three table entries (current, previous and next slot) and the durations around the slot.
+        i_cur = base + slot * width
+        cur = op_first[i_cur]
+        if later:
+            cur = op_steady[i_cur]
+        d_cur = _duration(op_slot_start, k0, n, period, slot)
+        prev = float(0.0)
+        d_prev = d_cur
+        i_prev = int(-1)  # -1: no previous slot (the first loop's slot 0 starts from 0, ramp widths from d_cur)
+        prev_later = later
+        j_prev = int(0)
+        if slot > 0:
+            j_prev = slot - 1
+            i_prev = base + j_prev * width
+            prev = op_first[i_prev]
+            if later:
+                prev = op_steady[i_prev]
+            d_prev = _duration(op_slot_start, k0, n, period, j_prev)
+        elif later:
+            j_prev = n - 1
+            i_prev = base + j_prev * width
+            prev_later = True
+            prev = op_steady[i_prev]
+            d_prev = _duration(op_slot_start, k0, n, period, j_prev)
+        i_next = base + (slot + 1) * width
+        next_later = later
+        if slot + 1 >= n:
+            i_next = base
+            next_later = True
+        nxt = op_first[i_next]
+        if next_later:
+            nxt = op_steady[i_next]
+        j_next = (slot + 1) % n
+        d_next = _duration(op_slot_start, k0, n, period, j_next)
+        s0 = op_slot_start[k0 + slot]
+        m0 = wp.min(d_prev, d_cur)
+        h_start = wp.min(tau, 0.5 * m0)
+        m1 = wp.min(d_cur, d_next)
+        h_end = wp.min(tau, 0.5 * m1)
+        x0 = phase - s0
+        x1 = phase - (s0 + d_cur)
+        r0, r0_x, r0_h = smooth_ramp_adjoint(x0, h_start)
+        r1, r1_x, r1_h = smooth_ramp_adjoint(x1, h_end)
+        u = cur + (cur - prev) * (r0 - 1.0)
+        u = u + (nxt - cur) * r1
+        if u < -1.0 or u >= 1.0:  # Warp's clamp: fmin(fmax(-1, u), 1) passes the gradient for -1 <= u < 1
+            continue
+        # u = cur + (cur - prev)(r0 - 1) + (nxt - cur) r1
+        if later:
+            adj_steady[i_cur] = adj_steady[i_cur] + adj * (r0 - r1)
+        else:
+            adj_first[i_cur] = adj_first[i_cur] + adj * (r0 - r1)
+        if i_prev >= 0:
+            if prev_later:
+                adj_steady[i_prev] = adj_steady[i_prev] + adj * (1.0 - r0)
+            else:
+                adj_first[i_prev] = adj_first[i_prev] + adj * (1.0 - r0)
+        if next_later:
+            adj_steady[i_next] = adj_steady[i_next] + adj * r1
+        else:
+            adj_first[i_next] = adj_first[i_next] + adj * r1
+        a_r0 = adj * (cur - prev)
+        a_r1 = adj * (nxt - cur)
+        a_x0 = a_r0 * r0_x
+        a_x1 = a_r1 * r1_x
+        a_h0 = a_r0 * r0_h
+        a_h1 = a_r1 * r1_h
+        if a_x0 == 0.0 and a_x1 == 0.0 and a_h0 == 0.0 and a_h1 == 0.0:
+            continue  # away from the ramps: nothing else moves the command
+        a_phase = a_x0 + a_x1
+        a_s0 = -a_phase
+        a_dcur = -a_x1
+        a_dprev = float(0.0)
+        a_dnext = float(0.0)
+        if not (tau < 0.5 * m1):  # wp.min(tau, b): the gradient goes to b unless tau < b
+            if d_cur < d_next:
+                a_dcur += 0.5 * a_h1
+            else:
+                a_dnext += 0.5 * a_h1
+        if not (tau < 0.5 * m0):
+            if d_prev < d_cur:
+                a_dprev += 0.5 * a_h0
+            else:
+                a_dcur += 0.5 * a_h0
+        if i_prev < 0:  # d_prev is d_cur itself
+            a_dcur += a_dprev
+            a_dprev = 0.0
+        wp.atomic_add(adj_slot_start, k0 + slot, a_s0)
+        wp.atomic_add(adj_period, w, -loop * a_phase)  # phase = t - floor(t / period) period
+        slot_duration_adjoint(k0, n, slot, w, a_dcur, adj_slot_start, adj_period)
+        slot_duration_adjoint(k0, n, j_prev, w, a_dprev, adj_slot_start, adj_period)
+        slot_duration_adjoint(k0, n, j_next, w, a_dnext, adj_slot_start, adj_period)

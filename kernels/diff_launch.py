@@ -32,7 +32,7 @@ import warp as wp
 
 from crawlies.kernels import diff_adjoints as da
 from crawlies.kernels import diff_kernels as dk
-from crawlies.kernels.control import CONTROL_CPG, Control
+from crawlies.kernels.control import CONTROL_CPG, CONTROL_OPCODES, Control
 from crawlies.kernels.model import CompiledModel
 from crawlies.kernels.physics import SimParams
 
@@ -170,7 +170,7 @@ class SegmentLaunches:
         if cm.channel_count:
             self._add(dk.commands_kernel, (b.segment_steps, cm.channel_count),
                       [m, b.channel_world, control, params, float(temperature), 0], [b.command], per_step=False,
-                      adjoint=self._cpg_adjoint(b, control, params) if adjoint else None)
+                      adjoint=self._commands_adjoint(b, control, params, temperature) if adjoint else None)
         self._add(dk.springs_kernel, (cm.spring_count,), [m, b.spring_world, params, b.q, b.qd, b.command, 0],
                   [b.natural, b.force, b.power], adjoint=self._springs_adjoint(b, params) if adjoint else None)
         if cm.angular_count:
@@ -223,12 +223,21 @@ class SegmentLaunches:
         return da.integrate_adjoint_kernel, (b.cm.node_count,), inputs
 
     @staticmethod
-    def _cpg_adjoint(b: DiffBuffers, control: Control, params: SimParams) -> tuple | None:
-        if control.kind != CONTROL_CPG:
-            return None
-        arrays = [control.cpg_frequency, control.cpg_amplitude, control.cpg_phase, control.cpg_offset]
-        inputs = [*arrays, float(params.dt), int(params.control_every), 0, 0, b.command.grad, *(a.grad for a in arrays)]
-        return da.cpg_commands_adjoint_kernel, (b.cm.channel_count,), inputs
+    def _commands_adjoint(b: DiffBuffers, control: Control, params: SimParams, temperature: float) -> tuple | None:
+        """CPG commands, and op-code commands with smooth slot boundaries; others keep Warp's adjoint."""
+        dt, every = float(params.dt), int(params.control_every)
+        if control.kind == CONTROL_CPG:
+            arrays = [control.cpg_frequency, control.cpg_amplitude, control.cpg_phase, control.cpg_offset]
+            inputs = [*arrays, dt, every, 0, 0, b.command.grad, *(a.grad for a in arrays)]
+            return da.cpg_commands_adjoint_kernel, (b.cm.channel_count,), inputs
+        if control.kind == CONTROL_OPCODES and temperature > 0.0:
+            m = b.cm.model
+            grads = [control.op_first.grad, control.op_steady.grad, control.op_slot_start.grad, control.op_period.grad]
+            inputs = [b.channel_world, m.world_channel_start, control.op_world_start, control.op_period,
+                      control.op_slot_start, control.op_table_start, control.op_first, control.op_steady,
+                      float(temperature), dt, every, 0, 0, b.command.grad, *grads]
+            return da.opcode_commands_adjoint_kernel, (b.cm.channel_count,), inputs
+        return None
 
     def _run(self, call: _Call, launch: wp.Launch | None, row: int, step: int, length: int) -> None:
         if launch is None:  # tape engine

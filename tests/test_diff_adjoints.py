@@ -233,3 +233,29 @@ def test_hand_written_adjoints_equal_the_tape_engines_generated_ones(task):
         reference = DiffSimulator(spec, Task(task), seconds=0.2, device="cpu", settings=settings, engine=engine)
         for a, b in zip(replay.gradients, reference.gradient(progs).gradients, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * np.abs(b).max(), err_msg=engine)
+
+
+@pytest.mark.parametrize("creature", ["inchworm-2d", "quadruped-3d"])
+def test_hand_written_opcode_command_adjoint_equals_warps_generated_one(creature):
+    """Replay engine with the hand-written op-code command adjoint (smooth slot boundaries, wave ops, claws,
+    1- and 2-slot programs, several loops) == Warp's generated adjoint (replay-generated and tape)."""
+    from crawlies.kernels.controllers import OP_CLOSE, OP_CONTRACT, OP_EXTEND, OP_OPEN, Op, OpcodeConfig, OpcodeProgram
+
+    spec = builtin_creature(creature)
+    rng = np.random.default_rng(3)
+    config = OpcodeConfig(min_ops=3, max_ops=6, min_duration=0.02, max_duration=0.06)
+    progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws), config) for _ in range(4)]
+    claw = (Op(OP_CLOSE, 0, 1.0, 0.05), Op(OP_OPEN, 0, 1.0, 0.04)) if spec.claws else ()
+    progs += [OpcodeProgram((Op(OP_CONTRACT, 0, 0.7, 0.07),)),
+              OpcodeProgram((Op(OP_EXTEND, 1, 0.4, 0.03), Op(OP_CONTRACT, 1, 0.9, 0.05), *claw))]
+    settings = GradientSettings(temperature=0.015, checkpoint_steps=40)
+    kwargs = {"seconds": 0.25, "device": "cpu", "settings": settings}
+    hand = DiffSimulator(spec, Task("walk"), **kwargs)
+    launches, _ = hand._prepare(hand._buffers_for(len(progs), hand.segment_steps(len(progs))), progs, adjoint=True)
+    assert launches.calls[0].adjoint_kernel is not None  # the hand-written one really runs
+    replay = hand.gradient(progs)
+    assert all(np.abs(g).max() > 0 for g in replay.gradients)
+    for engine in ("replay-generated", "tape"):
+        reference = DiffSimulator(spec, Task("walk"), engine=engine, **kwargs).gradient(progs)
+        for a, b in zip(replay.gradients, reference.gradients, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * np.abs(b).max(), err_msg=engine)
