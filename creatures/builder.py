@@ -129,7 +129,7 @@ class CreatureBuilder:
         rest = np.array([n.position for n in self._nodes])
         if target is None:
             target = rest_angle(rest[i], rest[j], rest[k], self.dims)
-        arm = min(np.linalg.norm(rest[i] - rest[j]), np.linalg.norm(rest[k] - rest[j]))
+        arm = float(min(np.linalg.norm(rest[i] - rest[j]), np.linalg.norm(rest[k] - rest[j])))
         m = _reduced_mass(self._nodes[i].mass, self._nodes[k].mass)
         if stiffness is None:
             stiffness = 0.1 * BONE_STIFFNESS_PER_KG * m * arm * arm

@@ -42,22 +42,22 @@ DATA_DIR = Path(__file__).with_name("data")
 
 # -- cross-sections: the truss all families are made of --------------------------------------------------
 def _add_section(
-    b: CreatureBuilder, base: Sequence[float], across: Sequence[float], *, width: float, height: float,
-    mass: float, radius: float,
+    b: CreatureBuilder, base: Sequence[float] | np.ndarray, across: Sequence[float] | np.ndarray, *, width: float,
+    height: float, mass: float, radius: float,
 ) -> tuple[tuple[int, ...], np.ndarray]:
     """Add a cross-section braced by bones; return its nodes and their positions [m], shape (k, 3).
 
     2D: (bottom at ``base``, top ``height`` above). 3D: (left, right) at ``base ∓ across * width / 2``
     and the top ``height`` above ``base``.
     """
-    base = np.asarray(base, dtype=float)
+    origin = np.asarray(base, dtype=float)
     up = np.array([0.0, height, 0.0])
     if b.dims == 2:
-        points = [base, base + up]
+        points = [origin, origin + up]
     else:
         half = np.asarray(across, dtype=float) * (width / 2.0)
-        points = [base - half, base + half, base + up]
-    section = tuple(b.node(tuple(p.tolist()), mass=mass, radius=radius) for p in points)
+        points = [origin - half, origin + half, origin + up]
+    section = tuple(b.node(tuple(point.tolist()), mass=mass, radius=radius) for point in points)
     for p, q in itertools.combinations(section, 2):
         b.bone(p, q)
     return section, np.array(points)
@@ -367,7 +367,10 @@ BUILTIN_CREATURES: dict[str, BuiltinCreature] = {}
 def _builtin(factory: Callable[[], CreatureSpec]) -> Callable[[], CreatureSpec]:
     """Register ``factory`` under its function name with ``_`` → ``-`` (``worm_2d`` → ``worm-2d``)."""
     name = factory.__name__.replace("_", "-")
-    BUILTIN_CREATURES[name] = BuiltinCreature(name, inspect.getdoc(factory).splitlines()[0], factory)
+    doc = inspect.getdoc(factory)
+    if not doc:
+        raise TypeError(f"built-in creature {name!r}: its factory needs a docstring (the description)")
+    BUILTIN_CREATURES[name] = BuiltinCreature(name, doc.splitlines()[0], factory)
     return factory
 
 

@@ -12,7 +12,9 @@ take a command in [-1, 1]; claw channels are closed when their command is > 0.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 
@@ -211,7 +213,7 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
     Returns the spec unchanged so it can be used inline.
     """
 
-    def fail(element: str, fld: str, expected: str, actual: object) -> None:
+    def fail(element: str, fld: str, expected: str, actual: object) -> NoReturn:
         raise CreatureFormatError(f"{source}: {element}: field '{fld}': expected {expected}, got {actual!r}")
 
     if spec.dims not in (2, 3):
@@ -265,26 +267,30 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
             fail(f"node {other}", "position", f"a position distinct from node {k}", tuple(rest[other].tolist()))
 
     edges: list[tuple[int, int]] = []
-    for kind, items in (("bone", spec.bones), ("muscle", spec.muscles)):
-        for k, s in enumerate(items):
-            el = f"{kind} {k}" + (f" ({s.name!r})" if getattr(s, "name", None) else "")
-            index(el, "a", s.a)
-            index(el, "b", s.b)
-            if s.a == s.b:
-                fail(el, "b", f"a node other than a={s.a}", s.b)
-            positive(el, "rest_length", s.rest_length)
-            positive(el, "stiffness", s.stiffness)
-            positive(el, "damping", s.damping, allow_zero=True)
-            edges.append((s.a, s.b))
+    springs: tuple[tuple[str, Sequence[Bone | Muscle]], ...] = (("bone", spec.bones), ("muscle", spec.muscles))
+    for kind, items in springs:
+        for k, spring in enumerate(items):
+            name = getattr(spring, "name", None)
+            el = f"{kind} {k}" + (f" ({name!r})" if name else "")
+            index(el, "a", spring.a)
+            index(el, "b", spring.b)
+            if spring.a == spring.b:
+                fail(el, "b", f"a node other than a={spring.a}", spring.b)
+            positive(el, "rest_length", spring.rest_length)
+            positive(el, "stiffness", spring.stiffness)
+            positive(el, "damping", spring.damping, allow_zero=True)
+            edges.append((spring.a, spring.b))
             if kind == "muscle":
-                positive(el, "min_ratio", s.min_ratio)
-                positive(el, "max_ratio", s.max_ratio)
-                if s.min_ratio > 1.0:
-                    fail(el, "min_ratio", "a ratio <= 1 (contracted natural length / rest_length)", s.min_ratio)
-                if s.max_ratio < 1.0:
-                    fail(el, "max_ratio", "a ratio >= 1 (extended natural length / rest_length)", s.max_ratio)
-                positive(el, "time_constant", s.time_constant)
-                check_name(el, s.name)
+                if not isinstance(spring, Muscle):
+                    fail(el, "type", "a Muscle", type(spring).__name__)
+                positive(el, "min_ratio", spring.min_ratio)
+                positive(el, "max_ratio", spring.max_ratio)
+                if spring.min_ratio > 1.0:
+                    fail(el, "min_ratio", "a ratio <= 1 (contracted natural length / rest_length)", spring.min_ratio)
+                if spring.max_ratio < 1.0:
+                    fail(el, "max_ratio", "a ratio >= 1 (extended natural length / rest_length)", spring.max_ratio)
+                positive(el, "time_constant", spring.time_constant)
+                check_name(el, spring.name)
 
     for k, s in enumerate(spec.angular_springs):
         el = f"angular_spring {k}"

@@ -68,16 +68,13 @@ class Trajectory:
             "metadata": self.metadata,
         }
         with open(path, "wb") as fh:
-            np.savez_compressed(
-                fh,
-                times=self.times,
-                positions=self.positions,
-                muscle_length=self.muscle_length,
-                muscle_command=self.muscle_command,
-                claw_grip=self.claw_grip,
+            arrays: dict[str, np.ndarray] = {
+                "times": self.times, "positions": self.positions, "muscle_length": self.muscle_length,
+                "muscle_command": self.muscle_command, "claw_grip": self.claw_grip,
                 **({} if self.channel_command is None else {"channel_command": self.channel_command}),
-                info=np.array(json.dumps(extra)),
-            )
+                "info": np.array(json.dumps(extra)),
+            }
+            np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]  # numpy's stubs match **kwds to allow_pickle
         return path
 
     @classmethod

@@ -19,7 +19,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,7 +53,7 @@ def rng_from_state(state: Mapping[str, Any]) -> np.random.Generator:
         raise ValueError(f"rng state: bit_generator: expected one of {sorted(_BIT_GENERATORS)}, got {name!r}")
     bit_generator = _BIT_GENERATORS[name]()
     try:
-        bit_generator.state = dict(state)
+        bit_generator.state = cast(Any, dict(state))  # each bit generator checks its own state layout
     except (TypeError, ValueError, KeyError) as exc:
         raise ValueError(f"rng state: malformed {name} state: {exc}") from exc
     return np.random.Generator(bit_generator)
@@ -78,14 +78,41 @@ class Optimizer(ABC):
     name: str = "optimizer"
 
     def __init__(self) -> None:
-        self.problem: Problem | None = None
-        self.rng: np.random.Generator | None = None
+        self._problem: Problem | None = None
+        self._rng: np.random.Generator | None = None
         self.best_genome: Any = None
         self.best_fitness: float = -math.inf
         #: Index (within the last told batch) of a candidate that became the best so far, else None.
         self.last_improved_index: int | None = None
         self._pending: int | None = None
         self._last_fitness: NDArray[np.float64] = np.zeros(0)
+
+    @property
+    def problem(self) -> Problem:
+        """The bound problem; ``RuntimeError`` before :meth:`setup` or :meth:`load_state_dict`."""
+        if self._problem is None:
+            raise RuntimeError(f"{self.name}: expected setup(problem, seed=...) or load_state_dict first")
+        return self._problem
+
+    @problem.setter
+    def problem(self, problem: Problem) -> None:
+        self._problem = problem
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """The optimizer's one random generator; ``RuntimeError`` before it is set up."""
+        if self._rng is None:
+            raise RuntimeError(f"{self.name}: expected setup(problem, seed=...) or load_state_dict first")
+        return self._rng
+
+    @rng.setter
+    def rng(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+
+    @property
+    def is_bound(self) -> bool:
+        """Whether :meth:`setup` or :meth:`load_state_dict` has bound a problem."""
+        return self._problem is not None
 
     # -- lifecycle -----------------------------------------------------------------------------------
     def setup(self, problem: Problem, *, seed: int) -> None:
@@ -98,7 +125,7 @@ class Optimizer(ABC):
 
     def ask(self) -> list | NDArray[np.float64]:
         """The next batch to evaluate: a list of genomes or a ``(batch, dimension)`` array."""
-        if self.problem is None:
+        if self._problem is None:
             raise RuntimeError(f"{self.name}: ask: expected setup(problem, seed=...) or load_state_dict first")
         if self._pending is not None:
             raise RuntimeError(f"{self.name}: ask: expected tell() for the pending batch of {self._pending} first")
@@ -181,7 +208,7 @@ class Optimizer(ABC):
     # -- checkpoints -----------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         """Everything needed to continue exactly: JSON-ready (genomes through the problem's codec)."""
-        if self.problem is None or self.rng is None:
+        if self._problem is None or self._rng is None:
             raise RuntimeError(f"{self.name}: state_dict: expected setup() first")
         if self._pending is not None:
             raise RuntimeError(f"{self.name}: state_dict: expected no pending ask (tell the batch first)")

@@ -201,7 +201,7 @@ class GradientOptimizer(Optimizer):
 
     @property
     def next_batch_size(self) -> int:
-        d = self.problem.dimension if self.problem is not None else 0
+        d = self.problem.dimension if self.is_bound else 0
         return self.config.starts * (1 + 2 * d if self._finite_differences else 1)
 
     @property
