@@ -19,13 +19,15 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from crawlies.optim.problem import Problem
+
+T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
@@ -87,12 +89,16 @@ class Optimizer(ABC):
         self._pending: int | None = None
         self._last_fitness: NDArray[np.float64] = np.zeros(0)
 
+    def _bound(self, value: T | None, what: str) -> T:
+        """``value``, which the optimizer sets up; ``RuntimeError`` naming ``what`` while it is still None."""
+        if value is None:
+            raise RuntimeError(f"{self.name}: {what}: expected setup(problem, seed=...) or load_state_dict first")
+        return value
+
     @property
     def problem(self) -> Problem:
         """The bound problem; ``RuntimeError`` before :meth:`setup` or :meth:`load_state_dict`."""
-        if self._problem is None:
-            raise RuntimeError(f"{self.name}: expected setup(problem, seed=...) or load_state_dict first")
-        return self._problem
+        return self._bound(self._problem, "problem")
 
     @problem.setter
     def problem(self, problem: Problem) -> None:
@@ -101,9 +107,7 @@ class Optimizer(ABC):
     @property
     def rng(self) -> np.random.Generator:
         """The optimizer's one random generator; ``RuntimeError`` before it is set up."""
-        if self._rng is None:
-            raise RuntimeError(f"{self.name}: expected setup(problem, seed=...) or load_state_dict first")
-        return self._rng
+        return self._bound(self._rng, "rng")
 
     @rng.setter
     def rng(self, rng: np.random.Generator) -> None:

@@ -71,7 +71,7 @@ class CMAESConfig:
 
         def integer(name: str, low: int) -> bool:
             v = getattr(self, name)
-            return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= low
+            return bool(not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= low)
 
         if self.population is not None and not integer("population", 2):
             fail("population", "an integer >= 2 or None (automatic)")
@@ -114,7 +114,7 @@ class CMAES(Optimizer):
     def __init__(self, config: CMAESConfig | None = None) -> None:
         super().__init__()
         self.config = config or CMAESConfig()
-        self._cma = None
+        self._cma: Any = None  # cmaes.CMA (the package has no type hints)
         self.generation = 0  # batches told
         self.restarts = 0
         self._asked: NDArray[np.float64] | None = None
@@ -167,7 +167,7 @@ class CMAES(Optimizer):
 
     def _tell(self, candidates, fitness: NDArray[np.float64], grad) -> None:
         x = np.asarray(candidates, dtype=np.float64)
-        self._log.record(self._asked, x, fitness, grad)
+        self._bound(self._log, "tell log").record(self._bound(self._asked, "asked batch"), x, fitness, grad)
         lower, upper = self.problem.lower, self.problem.upper
         unit = np.clip((x - lower) / (upper - lower), 0.0, 1.0)
         values = minimisation_values(fitness)
@@ -183,7 +183,7 @@ class CMAES(Optimizer):
 
     # -- checkpoints -----------------------------------------------------------------------------------------
     def _state_dict(self) -> dict:
-        return {"log": self._log.to_dict()}
+        return {"log": self._bound(self._log, "tell log").to_dict()}
 
     def _load_state_dict(self, state: Mapping[str, Any]) -> None:
         initial, batches, digest = TellLog.batches_from_dict(state["log"])
@@ -198,4 +198,4 @@ class CMAES(Optimizer):
                     f"got {batch.fitness.shape}"
                 )
             self._tell(asked if batch.candidates is None else batch.candidates, batch.fitness, batch.grad)
-        check_replay(self.name, self._log, digest, self.rng, saved_rng)
+        check_replay(self.name, self._bound(self._log, "tell log"), digest, self.rng, saved_rng)

@@ -149,8 +149,8 @@ def summarize(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequence[Ma
         finals = np.array([v for v in _finals(config, members) if math.isfinite(v)])
         target = targets[creature, task]
         ok = [doc for _, doc in members if doc["status"] == "ok"]
-        hits = np.array([rollouts_to(doc, target, config.budget) for doc in ok]) if math.isfinite(target) else []
-        hits = np.array([h for h in hits if math.isfinite(h)])
+        raw = [rollouts_to(doc, target, config.budget) for doc in ok] if math.isfinite(target) else []
+        hits = np.array([h for h in raw if math.isfinite(h)])
         walls = [float(doc["wall_seconds"]) for _, doc in members]
         q25, median, q75 = np.percentile(finals, [25, 50, 75]) if finals.size else (math.nan,) * 3
         rows.append(SummaryRow(
@@ -387,7 +387,7 @@ def render_best_grid(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequ
         return None
     full = len(trajectories) == len(config.optimizers) * len(config.creatures) * len(config.tasks)
     try:
-        return render_grid(trajectories, labels, path, fps=VIDEO_FPS, cell_size=VIDEO_CELL,
+        return render_grid(trajectories, labels, Path(path), fps=VIDEO_FPS, cell_size=VIDEO_CELL,
                            columns=len(config.optimizers) if full else None, seconds=config.video_seconds)
     except (RenderError, OSError) as exc:
         log.warning("best_grid.mp4 skipped: rendering failed (%s)", exc)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -279,7 +279,7 @@ class GradientOptimizer(Optimizer):
         """The problem's gradient at ``x[need]`` (all of ``x`` if the problem cannot take batch positions)."""
         if isinstance(self.problem, GradientMixin):
             return self.problem.gradient(x[need], rows=np.flatnonzero(need))
-        return self.problem.gradient(x)[need]
+        return cast(Any, self.problem).gradient(x)[need]  # has_gradient problems have gradient(x)
 
     def _fd_gradient(self, x: NDArray[np.float64], f: NDArray[np.float64]) -> NDArray[np.float64]:
         b, d = self.config.starts, self.problem.dimension

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +38,7 @@ from crawlies.optim.parameter_problem import (
     OpcodeParameterProblem,
     diff_simulator_for,
 )
+from crawlies.optim.problem import ControllerProblem
 
 
 @dataclass(frozen=True)
@@ -95,7 +96,7 @@ class HybridOptimizer(Optimizer):
         self.ga = GeneticAlgorithm(self.config.ga)
         self.refinements = 0  # completed refinements
         self.improved = 0  # elites whose fitness a refinement raised
-        self._refine: dict | None = None
+        self._refine: dict[str, Any] | None = None
 
     # -- protocol ----------------------------------------------------------------------------------------
     @property
@@ -152,7 +153,7 @@ class HybridOptimizer(Optimizer):
 
     # -- refinement --------------------------------------------------------------------------------------
     def _subproblem(self, rows: NDArray[np.int64]):
-        p = self.problem
+        p = cast(ControllerProblem, self.problem)  # setup() accepts controller problems only
         if p.controller == "opcodes":
             return OpcodeParameterProblem(p.evaluator, [self.ga.population[int(i)] for i in rows], opcodes=p.opcodes,
                                           diff=self.diff)
@@ -164,7 +165,7 @@ class HybridOptimizer(Optimizer):
         return np.stack([np.asarray(self.ga.population[int(i)], dtype=np.float64) for i in rows])
 
     def _genomes(self, x: NDArray[np.float64]):
-        sub = self._refine["sub"]
+        sub = self._bound(self._refine, "refinement")["sub"]
         if isinstance(sub, OpcodeParameterProblem):
             return [sub.decode(row, i) for i, row in enumerate(x)]
         return x.copy()
@@ -189,7 +190,7 @@ class HybridOptimizer(Optimizer):
                         "proposal": rule.propose()}
 
     def _continue_refinement(self, fitness: NDArray[np.float64]) -> None:
-        r = self._refine
+        r = self._bound(self._refine, "refinement")
         rule, x = r["rule"], r["proposal"]
         r["steps_left"] -= 1
         accepted = rule.accepts(fitness)
@@ -201,7 +202,7 @@ class HybridOptimizer(Optimizer):
         self._write_back()
 
     def _write_back(self) -> None:
-        r = self._refine
+        r = self._bound(self._refine, "refinement")
         rule, rows = r["rule"], r["rows"]
         better = rule.best_f > selection_fitness(r["initial"])
         refined = self._genomes(rule.best_x)
@@ -225,7 +226,7 @@ class HybridOptimizer(Optimizer):
                 "refine": refine}
 
     def _load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.diff = diff_simulator_for(self.problem.evaluator, self.config.gradient)
+        self.diff = diff_simulator_for(cast(ControllerProblem, self.problem).evaluator, self.config.gradient)
         self.ga.load_state_dict(self.problem, state["ga"])
         self.refinements, self.improved = int(state["refinements"]), int(state["improved"])
         self._refine = None

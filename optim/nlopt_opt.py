@@ -351,15 +351,17 @@ class NLoptOptimizer(Optimizer):
         n = self._pending
         if n is not None and np.shape(fitness) == (n,) and len(candidates) == n:  # else the base names the misuse
             x = np.asarray(candidates, dtype=np.float64)
-            if x.shape == self._asked.shape and not np.array_equal(x, self._asked):
+            asked = self._bound(self._asked, "asked batch")
+            if x.shape == asked.shape and not np.array_equal(x, asked):
                 raise RuntimeError(f"{self.name}: tell: candidates: expected the asked points, got other points")
             if self.needs_gradient and grad is None:
-                if not callable(getattr(self.problem, "gradient", None)):
+                gradient = getattr(self.problem, "gradient", None)
+                if not callable(gradient):
                     raise RuntimeError(
                         f"{self.name}: tell: grad: expected the fitness gradient, shape ({n}, "
                         f"{self.problem.dimension}), or a problem with gradient(x); got neither"
                     )
-                grad = self.problem.gradient(x)  # the backward passes, counted as rollouts by the problem
+                grad = gradient(x)  # the backward passes, counted as rollouts by the problem
         super().tell(candidates, fitness, grad)
 
     def close(self) -> None:
@@ -407,7 +409,8 @@ class NLoptOptimizer(Optimizer):
         self._starts += 1
         width = p.upper - p.lower
         if self.algorithm in BOX_STARTED:
-            low, high = _sub_box(number, self.config.population, self._split_order, self.rng)
+            low, high = _sub_box(number, self.config.population, self._bound(self._split_order, "split order"),
+                                 self.rng)
             lower, upper = p.lower + low * width, p.lower + high * width
             x0 = 0.5 * (lower + upper)
         else:
@@ -417,12 +420,12 @@ class NLoptOptimizer(Optimizer):
         return _Start(number, self.algorithm, lower, upper, np.clip(x0, lower, upper), seed, self.config)
 
     def _ask(self) -> NDArray[np.float64]:
-        points = [inst.point for inst in self._slots if inst is not None and inst.live]
+        points = [self._bound(inst.point, "instance point") for inst in self._slots if inst is not None and inst.live]
         self._asked = np.clip(np.stack(points), self.problem.lower, self.problem.upper)
         return self._asked.copy()
 
     def _tell(self, candidates, fitness: NDArray[np.float64], grad) -> None:
-        self._log.record(self._asked, candidates, fitness, grad)
+        self._bound(self._log, "tell log").record(self._bound(self._asked, "asked batch"), candidates, fitness, grad)
         finite = fitness[np.isfinite(fitness)]
         if finite.size:
             self._seen_worst = min(self._seen_worst, float(finite.min()))
@@ -434,7 +437,7 @@ class NLoptOptimizer(Optimizer):
             g = np.zeros(self.problem.dimension) if grad is None or not ok else np.nan_to_num(
                 np.asarray(grad[row], dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0
             )
-            inst = self._slots[k]
+            inst = self._bound(self._slots[k], "instance")
             inst.reply(f if ok else penalty, g, f if ok else -math.inf)
             if not inst.live:
                 self.outcomes.append(inst.outcome())
@@ -444,7 +447,7 @@ class NLoptOptimizer(Optimizer):
 
     # -- checkpoints -----------------------------------------------------------------------------------------
     def _state_dict(self) -> dict:
-        return {"log": self._log.to_dict()}
+        return {"log": self._bound(self._log, "tell log").to_dict()}
 
     def _load_state_dict(self, state: Mapping[str, Any]) -> None:
         initial, batches, digest = TellLog.batches_from_dict(state["log"])
@@ -459,7 +462,7 @@ class NLoptOptimizer(Optimizer):
                 )
             asked = self._ask()
             self._tell(asked if batch.candidates is None else batch.candidates, batch.fitness, batch.grad)
-        check_replay(self.name, self._log, digest, self.rng, saved_rng)
+        check_replay(self.name, self._bound(self._log, "tell log"), digest, self.rng, saved_rng)
 
 
 def _sub_box(number: int, count: int, split_order: NDArray[np.int64], rng: np.random.Generator):

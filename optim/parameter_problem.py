@@ -20,12 +20,12 @@ failed rollout, or whose gradient is not finite, get a zero gradient.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, OpcodeProgram
+from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeConfig, OpcodeProgram
 from crawlies.kernels.diff import DiffSimulator, GradientSettings, cpg_vector_gradient
 from crawlies.optim.problem import ControllerProblem, FunctionProblem, Problem
 
@@ -51,7 +51,14 @@ class GradientMixin:
 
     has_gradient = True
 
-    def gradient(self, genomes: NDArray[np.float64], *, rows: Sequence[int] | None = None) -> NDArray[np.float64]:
+    if TYPE_CHECKING:  # provided by the Problem the mixin is combined with
+        rollouts: int
+        dimension: int
+
+        def evaluate(self, genomes: Sequence[Any] | NDArray[np.float64]) -> NDArray[np.float64]: ...
+
+    def gradient(self, genomes: NDArray[np.float64], *,
+                 rows: Sequence[int] | NDArray[np.integer] | None = None) -> NDArray[np.float64]:
         """d fitness / d genome, shape (B, D); counts one rollout (the backward pass) per row.
 
         Args:
@@ -105,7 +112,7 @@ class CpgParameterProblem(GradientMixin, ControllerProblem):
         return self.initial.copy()
 
     def _gradient(self, x: NDArray[np.float64], rows: NDArray[np.int64]) -> NDArray[np.float64]:
-        result = self.diff.gradient([self.decode(row) for row in x])
+        result = self.diff.gradient([cast(CpgProgram, self.decode(row)) for row in x])
         g = np.stack([cpg_vector_gradient(gi, self.cpg) for gi in result.gradients])
         # from_vector clips to the unit box: outside it the fitness does not change.
         return np.where((x < 0.0) | (x > 1.0), 0.0, g)
