@@ -64,11 +64,26 @@ class Control:
 
 # -- device evaluation ---------------------------------------------------------------------------------
 @wp.func
-def opcode_phase(c: Control, w: int, t: float):
-    """(loop index, time within the loop [s]) of world w's op-code program at time t."""
-    period = c.op_period[w]
+def loop_phase(period: float, t: float):
+    """(loop index, time within the loop [s]) at time t of a program looping every ``period`` [s]."""
     loop = wp.floor(t / period)
     return loop, t - loop * period
+
+
+@wp.func
+def opcode_phase(c: Control, w: int, t: float):
+    """(loop index, time within the loop [s]) of world w's op-code program at time t."""
+    return loop_phase(c.op_period[w], t)
+
+
+@wp.func
+def slot_at(slot_start: wp.array(dtype=wp.float32), k0: int, n: int, phase: float):
+    """Slot (0 .. n-1) active at loop ``phase`` [s] of the program whose n slot starts begin at k0."""
+    k = int(0)
+    for j in range(1, n):
+        if slot_start[k0 + j] <= phase:
+            k = j
+    return k
 
 
 @wp.func
@@ -76,11 +91,7 @@ def opcode_slot(c: Control, w: int, t: float):
     """Row of world w's op-code command tables active at time t (first-loop rows, or later-loop rows)."""
     k0 = c.op_world_start[w]
     loop, phase = opcode_phase(c, w, t)
-    k = k0
-    for j in range(k0 + 1, c.op_world_start[w + 1]):
-        if c.op_slot_start[j] <= phase:
-            k = j
-    return k - k0, loop >= 1.0
+    return slot_at(c.op_slot_start, k0, c.op_world_start[w + 1] - k0, phase), loop >= 1.0
 
 
 @wp.func

@@ -208,7 +208,6 @@ class DiffSimulator:
         if graphs is not None and not isinstance(graphs, bool):
             raise ValueError(f"graphs: expected True, False or None, got {graphs!r}")
         self.creature, self.task, self.engine = creature, task, engine
-
         self.options = task.sim_options(creature, options or SimOptions())
         self.seconds = float(seconds)
         self.steps = self.options.steps_for(seconds)
@@ -234,7 +233,7 @@ class DiffSimulator:
         self._models: dict[int, CompiledModel] = {}
         #: (shard world count, segment steps, shard index) -> buffers.
         self._buffers: dict[tuple[int, int, int], DiffBuffers] = {}
-        #: With graphs: (buffers key, adjoint, control layout) -> (control, gradient arrays, launches).
+        #: With graphs: (id of the buffers, adjoint, control layout) -> (control, gradient arrays, launches).
         self._held: dict[tuple, tuple[Control, dict[str, wp.array], SegmentLaunches]] = {}
 
     # -- public ------------------------------------------------------------------------------------------
@@ -338,8 +337,9 @@ class DiffSimulator:
         control = compile_control(b.cm, list(programs), self.seconds)
         names = ("cpg_frequency", "cpg_amplitude", "cpg_phase", "cpg_offset") if isinstance(first, CpgProgram) \
             else ("op_first", "op_steady", "op_slot_start", "op_period")
-        key = (b.cm.world_count, b.segment_steps, id(b), adjoint, control_layout(control))
-        if self.graphs and key in self._held:
+        # Buffers live as long as the simulator, so their identity stands for world count, segment and shard.
+        key = (id(b), adjoint, control_layout(control)) if self.graphs else None
+        if key in self._held:
             held, arrays, launches = self._held.pop(key)
             copy_control(held, control)
             for a in arrays.values():
@@ -353,7 +353,7 @@ class DiffSimulator:
         st = self.settings
         launches = SegmentLaunches(b, control, self.params, self.params_no_contact, st.temperature,
                                    st.contact_smoothing, self.engine, adjoint=adjoint, graphs=self.graphs)
-        if self.graphs:
+        if key is not None:
             self._held[key] = (control, arrays, launches)
             while len(self._held) > HELD_LAYOUTS:
                 self._held.pop(next(iter(self._held)))

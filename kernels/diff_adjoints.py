@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from crawlies.kernels.control import loop_phase, slot_at
+from crawlies.kernels.diff_kernels import slot_neighbours
 from crawlies.kernels.physics import TWO_PI, SimParams, integrate_node, muscle_natural_next
 
 
@@ -339,11 +341,21 @@ def slot_duration_adjoint(
 
 
 @wp.func
-def _duration(slot_start: wp.array(dtype=wp.float32), k0: int, n: int, period: float, j: int):
-    end = period
-    if j + 1 < n:
-        end = slot_start[k0 + j + 1]
-    return end - slot_start[k0 + j]
+def table_entry(first: wp.array(dtype=wp.float32), steady: wp.array(dtype=wp.float32), i: int, later: bool):
+    """Entry i of the first-loop or the later-loop command table."""
+    if later:
+        return steady[i]
+    return first[i]
+
+
+@wp.func
+def add_table_entry(adj_first: wp.array(dtype=wp.float32), adj_steady: wp.array(dtype=wp.float32), i: int,
+                    later: bool, value: float):
+    """Add ``value`` to entry i of the first-loop or later-loop table adjoint (the thread owns the entry)."""
+    if later:
+        adj_steady[i] = adj_steady[i] + value
+    else:
+        adj_first[i] = adj_first[i] + value
 
 
 @wp.kernel(enable_backward=False)
@@ -393,47 +405,22 @@ def opcode_commands_adjoint_kernel(
             continue
         step = start + row
         t = float(step - step % control_every) * dt
-        loop = wp.floor(t / period)
-        phase = t - loop * period
-        slot = int(0)
-        for j in range(1, n):
-            if op_slot_start[k0 + j] <= phase:
-                slot = j
+        loop, phase = loop_phase(period, t)
+        slot = slot_at(op_slot_start, k0, n, phase)
         later = loop >= 1.0
-        # The three table entries (current, previous and next slot) and the durations around the slot.
+        # The table entries of the slot and its neighbours (the previous one in the same loop's table),
+        # and the durations around it.
+        j_prev, j_next, next_later, d_prev, d_cur, d_next = slot_neighbours(op_slot_start, k0, n, period, slot,
+                                                                             later)
         i_cur = base + slot * width
-        cur = op_first[i_cur]
-        if later:
-            cur = op_steady[i_cur]
-        d_cur = _duration(op_slot_start, k0, n, period, slot)
+        i_next = base + j_next * width
+        cur = table_entry(op_first, op_steady, i_cur, later)
+        nxt = table_entry(op_first, op_steady, i_next, next_later)
         prev = float(0.0)
-        d_prev = d_cur
-        i_prev = int(-1)  # -1: no previous slot (the first loop's slot 0 starts from 0, ramp widths from d_cur)
-        prev_later = later
-        j_prev = int(0)
-        if slot > 0:
-            j_prev = slot - 1
+        i_prev = int(-1)
+        if j_prev >= 0:
             i_prev = base + j_prev * width
-            prev = op_first[i_prev]
-            if later:
-                prev = op_steady[i_prev]
-            d_prev = _duration(op_slot_start, k0, n, period, j_prev)
-        elif later:
-            j_prev = n - 1
-            i_prev = base + j_prev * width
-            prev_later = True
-            prev = op_steady[i_prev]
-            d_prev = _duration(op_slot_start, k0, n, period, j_prev)
-        i_next = base + (slot + 1) * width
-        next_later = later
-        if slot + 1 >= n:
-            i_next = base
-            next_later = True
-        nxt = op_first[i_next]
-        if next_later:
-            nxt = op_steady[i_next]
-        j_next = (slot + 1) % n
-        d_next = _duration(op_slot_start, k0, n, period, j_next)
+            prev = table_entry(op_first, op_steady, i_prev, later)
         s0 = op_slot_start[k0 + slot]
         m0 = wp.min(d_prev, d_cur)
         h_start = wp.min(tau, 0.5 * m0)
@@ -448,19 +435,10 @@ def opcode_commands_adjoint_kernel(
         if u < -1.0 or u >= 1.0:  # Warp's clamp: fmin(fmax(-1, u), 1) passes the gradient for -1 <= u < 1
             continue
         # u = cur + (cur - prev)(r0 - 1) + (nxt - cur) r1
-        if later:
-            adj_steady[i_cur] = adj_steady[i_cur] + adj * (r0 - r1)
-        else:
-            adj_first[i_cur] = adj_first[i_cur] + adj * (r0 - r1)
+        add_table_entry(adj_first, adj_steady, i_cur, later, adj * (r0 - r1))
         if i_prev >= 0:
-            if prev_later:
-                adj_steady[i_prev] = adj_steady[i_prev] + adj * (1.0 - r0)
-            else:
-                adj_first[i_prev] = adj_first[i_prev] + adj * (1.0 - r0)
-        if next_later:
-            adj_steady[i_next] = adj_steady[i_next] + adj * r1
-        else:
-            adj_first[i_next] = adj_first[i_next] + adj * r1
+            add_table_entry(adj_first, adj_steady, i_prev, later, adj * (1.0 - r0))
+        add_table_entry(adj_first, adj_steady, i_next, next_later, adj * r1)
         a_r0 = adj * (cur - prev)
         a_r1 = adj * (nxt - cur)
         a_x0 = a_r0 * r0_x

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from crawlies.kernels.control import CONTROL_OPCODES, Control, channel_command, opcode_slot
+from crawlies.kernels.control import CONTROL_OPCODES, Control, channel_command, loop_phase, opcode_slot
 from crawlies.kernels.model import Model
 from crawlies.kernels.physics import (
     SimParams,
@@ -64,12 +64,37 @@ def smooth_ramp(x: float, half_width: float):
 
 
 @wp.func
-def slot_duration(c: Control, k0: int, n: int, period: float, j: int):
-    """Duration [s] of slot j of the world whose slots start at k0 (n slots, loop period [s])."""
+def slot_duration(slot_start: wp.array(dtype=wp.float32), k0: int, n: int, period: float, j: int):
+    """Duration [s] of slot j of the program whose n slot starts begin at k0 (loop period [s])."""
     end = period
     if j + 1 < n:
-        end = c.op_slot_start[k0 + j + 1]
-    return end - c.op_slot_start[k0 + j]
+        end = slot_start[k0 + j + 1]
+    return end - slot_start[k0 + j]
+
+
+@wp.func
+def slot_neighbours(slot_start: wp.array(dtype=wp.float32), k0: int, n: int, period: float, slot: int,
+                    later: bool):
+    """The slots around ``slot`` whose commands its boundary ramps blend, and the durations [s] that set the
+    ramp widths: (previous slot, or -1 in the first loop's slot 0, whose commands start from 0; next slot;
+    whether the next slot's row is a later-loop one; previous, own and next duration). The previous slot
+    is in the same loop's table as ``slot`` (the last slot of the previous loop for slot 0); after the last
+    slot comes the next loop's slot 0. Without a previous slot, its duration is the slot's own."""
+    d_cur = slot_duration(slot_start, k0, n, period, slot)
+    j_prev = int(-1)
+    d_prev = d_cur
+    if slot > 0:
+        j_prev = slot - 1
+    elif later:
+        j_prev = n - 1
+    if j_prev >= 0:
+        d_prev = slot_duration(slot_start, k0, n, period, j_prev)
+    j_next = slot + 1
+    next_later = later
+    if j_next >= n:
+        j_next = 0
+        next_later = True
+    return j_prev, j_next, next_later, d_prev, d_cur, slot_duration(slot_start, k0, n, period, j_next)
 
 
 @wp.func
@@ -86,23 +111,13 @@ def smooth_opcode_command(m: Model, c: Control, w: int, g: int, t: float, tau: f
     k0 = c.op_world_start[w]
     n = c.op_world_start[w + 1] - k0
     period = c.op_period[w]
-    phase = t - wp.floor(t / period) * period
+    _loop, phase = loop_phase(period, t)
+    j_prev, j_next, next_later, d_prev, d_cur, d_next = slot_neighbours(c.op_slot_start, k0, n, period, slot, later)
     cur = opcode_table_value(m, c, w, g, slot, later)
-    d_cur = slot_duration(c, k0, n, period, slot)
     prev = float(0.0)  # commands start at 0 before the first slot
-    d_prev = d_cur
-    if slot > 0:
-        prev = opcode_table_value(m, c, w, g, slot - 1, later)
-        d_prev = slot_duration(c, k0, n, period, slot - 1)
-    elif later:
-        prev = opcode_table_value(m, c, w, g, n - 1, True)  # the previous loop's last slot
-        d_prev = slot_duration(c, k0, n, period, n - 1)
-    nxt = float(0.0)
-    if slot + 1 < n:
-        nxt = opcode_table_value(m, c, w, g, slot + 1, later)
-    else:
-        nxt = opcode_table_value(m, c, w, g, 0, True)  # the next loop's first slot
-    d_next = slot_duration(c, k0, n, period, (slot + 1) % n)
+    if j_prev >= 0:
+        prev = opcode_table_value(m, c, w, g, j_prev, later)
+    nxt = opcode_table_value(m, c, w, g, j_next, next_later)
     start = c.op_slot_start[k0 + slot]
     h_start = wp.min(tau, 0.5 * wp.min(d_prev, d_cur))
     h_end = wp.min(tau, 0.5 * wp.min(d_cur, d_next))

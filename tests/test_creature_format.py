@@ -381,3 +381,16 @@ def test_atomically_written_files_get_the_usual_permissions(tmp_path):
         assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
     assert (tmp_path / "log.txt").read_text() == "y"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.txt", "worm.toml"]
+
+
+def test_a_bone_among_the_muscles_is_named_not_crashed_on():
+    """A hand-assembled spec with a Bone in its muscles gets a CreatureFormatError naming the muscle."""
+    import dataclasses
+
+    from crawlies.creatures.library import builtin_creature
+    from crawlies.creatures.spec import validate_spec
+
+    spec = builtin_creature("worm-2d")
+    bad = dataclasses.replace(spec, muscles=(spec.bones[0], *spec.muscles[1:]))
+    with pytest.raises(CreatureFormatError, match=r"muscle 0: field 'type': expected a Muscle, got 'Bone'"):
+        validate_spec(bad)

@@ -298,7 +298,8 @@ def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
         np.testing.assert_array_equal(got.score.fitness, want.score.fitness)
         np.testing.assert_array_equal(graphed.rollout(batch).score.fitness, want.score.fitness)
     assert not np.array_equal(graphed.gradient(a).gradients[0], graphed.gradient(b).gradients[0])
-    layouts = {(key[0], key[1], key[3]) for key in graphed._held}
+    layouts = {(launches.b.cm.world_count, launches.b.segment_steps, key[1])
+               for key, (_, _, launches) in graphed._held.items()}
     assert layouts == {(3, 17, True), (1, 17, True), (3, 17, False), (1, 17, False)}
     launches = next(iter(graphed._held.values()))[2]
     assert launches.graphs and all(key[0] in ("forward", "backward") for key in launches.graphs)
@@ -337,7 +338,7 @@ def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
     assert sim.graphs and not DiffSimulator(inchworm, Task("walk"), device="cpu").graphs  # CPU default: off
     for n in range(1, HELD_LAYOUTS + 3):
         sim.gradient([_cpg(inchworm, s) for s in range(n)])
-    assert [key[0] for key in sim._held] == list(range(3, HELD_LAYOUTS + 3))
+    assert [launches.b.cm.world_count for _, _, launches in sim._held.values()] == list(range(3, HELD_LAYOUTS + 3))
     assert not DiffSimulator(inchworm, Task("walk"), engine="tape").graphs
 
 
