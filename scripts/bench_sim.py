@@ -118,7 +118,8 @@ def memory_per_world(spec, count: int, device: str) -> tuple[float, float | None
 
 
 def bench_generation(spec, population: int, device: str, seconds: float = 10.0, path: str = "auto") -> float:
-    """Wall time [s] of one GA generation's evaluation: ``population`` op-code genomes × ``seconds``."""
+    """Wall time [s] of one GA generation's evaluation: ``population`` op-code genomes × ``seconds``, after a
+    first generation of the same size (as in a run: the model for that batch size is compiled once)."""
     from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.evaluate import Evaluator
     from crawlies.kernels.tasks import Task
@@ -126,7 +127,7 @@ def bench_generation(spec, population: int, device: str, seconds: float = 10.0, 
     rng = np.random.default_rng(0)
     progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(population)]
     ev = Evaluator(spec, Task("walk"), seconds=seconds, device=device, path=path)
-    ev.evaluate(progs[:2])
+    ev.evaluate(progs[::-1])  # the same batch size, other genomes per world
     ev.evaluate(progs)
     return ev.last.seconds
 
