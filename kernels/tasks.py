@@ -22,6 +22,10 @@ TASK_NAMES = ("walk", "walk-efficient", "jump", "climb", "reach")
 MIN_WORK = 0.5
 #: Shortest lag [s] the loop penalty compares poses over (shorter "periods" are jitter, not gait cycles).
 MIN_LOOP_LAG = 0.25
+#: The loop term asks a gait's final window to move at least this multiple of the exporter's floor
+#: (:data:`crawlies.render.loop.MIN_MOTION` of body length): a cycle that spreads less is "standing
+#: still" to the exporter, however well it closes, and a single cycle spreads less than the whole window.
+LOOP_MOTION_MARGIN = 1.25
 
 
 @dataclass(frozen=True)
@@ -231,6 +235,12 @@ def loop_mismatch(
     frame lag of at least :data:`MIN_LOOP_LAG`. When no lag fits, √2 × the window's pose spread (what
     unrelated poses give). Poses between frames are interpolated linearly.
 
+    A window that hardly moves closes trivially, but the exporter does not call it a gait (its poses
+    must spread at least :data:`~crawlies.render.loop.MIN_MOTION` of the body length): below
+    :data:`LOOP_MOTION_MARGIN` × that floor f, √2 × (f − spread) is added — what unrelated poses
+    of the missing spread would give — so the term pulls near-still gaits towards clips the
+    exporter can cut.
+
     Args:
         spec: The creature.
         times: Frame times [s], uniformly spaced, shape (F,).
@@ -238,7 +248,7 @@ def loop_mismatch(
         period: The controller's period [s], or None.
         window: Final duration compared [s].
     """
-    from crawlies.render.loop import BodyFacts, body_pose, root_motion
+    from crawlies.render.loop import MIN_MOTION, BodyFacts, body_pose, root_motion
 
     facts = BodyFacts(spec.masses, spec.rest_positions, spec.dims == 2, spec.body_length)
     p = np.nan_to_num(np.asarray(positions, dtype=np.float64))
@@ -252,6 +262,8 @@ def loop_mismatch(
         lags = [k * period for k in range(1, math.floor(room / period + 1e-9) + 1) if k * period >= MIN_LOOP_LAG]
     else:
         lags = [k * step for k in range(max(1, math.ceil(MIN_LOOP_LAG / step - 1e-9)), last - span + 1)]
+    spread = float(np.sqrt(((late - late.mean(axis=0)) ** 2).sum(axis=-1).mean()))
+    stillness = math.sqrt(2.0) * max(0.0, LOOP_MOTION_MARGIN * MIN_MOTION * spec.body_length - spread)
     best = math.inf
     for lag in lags:
         shift = lag / step
@@ -262,6 +274,4 @@ def loop_mismatch(
         if frac > 1e-9:
             earlier = (1.0 - frac) * earlier + frac * body[last - span - lower - 1 : end - 1]
         best = min(best, float(np.sqrt(((late - earlier) ** 2).sum(axis=-1).mean())))
-    if math.isfinite(best):
-        return best
-    return float(np.sqrt(2.0 * ((late - late.mean(axis=0)) ** 2).sum(axis=-1).mean()))
+    return (best if math.isfinite(best) else math.sqrt(2.0) * spread) + stillness

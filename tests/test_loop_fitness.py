@@ -27,11 +27,11 @@ def spec():
     return load_creature("quadruped-3d")
 
 
-def _gait(spec, *, period: float, seconds: float = 6.0, drift: float = 0.0, seed: int = 0):
+def _gait(spec, *, period: float, seconds: float = 6.0, drift: float = 0.0, seed: int = 0, amplitude: float = 0.03):
     """Times and positions of a travelling, turning gait that repeats every ``period`` (``drift``: it does not)."""
     t = np.arange(round(seconds * FPS) + 1) / FPS
     rng = np.random.default_rng(seed)
-    shape = rng.normal(0.0, 0.03, spec.rest_positions.shape)
+    shape = rng.normal(0.0, amplitude, spec.rest_positions.shape)
     phase = 2.0 * np.pi * t / period * (1.0 + drift * t)
     body = spec.rest_positions[None] + np.sin(phase)[:, None, None] * shape
     c, s = np.cos(0.2 * t), np.sin(0.2 * t)
@@ -58,6 +58,26 @@ def test_loop_mismatch_is_large_for_motion_that_does_not_repeat(spec):
     assert loop_mismatch(spec, t, p, 0.8, window=2.0) > 1e-2 * spec.body_length
     t, p = _gait(spec, period=0.8)
     assert loop_mismatch(spec, t, p, 4.5, window=2.0) > 1e-2 * spec.body_length  # 4.5 s + 2 s > 6 s
+
+
+def test_loop_mismatch_adds_the_missing_motion_of_a_near_still_gait(spec):
+    """A perfectly periodic gait that spreads less than the margin over the exporter's floor is charged
+    √2 × the missing spread (linear in it); one that moves enough is not."""
+    from crawlies.kernels.tasks import LOOP_MOTION_MARGIN
+    from crawlies.render.loop import MIN_MOTION, BodyFacts, body_pose, root_motion
+
+    facts = BodyFacts(spec.masses, spec.rest_positions, spec.dims == 2, spec.body_length)
+    floor = LOOP_MOTION_MARGIN * MIN_MOTION * spec.body_length
+    charged = []
+    for amplitude in (2e-4, 5e-4, 0.03):
+        t, p = _gait(spec, period=0.8, amplitude=amplitude)
+        late = body_pose(p, *root_motion(p, facts))[-round(2.0 * FPS) - 1 :]
+        spread = np.sqrt(((late - late.mean(axis=0)) ** 2).sum(axis=-1).mean())
+        charged.append((spread, loop_mismatch(spec, t, p, 0.8, window=2.0)))
+    (s1, m1), (s2, m2), (s3, m3) = charged
+    assert s1 < s2 < floor < s3
+    assert m3 < 1e-6  # moves enough: nothing added
+    np.testing.assert_allclose([m1, m2], np.sqrt(2.0) * (floor - np.array([s1, s2])), rtol=1e-3, atol=1e-7)
 
 
 def test_controller_period_of_programs():
