@@ -467,13 +467,15 @@ class RunDirectory:
     def save_checkpoint(self, generation: int, payload: Mapping[str, Any], *, keep: int) -> Path:
         """Write ``checkpoints/gen_XXXX.json`` atomically, then delete all but the newest ``keep``."""
         payload = {**payload, "generation": generation}
-        body = {
+        # The payload is written in the canonical form its digest is taken over: encoded once, not twice
+        # (a 256-genome checkpoint is ~100 kB of JSON, a noticeable part of a GPU generation).
+        canonical = _canonical_json(payload)
+        head = json.dumps({
             "format_version": CHECKPOINT_FORMAT_VERSION,
             "kind": "crawlies-checkpoint",
-            "sha256": hashlib.sha256(_canonical_json(payload).encode()).hexdigest(),
-            "payload": payload,
-        }
-        path = atomic_write_text(self.checkpoint_path(generation), json.dumps(body) + "\n")
+            "sha256": hashlib.sha256(canonical.encode()).hexdigest(),
+        })
+        path = atomic_write_text(self.checkpoint_path(generation), f'{head[:-1]}, "payload": {canonical}}}\n')
         for _, old in self.checkpoints()[:-keep]:
             old.unlink(missing_ok=True)
         return path

@@ -8,6 +8,8 @@ per *channel* of its creature: muscles, then actuated angular springs (commands 
 
 from __future__ import annotations
 
+import bisect
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -267,6 +269,23 @@ def random_group(rng: np.random.Generator, actuator_count: int, config: OpcodeCo
     return stride, count, shift, hold
 
 
+@functools.lru_cache(maxsize=256)
+def _cumulative(weights: tuple[float, ...]) -> tuple[float, ...]:
+    # Computed as Generator.choice computes it: p = w / sum(w), cdf = cumsum(p) / cdf[-1].
+    w = np.asarray(weights, dtype=np.float64)
+    cdf = (w / w.sum()).cumsum()
+    cdf /= cdf[-1]
+    return tuple(cdf.tolist())
+
+
+def weighted_index(rng: np.random.Generator, weights) -> int:
+    """Index i with probability weights[i] / Σ weights: the very draw of ``rng.choice(len(weights),
+    p=weights / Σ weights)`` (one ``rng.random()`` against the same cumulative table, so the random
+    stream and every evolved result are unchanged) at a fraction of its cost (~1 µs instead of ~15 µs).
+    """
+    return bisect.bisect_right(_cumulative(tuple(float(x) for x in weights)), rng.random())
+
+
 def random_op(rng: np.random.Generator, actuator_count: int, claw_count: int, config: OpcodeConfig) -> Op:
     """A random op valid for the given channel counts."""
     kinds, weights = [OP_NOTHING], [1.0]
@@ -279,8 +298,7 @@ def random_op(rng: np.random.Generator, actuator_count: int, claw_count: int, co
     if claw_count:
         kinds += [OP_CLOSE, OP_OPEN]
         weights += [1.0, 1.0]
-    w = np.asarray(weights)
-    kind = int(kinds[int(rng.choice(len(kinds), p=w / w.sum()))])
+    kind = int(kinds[weighted_index(rng, weights)])
     limit = 1 if kind == OP_NOTHING else actuator_count if kind in ACTUATOR_KINDS else claw_count
     group = random_group(rng, actuator_count, config) if kind in WAVE_KINDS else (1, 1, 0, 0)
     return Op(
@@ -467,8 +485,7 @@ def random_tree(rng: np.random.Generator, depth: int, *, grow: bool = True) -> T
 def random_terminal(rng: np.random.Generator) -> TreeNode:
     names = list(TERMINALS)
     # time and constants are the raw material of rhythm: give them extra weight.
-    weights = np.array([3.0, 3.0, 1.0, 1.0, 1.0, 1.0])
-    name = names[int(rng.choice(len(names), p=weights / weights.sum()))]
+    name = names[weighted_index(rng, (3.0, 3.0, 1.0, 1.0, 1.0, 1.0))]
     if name == "const":
         return TreeNode("const", float(np.round(rng.uniform(-4.0, 4.0), 3)))
     return TreeNode(name)

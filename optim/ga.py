@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from crawlies.kernels.controllers import weighted_index
 from crawlies.optim import operators as ops
 from crawlies.optim.base import Optimizer, selection_fitness
 
@@ -256,5 +257,4 @@ class GeneticAlgorithm(Optimizer):
 
 
 def _weighted_choice(rng: np.random.Generator, weights) -> int:
-    w = np.asarray(weights, dtype=np.float64)
-    return int(rng.choice(w.size, p=w / w.sum()))
+    return weighted_index(rng, weights)

@@ -156,11 +156,16 @@ def perturb_op(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig,
     op = p.ops[k]
     span = config.max_duration - config.min_duration
     noise = rng.normal(0.0, sigma, size=2)
-    magnitude = float(np.clip(op.magnitude + noise[0], 0.0, 1.0))
-    duration = float(np.clip(op.duration + noise[1] * span, config.min_duration, config.max_duration))
+    magnitude = _clip(float(op.magnitude + noise[0]), 0.0, 1.0)
+    duration = _clip(float(op.duration + noise[1] * span), config.min_duration, config.max_duration)
     ops = list(p.ops)
     ops[k] = replace(op, magnitude=magnitude, duration=duration)
     return OpcodeProgram(tuple(ops))
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` for a finite scalar, without NumPy's per-call overhead (~10 µs)."""
+    return min(max(x, lo), hi)
 
 
 def retime(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig, sigma: float) -> OpcodeProgram:
@@ -169,7 +174,7 @@ def retime(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig, sig
     factor = float(np.exp(rng.normal(0.0, TEMPO_SCALE * sigma)))
     return OpcodeProgram(
         tuple(
-            replace(op, duration=float(np.clip(op.duration * factor, config.min_duration, config.max_duration)))
+            replace(op, duration=_clip(op.duration * factor, config.min_duration, config.max_duration))
             for op in p.ops
         )
     )

@@ -270,3 +270,20 @@ def test_retime_scales_every_duration_by_one_factor_within_bounds():
         if inside.any():
             np.testing.assert_allclose(ratios[inside], ratios[inside][0], rtol=1e-12)
         q.validate(6, 1, config)
+
+
+@pytest.mark.parametrize("weights", [(1.0, 2.0, 2.0, 2.0, 2.0), (1.0, 2.0, 0.5, 0.5), (3.0, 3.0, 1.0, 1.0, 1.0, 1.0),
+                                     (0.1, 0.7, 0.2), (5.0,)])
+def test_weighted_index_draws_what_generator_choice_draws(weights):
+    """The fast weighted draw returns rng.choice's index for every draw and leaves the stream where it does."""
+    from crawlies.kernels.controllers import weighted_index
+
+    a, b = np.random.default_rng(11), np.random.default_rng(11)
+    w = np.asarray(weights)
+    expected = [int(a.choice(len(w), p=w / w.sum())) for _ in range(20000)]
+    got = [weighted_index(b, weights) for _ in range(20000)]
+    assert got == expected
+    assert a.random() == b.random()
+    if len(weights) > 1:
+        counts = np.bincount(got, minlength=len(w)) / len(got)
+        np.testing.assert_allclose(counts, w / w.sum(), atol=0.02)
