@@ -40,8 +40,8 @@ def walkers() -> tuple[str, ...]:
 
 TARGET = 0.02
 #: ``walk-loop``'s default loop weight: metres of distance traded per metre of loop mismatch (at 20, 17 of
-#: the 18 legged walkers' CPG gaits met the target; at 40, all 36 of theirs, and 58 of the 60 gaits of all
-#: ten built-ins: benchmarks/loop.md).
+#: the 18 legged walkers' CPG gaits met the target; at 40, all 36 of theirs, and all 60 gaits of the ten
+#: built-ins once the loop term charged near-still bodies: benchmarks/loop.md).
 LOOP_WEIGHT = 40.0
 
 
