@@ -34,6 +34,9 @@ from crawlies.kernels.physics import (
 
 wp.set_module_options({"enable_backward": False})
 
+#: Default layout of :func:`build_incidence` (its ``split`` argument).
+SPLIT = False
+
 
 @wp.struct
 class Incidence:
@@ -58,11 +61,18 @@ class TiledModel:
     block_dim: int
     stride: int  # lanes per world
     rest_natural: wp.array  # initial value of incidence.spring_natural, restored before every rollout
+    split: bool = False  # elements spread over lanes (see build_incidence)
 
 
-def build_incidence(cm: CompiledModel, *, block_dim: int = 64) -> TiledModel:
+def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | None = None) -> TiledModel:
     """Gather lists for every node, and the block layout: each world gets the next power of two lanes
     at or above max(nodes, channels), and ``block_dim / stride`` worlds share a block.
+
+    ``split``: lane j also evaluates spring j and angular spring j of its world (the world gets lanes
+    for its widest element list) and keeps that muscle's natural length in a register; each node
+    lane then sums its elements' forces from shared memory instead of evaluating every incident
+    spring itself, so a step's critical path is one spring and one angular spring, not a node's
+    whole neighbourhood. ``None``: :data:`SPLIT`.
 
     When every world has the same morphology, the lists cover world 0 only and every world reads world
     0's element parameters: a few kilobytes that stay in cache, instead of a copy per world streamed from
@@ -105,13 +115,18 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64) -> TiledModel:
     inc.shared_params = int(template)
     inc.entries_per_world = int(len(spring_index)) if template else 0
     widest = max(max(s.node_count, s.channel_count) for s in cm.specs)
+    split = SPLIT if split is None else bool(split)
+    if split:
+        widest = max(widest, *(max(s.spring_count, len(s.angular_springs)) for s in cm.specs))
     stride = 1 << max(widest - 1, 1).bit_length()  # lanes per world: the next power of two
     block_dim = max(stride, block_dim)
-    return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural))
+    return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural), split)
 
 
 @wp.kernel
-def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence, steps: int, stride: int):
+def _rollout_tiled(
+    m: Model, c: Control, s: State, p: SimParams, inc: Incidence, steps: int, stride: int, split: int
+):
     block, lane = wp.tid()
     # `stride` lanes per world: a block holds block_dim / stride worlds side by side.
     slot = lane / stride
@@ -146,6 +161,19 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
     command = float(0.0)
     frozen = int(0)
     failed_step = int(-1)
+    # split: this lane's spring and angular spring (local index `local`), from the parameter world.
+    ps0 = m.world_spring_start[tw]
+    ns = m.world_spring_start[w + 1] - m.world_spring_start[w]
+    pa0 = m.world_angular_start[tw]
+    na = m.world_angular_start[w + 1] - m.world_angular_start[w]
+    own_spring = split != 0 and live and local < ns
+    own_angular = split != 0 and live and local < na
+    si = ps0 + wp.min(local, wp.max(ns - 1, 0))
+    ai = pa0 + wp.min(local, wp.max(na - 1, 0))
+    spring_state = m.world_spring_start[w] + wp.min(local, wp.max(ns - 1, 0))
+    own_natural = float(0.0)
+    if own_spring:
+        own_natural = s.spring_natural[spring_state]
     for step in range(steps):
         tq = wp.tile(q, preserve_type=True)
         tqd = wp.tile(qd, preserve_type=True)
@@ -193,7 +221,72 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
         tcmd = wp.tile(command)
 
         f = wp.vec3(0.0)
-        if active:
+        if split != 0:
+            fs = wp.vec3(0.0)
+            if own_spring:
+                ch = m.spring_channel[si]
+                if ch >= 0:
+                    own_natural = muscle_natural_next(
+                        own_natural,
+                        tcmd[base + ch],
+                        m.spring_rest_length[si],
+                        m.spring_min_ratio[si],
+                        m.spring_max_ratio[si],
+                        m.spring_time_constant[si],
+                        p.dt,
+                    )
+                la = base + m.spring_a[si] - pn0
+                lb = base + m.spring_b[si] - pn0
+                fs, rel_v = spring_force(
+                    tq[la], tq[lb], tqd[la], tqd[lb], own_natural, m.spring_stiffness[si], m.spring_damping[si]
+                )
+                if ch >= 0:
+                    power += wp.abs(wp.length(fs) * rel_v)
+            fa = wp.vec3(0.0)
+            fc = wp.vec3(0.0)
+            if own_angular:
+                target = m.angular_target[ai]
+                ch = m.angular_channel[ai]
+                if ch >= 0:
+                    target = target + tcmd[base + ch] * m.angular_range[ai]
+                la = base + m.angular_a[ai] - pn0
+                lb = base + m.angular_b[ai] - pn0
+                lc = base + m.angular_c[ai] - pn0
+                fa, fc, pw = angular_force(
+                    tq[la],
+                    tq[lb],
+                    tq[lc],
+                    tqd[la],
+                    tqd[lb],
+                    tqd[lc],
+                    target,
+                    m.angular_stiffness[ai],
+                    m.angular_damping[ai],
+                    dims,
+                )
+                if ch >= 0:
+                    power += wp.abs(pw)
+            tfs = wp.tile(fs, preserve_type=True)
+            tfa = wp.tile(fa, preserve_type=True)
+            tfc = wp.tile(fc, preserve_type=True)
+            if active:
+                for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
+                    f = f + tfs[base + inc.spring_index[k] - ps0] * inc.spring_sign[k]
+                for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
+                    la = base + inc.angular_index[k] - pa0
+                    role = inc.angular_role[k]
+                    if role == 0:
+                        f = f + tfa[la]
+                    elif role == 1:
+                        f = f - tfa[la] - tfc[la]
+                    else:
+                        f = f + tfc[la]
+                if claw >= 0:
+                    closed = tcmd[base + m.claw_channel[claw]] > 0.0
+                    fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
+                                                   m.claw_damping[claw], m.claw_strength[claw])
+                    f = f + fcl
+        elif active:
             for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
                 i = inc.spring_index[k]
                 natural = inc.spring_natural[nat0 + k]
@@ -279,6 +372,8 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
                 height = com_y - m.world_rest_com[w][1]
 
     tpow = wp.tile(power)
+    if own_spring:
+        s.spring_natural[spring_state] = own_natural
     if active:
         s.node_q[node] = q
         s.node_qd[node] = qd
@@ -287,7 +382,7 @@ def _rollout_tiled(m: Model, c: Control, s: State, p: SimParams, inc: Incidence,
             s.claw_anchor[claw_state] = anchor
     if live and local == 0:
         work = float(0.0)
-        for j in range(nn):
+        for j in range(stride):
             work += tpow[base + j]
         s.world_work[w] = s.world_work[w] + work * p.dt
         s.world_com_max_y[w] = com_max
@@ -303,7 +398,7 @@ def rollout_tiled(tm: TiledModel, control: Control, params: SimParams, state: St
     wp.launch_tiled(
         _rollout_tiled,
         dim=[-(-tm.cm.world_count // per_block)],
-        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride],
+        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride, int(tm.split)],
         block_dim=tm.block_dim,
         device=tm.cm.device,
     )

@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-PATHS = ("unrolled", "tiled", "fused", "per-step")
+PATHS = ("unrolled", "tiled", "tiled-split", "fused", "per-step")
 
 
 def _controls(spec, count: int, seed: int):
@@ -50,10 +50,10 @@ def _launcher(path: str, cm, control, params, block_dim: int = 64):
     """A function (state, steps) running one rollout of ``path`` on a compiled population."""
     from crawlies.kernels.rollout import rollout
 
-    if path == "tiled":
+    if path in ("tiled", "tiled-split"):
         from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
-        tm = build_incidence(cm, block_dim=block_dim)
+        tm = build_incidence(cm, block_dim=block_dim, split=path == "tiled-split")
         return lambda state, n: rollout_tiled(tm, control, params, state, n)
     if path == "unrolled":
         from crawlies.kernels.unrolled import build_unrolled, rollout_unrolled
@@ -67,7 +67,8 @@ def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats:
     """Best wall time [s] of ``steps`` steps for ``count`` worlds (compile and warm-up excluded).
 
     ``path``: ``unrolled`` (morphology-specialised, one thread per world), ``fused`` (generic, one thread
-    per world), ``per-step`` (one launch per step) or ``tiled`` (one block per world; CUDA).
+    per world), ``per-step`` (one launch per step), ``tiled`` (one block per world; CUDA) or ``tiled-split``
+    (the same, each lane also owning one spring: ``build_incidence(split=True)``).
     """
     import warp as wp
 
@@ -288,6 +289,7 @@ def _write(args, rows, paths, spec, device, steps, gen, mem, mem_worlds) -> None
         "unrolled": "unrolled (specialised)",
         "fused": "fused (generic)",
         "tiled": "tiled (block/world)",
+        "tiled-split": "tiled, split (lane/element)",
         "per-step": "per-step launches",
         "two_threads": "2 CPU threads (unrolled)",
         "numpy": "NumPy reference",

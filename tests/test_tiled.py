@@ -24,6 +24,15 @@ def cpu_blocks():
     wp.config.enable_cpu_blocks = old
 
 
+@pytest.fixture(autouse=True, params=[False, True], ids=["gather", "split"])
+def split(request, monkeypatch):
+    """Every test runs with both layouts of the tiled kernel (see build_incidence)."""
+    import crawlies.kernels.tiled as tiled
+
+    monkeypatch.setattr(tiled, "SPLIT", request.param)
+    return request.param
+
+
 def _programs(kind, spec, n, rng):
     if kind == "cpg":
         cfg = CpgConfig()
@@ -86,3 +95,39 @@ def test_tiled_mixed_population_matches_fused(device):
     tiled = rollout_tiled(tm, compile_control(cm, tables, 0.5), params, new_state(cm), 500)
     np.testing.assert_allclose(tiled.node_q.numpy(), fused.node_q.numpy(), atol=1e-4)
     np.testing.assert_array_equal(tiled.claw_grip.numpy(), fused.claw_grip.numpy())
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_tiled_angular_springs_match_fused(device, dims):
+    """Passive and actuated angular springs (no built-in creature has any) give the fused kernel's motion."""
+    from crawlies.creatures.builder import CreatureBuilder
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.physics import sim_params
+    from crawlies.kernels.rollout import new_state, rollout
+    from crawlies.kernels.tiled import build_incidence, rollout_tiled
+
+    b = CreatureBuilder(dims, "arm")
+    z = 0.0 if dims == 2 else 0.05
+    p = [b.node((0.1 * i, 0.2 + 0.04 * (i % 2), z * (i % 3 - 1)), mass=0.1 + 0.02 * i) for i in range(6)]
+    for i in range(5):
+        b.bone(p[i], p[i + 1])
+    b.muscle(p[0], p[2])
+    b.muscle(p[3], p[5])
+    b.angular_spring(p[0], p[1], p[2], stiffness=0.5)
+    b.angular_spring(p[1], p[2], p[3], stiffness=0.5, actuated=True)
+    b.angular_spring(p[2], p[3], p[4], stiffness=0.4, actuated=True, range=0.8)
+    b.angular_spring(p[3], p[4], p[5], stiffness=0.3)
+    spec = b.build()
+    rng = np.random.default_rng(7)
+    tables = [rng.uniform(-1, 1, (8, spec.channel_count)) for _ in range(3)]
+    cm = compile_model([spec] * 3, device)
+    params = sim_params(SimOptions())
+    fused = rollout(cm, compile_control(cm, tables, 0.8), params, 800).state
+    tiled = rollout_tiled(build_incidence(cm), compile_control(cm, tables, 0.8), params, new_state(cm), 800)
+    assert not fused.world_failed.numpy().any()
+    moved = np.abs(fused.node_q.numpy() - new_state(cm).node_q.numpy()).max()
+    assert moved > 0.02
+    np.testing.assert_allclose(tiled.node_q.numpy(), fused.node_q.numpy(), atol=1e-4 * moved / 0.02)
+    np.testing.assert_allclose(tiled.world_work.numpy(), fused.world_work.numpy(), rtol=1e-3, atol=1e-6)

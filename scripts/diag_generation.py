@@ -1,0 +1,174 @@
+"""Where one GA generation's time goes: the evaluation's phases (controller compile, fresh state, kernel,
+read-back and scoring) per forward path and CUDA block size, the Evaluator's whole evaluate, and the
+wall time per generation of a real ``crawlies.evolve`` run (breeding and checkpoints included).
+
+    python scripts/diag_generation.py [--device cuda] [--populations 256,4096] [--creature quadruped-3d]
+
+Every figure is the best of ``--repeats`` after a first, untimed call of the same size (a run compiles
+the model for its batch size once). One line per measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _timed(fn, repeats: int) -> tuple[float, object]:
+    best, out = float("inf"), None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def phases(spec, n: int, device: str, path: str, block_dim: int, repeats: int, seconds: float,
+           split: bool = False) -> dict[str, float]:
+    """Best wall time [s] of each phase of one evaluate of ``n`` random op-code genomes."""
+    import warp as wp
+
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.controllers import OpcodeProgram
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.physics import sim_params
+    from crawlies.kernels.rollout import new_state
+    from crawlies.kernels.tasks import Task, score
+
+    rng = np.random.default_rng(0)
+    progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(n)]
+    task = Task("walk")
+    options = task.sim_options(spec, SimOptions())
+    params, steps = sim_params(options), options.steps_for(seconds)
+    cm = compile_model([spec] * n, device)
+    if path == "tiled":
+        from crawlies.kernels.tiled import build_incidence, rollout_tiled
+
+        tm = build_incidence(cm, block_dim=block_dim, split=split)
+
+        def run(control, state):
+            return rollout_tiled(tm, control, params, state, steps)
+    else:
+        from crawlies.kernels.unrolled import build_unrolled, rollout_unrolled
+
+        um = build_unrolled(cm)
+
+        def run(control, state):
+            return rollout_unrolled(um, control, params, state, steps, block_dim=block_dim)
+
+    def readback(state):
+        q = state.node_q.numpy().astype(np.float64).reshape(n, spec.node_count, 3)
+        com = (q * spec.masses[None, :, None]).sum(axis=1) / spec.masses.sum()
+        return score(task, spec, com, state.world_com_max_y.numpy().astype(np.float64),
+                     state.world_work.numpy().astype(np.float64), state.world_failed.numpy() != 0)
+
+    control = compile_control(cm, progs, seconds)
+    run(control, new_state(cm))
+    wp.synchronize_device(device)
+    out = {}
+    out["compile_control"], control = _timed(lambda: compile_control(cm, progs, seconds), repeats)
+    out["new_state"], _ = _timed(lambda: new_state(cm), repeats)
+    wp.synchronize_device(device)
+
+    def kernel():
+        st = new_state(cm)
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        run(control, st)
+        wp.synchronize_device(device)
+        return time.perf_counter() - t0, st
+
+    out["kernel"] = min(kernel()[0] for _ in range(repeats))
+    _, st = kernel()
+    out["readback_score"], _ = _timed(lambda: readback(st), repeats)
+    return out
+
+
+def evaluator(spec, n: int, device: str, path: str, repeats: int, seconds: float) -> float:
+    from crawlies.kernels.controllers import OpcodeProgram
+    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.tasks import Task
+
+    rng = np.random.default_rng(0)
+    progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(n)]
+    ev = Evaluator(spec, Task("walk"), seconds=seconds, device=device, path=path)
+    ev.evaluate(progs[::-1])
+    best = float("inf")
+    for _ in range(repeats):
+        ev.evaluate(progs)
+        best = min(best, ev.last.seconds)
+    return best
+
+
+def run_generations(creature: str, n: int, device: str, generations: int, seconds: float) -> list[float]:
+    """Per-generation wall seconds of a real GA run (log.csv is cumulative)."""
+    from crawlies.evolve import evolve
+
+    with tempfile.TemporaryDirectory() as tmp:
+        evolve(creature, population=n, generations=generations, device=device, out=Path(tmp) / "run", seed=0,
+               seconds=seconds)
+        with open(Path(tmp) / "run" / "log.csv") as f:
+            wall = [float(r["wall_seconds"]) for r in csv.DictReader(f)]
+    return list(np.diff([0.0, *wall]))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--device", default="cuda")
+    parser.add_argument("--creature", default="quadruped-3d")
+    parser.add_argument("--populations", default="256,4096")
+    parser.add_argument("--block-dims", default="16,64", help="tiled-kernel block sizes to try")
+    parser.add_argument("--split-block-dims", default="64,128", help="the same for the tiled kernel's split layout")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--generations", type=int, default=5, help="length of the real GA run (0: skip)")
+    args = parser.parse_args(argv)
+
+    import warp as wp
+
+    import crawlies.kernels.tiled as tiled
+    from crawlies.creatures.format import load_creature
+
+    default_split = tiled.SPLIT
+    if args.device.startswith("cuda") and not wp.is_cuda_available():
+        print("diag_generation: no CUDA device", file=sys.stderr)
+        return 2
+    wp.init()
+    spec = load_creature(args.creature)
+    print(f"# {spec.name} on {args.device} ({wp.get_device(args.device).name}), warp {wp.config.version}", flush=True)
+    gpu = args.device.startswith("cuda")
+    for n in (int(x) for x in args.populations.split(",")):
+        configs = [("tiled", int(b), False) for b in args.block_dims.split(",") if b] if gpu else []
+        configs += [("tiled", int(b), True) for b in args.split_block_dims.split(",") if b] if gpu else []
+        configs += [("unrolled", 64, False)]
+        for path, bd, split in configs:
+            ph = phases(spec, n, args.device, path, bd, args.repeats, args.seconds, split)
+            total = sum(ph.values())
+            parts = "  ".join(f"{k} {v * 1e3:8.2f} ms" for k, v in ph.items())
+            label = path + ("-split" if split else "")
+            print(f"phases n={n:6d} {label:12s} bd={bd:3d}  {parts}  sum {total * 1e3:8.2f} ms", flush=True)
+        layouts = (False, True) if gpu else (False,)
+        for path in ("auto", "tiled", "unrolled") if gpu else ("auto",):
+            for split in layouts if path != "unrolled" else (False,):
+                tiled.SPLIT = split
+                t = evaluator(spec, n, args.device, path, args.repeats, args.seconds)
+                label = path + (" (tiled split)" if split else "")
+                print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
+        for split in layouts if args.generations else ():
+            tiled.SPLIT = split
+            per = run_generations(args.creature, n, args.device, args.generations, args.seconds)
+            print(f"evolve n={n:6d} tiled split={split!s:5s} per-generation wall [ms]: "
+                  + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
+        tiled.SPLIT = default_split
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
