@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
     from crawlies.creatures.spec import CreatureSpec
     from crawlies.optim.compare import Executor, RunSpec
-    from crawlies.optim.islands import Island, IslandPool
+    from crawlies.optim.islands import Island, LocalIslands
     from crawlies.optim.problem import ControllerProblem
     from crawlies.runs import EvolveConfig
 
@@ -250,7 +250,7 @@ def _island(cfg: EvolveConfig, evaluator) -> Island:
 
 def island_pool(
     cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem, *, ray: str | bool | None = None
-) -> IslandPool:
+) -> LocalIslands | RayIslands:
     """The islands of an evolve run: in this process sharing ``problem``'s evaluator, or (``ray`` given)
     one Ray actor each, on a GPU when the run's device is CUDA.
 

@@ -14,7 +14,7 @@ import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeGuard
 
 from crawlies.runs import (
     BEST_FORMAT_VERSION,
@@ -167,7 +167,7 @@ def evolve(
     return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
 
 
-def _is_spec(x: Any) -> bool:
+def _is_spec(x: Any) -> TypeGuard[CreatureSpec]:
     from crawlies.creatures.spec import CreatureSpec
 
     return isinstance(x, CreatureSpec)
@@ -275,6 +275,8 @@ def _check_island_state(cfg: EvolveConfig, spec: CreatureSpec, problem: Controll
     from crawlies.distributed import island_pool
     from crawlies.optim.islands import IslandModel
 
+    if cfg.islands is None:
+        raise ValueError("islands: expected an island configuration (count >= 2), got none")
     with island_pool(cfg, spec, problem) as pool:
         IslandModel(cfg.islands, pool, problem).load_state_dict(problem, state)
 
@@ -407,6 +409,12 @@ class ReplayResult:
     def matches(self) -> bool:
         """Whether the re-simulation reproduced the logged fitness exactly."""
         return self.fitness == self.logged_fitness
+
+    def recorded(self) -> Trajectory:
+        """:attr:`trajectory`; raises ``ValueError`` when none was recorded (replay without ``record`` or ``out``)."""
+        if self.trajectory is None:
+            raise ValueError(f"{self.path}: replay recorded no trajectory (pass record=True or out=...)")
+        return self.trajectory
 
 
 def replay(

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from crawlies.optim.base import (
     Callback,
     IterationRecord,
+    Optimizer,
     Progress,
     Result,
     RunCheckpoint,
@@ -121,14 +122,15 @@ class Island:
 
     Args:
         problem: The island's problem (its own evaluator, on its own device).
-        optimizer: A fresh GA (configured; set up by :meth:`start` or :meth:`load_state_dict`).
+        optimizer: A fresh GA (configured; set up by :meth:`start` or :meth:`load_state_dict`); any other
+            optimizer raises ``TypeError``.
     """
 
-    def __init__(self, problem: Problem, optimizer: GeneticAlgorithm) -> None:
+    def __init__(self, problem: Problem, optimizer: Optimizer) -> None:
         if not isinstance(optimizer, GeneticAlgorithm):
             raise TypeError(f"Island: optimizer: expected a GeneticAlgorithm, got {type(optimizer).__name__}")
         self.problem = problem
-        self.optimizer = optimizer
+        self.optimizer: GeneticAlgorithm = optimizer
 
     def start(self, seed: int) -> None:
         self.optimizer.setup(self.problem, seed=seed)

@@ -161,6 +161,10 @@ def _egl_platform(width: int, height: int):
     from pyrender.platforms import egl
 
     class SharedDisplayEGLPlatform(egl.EGLPlatform):
+        # Set by egl.EGLPlatform.init_context (PyOpenGL EGL handles; pyrender has no type hints).
+        _egl_display: object | None
+        _egl_context: object | None
+
         def delete_context(self) -> None:
             from OpenGL.EGL import eglDestroyContext
 

@@ -94,8 +94,11 @@ def look_at(eye: NDArray[np.float64], target: NDArray[np.float64]) -> NDArray[np
 
 def orbit_offset(options: CameraOptions) -> NDArray[np.float64]:
     """Eye position relative to the target [m], shape (3,), for resolved ``options``."""
-    az, el = math.radians(options.azimuth), math.radians(options.elevation)
-    return options.distance * np.array([math.sin(az) * math.cos(el), math.sin(el), math.cos(az) * math.cos(el)])
+    azimuth, elevation, distance = options.azimuth, options.elevation, options.distance
+    if azimuth is None or elevation is None or distance is None:
+        raise ValueError("orbit_offset: expected resolved CameraOptions (CameraOptions.resolved), got None fields")
+    az, el = math.radians(azimuth), math.radians(elevation)
+    return distance * np.array([math.sin(az) * math.cos(el), math.sin(el), math.cos(az) * math.cos(el)])
 
 
 def follow_targets(

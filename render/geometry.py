@@ -117,7 +117,7 @@ def ground_texture(
 
 def sphere_vertices(
     template: MeshArrays, centres: NDArray[np.float64], radii: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
     """Positions and normals (n × v, 3) of unit-sphere ``template`` copies at ``centres`` [m] (n, 3), radii [m] (n,)."""
     pos = template.positions[None, :, :] * np.asarray(radii, dtype=np.float64)[:, None, None] + centres[:, None, :]
     normals = np.broadcast_to(template.normals, pos.shape)
@@ -160,7 +160,7 @@ def repeat_indices(template: MeshArrays, count: int, first_vertex: int = 0) -> N
 
 def box_vertices(
     template: MeshArrays, bases: NDArray[np.float64], size: tuple[float, float, float]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
     """Positions and normals (n × 24, 3) of :func:`unit_box` copies scaled to ``size`` [m] at ``bases`` [m] (n, 3)."""
     pos = template.positions[None, :, :] * np.asarray(size)[None, None, :] + bases[:, None, :]
     return pos.reshape(-1, 3), np.broadcast_to(template.normals, pos.shape).reshape(-1, 3)

@@ -22,6 +22,7 @@ root-motion mode and, for a loop clip, the loop window and its error (also in th
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -30,7 +31,7 @@ import numpy as np
 import pygltflib
 from numpy.typing import NDArray
 
-from crawlies.creatures.spec import CreatureSpec
+from crawlies.creatures.spec import Bone, CreatureSpec, Muscle
 from crawlies.creatures.trajectory import Trajectory
 from crawlies.render import geometry
 from crawlies.render.loop import ClipSamples, LoopWindow, clip_samples
@@ -196,7 +197,7 @@ _SHAPES = {"node": "sphere", "claw": "sphere", "bone": "tube", "muscle": "tube"}
 
 def _meshes(gltf: pygltflib.GLTF2, buffer: _Buffer, materials: dict[str, int]) -> dict[str, int]:
     """One mesh per part kind, sharing two vertex sets: the unit sphere and the unit tube."""
-    shapes = {"sphere": geometry.unit_sphere, "tube": geometry.unit_tube}
+    shapes: dict[str, Callable[[], geometry.MeshArrays]] = {"sphere": geometry.unit_sphere, "tube": geometry.unit_tube}
     attributes = {}
     for shape in sorted({_SHAPES[part] for part in materials}):
         mesh = shapes[shape]()
@@ -220,9 +221,12 @@ def _segments(spec: CreatureSpec) -> list[tuple[str, int, int, float, str]]:
     """(kind, a, b, tube radius [m], node name) for every bone, then every muscle."""
     radii = np.array([n.radius for n in spec.nodes])
     out = []
-    for kind, items, scale in (("bone", spec.bones, BONE_RADIUS), ("muscle", spec.muscles, MUSCLE_RADIUS)):
+    groups: tuple[tuple[str, Sequence[Bone | Muscle], float], ...] = (
+        ("bone", spec.bones, BONE_RADIUS), ("muscle", spec.muscles, MUSCLE_RADIUS))
+    for kind, items, scale in groups:
         for k, s in enumerate(items):
-            label = f"{kind} {k}" + (f" {s.name}" if getattr(s, "name", None) else "") + f" ({s.a}-{s.b})"
+            name = s.name if isinstance(s, Muscle) else None  # bones have no names
+            label = f"{kind} {k}" + (f" {name}" if name else "") + f" ({s.a}-{s.b})"
             out.append((kind, s.a, s.b, float(scale * min(radii[s.a], radii[s.b])), label))
     return out
 
@@ -315,11 +319,11 @@ def build_gltf(traj: Trajectory, *, fps: float = 30.0, loop: LoopWindow | None =
         animator.animation.extras = {"loop": loop.to_dict()}
         gltf.scenes[0].extras |= {"crawlies_loop_error": loop.loop_error, "crawlies_loop_period": loop.period,
                                   "crawlies_loop_start_time": loop.start_time}
-    gltf.extras = {"crawlies": _extras(traj, clip, mode, fps, loop, node_indices, segment_indices)}
+    gltf.extras = {"crawlies": _extras(traj, spec, clip, mode, fps, loop, node_indices, segment_indices)}
     return gltf
 
 
-def _extras(traj: Trajectory, clip: ClipSamples, mode: str, fps: float, loop: LoopWindow | None,
+def _extras(traj: Trajectory, spec: CreatureSpec, clip: ClipSamples, mode: str, fps: float, loop: LoopWindow | None,
             node_indices: list[int], segment_indices: dict[str, list[int]]) -> dict:
     from crawlies.creatures.format import spec_to_dict
 
@@ -327,7 +331,7 @@ def _extras(traj: Trajectory, clip: ClipSamples, mode: str, fps: float, loop: Lo
     grips = _sample_columns(traj.times, traj.claw_grip, clip.source_times) > 0.5
     return {
         "format_version": CLIP_FORMAT_VERSION,
-        "creature": spec_to_dict(traj.creature),
+        "creature": spec_to_dict(spec),
         "root_node": 0,
         "nodes": node_indices,
         "bones": segment_indices["bone"],

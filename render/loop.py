@@ -462,7 +462,7 @@ def _window(traj, facts: BodyFacts, times, body, velocity, start_time: float, st
         motion=motion,
         periodic=periodic,
         reason=reason,
-        travel=tuple(float(v) for v in travel),
+        travel=(float(travel[0]), float(travel[1]), float(travel[2])),
         yaw_change=float(yaw[1] - yaw[0]),
         body_length=length,
     )

@@ -72,8 +72,10 @@ class _VideoSink:
     def append(self, frame: NDArray[np.uint8]) -> None:
         if self._gif_frames is not None:
             self._gif_frames.append(frame)
-        else:
+        elif self._writer is not None:
             self._writer.append_data(_even(frame))
+        else:
+            raise ValueError(f"{self.path}: video already closed; no frame can be appended")
 
     def close(self) -> None:
         if self._writer is not None:

@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# Type-check the packages STYLE.md names (creatures/, optim/) with mypy (settings: pyproject.toml
-# [tool.mypy]). pyproject.toml maps the top-level folders into the crawlies namespace, which mypy cannot
-# follow, so it checks a temporary tree of links laid out as the installed package.
+# Type-check crawlies with mypy (settings: pyproject.toml [tool.mypy]): every module directly in crawlies/
+# (cli, evolve, runs, distributed, ...) and the packages crawlies.commands, crawlies.creatures,
+# crawlies.optim and crawlies.render. The Warp kernels (crawlies.kernels) are not checked: imports of
+# them are followed silently (follow_imports = "silent"), so only their signatures are used.
+# pyproject.toml maps the top-level folders into the crawlies namespace, which mypy cannot follow, so it
+# checks a temporary tree of links laid out as the installed package.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 tree=$(mktemp -d)
@@ -9,5 +12,11 @@ trap 'rm -rf "$tree"' EXIT
 mkdir "$tree/crawlies"
 for entry in "$root"/crawlies/*; do ln -s "$entry" "$tree/crawlies/"; done
 for sub in creatures kernels optim render; do ln -s "$root/$sub" "$tree/crawlies/$sub"; done
+targets=(-p crawlies.creatures -p crawlies.optim -p crawlies.render)
+for module in "$root"/crawlies/*.py; do
+    name=$(basename "$module" .py)
+    if [[ $name == __init__ ]]; then targets+=(-m crawlies); else targets+=(-m "crawlies.$name"); fi
+done
+for package in "$root"/crawlies/*/__init__.py; do targets+=(-p "crawlies.$(basename "$(dirname "$package")")"); done
 cd "$tree"
-"$root/.venv/bin/python" -m mypy --config-file "$root/pyproject.toml" -p crawlies.creatures -p crawlies.optim "$@"
+"$root/.venv/bin/python" -m mypy --config-file "$root/pyproject.toml" "${targets[@]}" "$@"

@@ -123,12 +123,12 @@ def _run(args) -> int:
     finally:
         progress.close()
     replayed = replay(out, device=args.device, record=True, fps=100.0)
-    traj = replayed.trajectory
+    traj = replayed.recorded()
     traj.metadata["fitness"] = replayed.fitness  # replay's metadata names the task (with its loop weight)
     video = render_trajectory(traj, out / "best.mp4", fps=30, size=preset.size, caption=caption_for(traj, creature),
                               progress=ProgressBar("rendering best.mp4"))
     unit = "m/J" if args.task == "walk-efficient" else "m"
-    title = f"{traj.creature.name}: {traj.metadata['task']}"
+    title = f"{replayed.creature.name}: {traj.metadata['task']}"
     plot = plot_fitness(out / "log.csv", out / "fitness.png", title=title, unit=unit)
     body, distance = result.metrics.get("body_lengths"), result.metrics.get("distance")
     walked = ""
@@ -136,7 +136,7 @@ def _run(args) -> int:
         walked = f" ({body:.2f} body lengths)"
         if loop_weight:
             walked = f" (walked {distance:.3f} m, {body:.2f} body lengths)"
-    print(f"{traj.creature.name} evolved to {label}: fitness {result.fitness:.3f} {unit}{walked}"
+    print(f"{replayed.creature.name} evolved to {label}: fitness {result.fitness:.3f} {unit}{walked}"
           + f" in {time.perf_counter() - start:.0f} s")
     for label, path in (("video", video), ("fitness plot", plot), ("run directory", out),
                         ("best genome", out / "best.json")):

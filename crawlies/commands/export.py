@@ -129,7 +129,7 @@ def _replay(best: Path, device: str | None, seconds: float | None, factor: float
     from crawlies.kernels.tasks import Task, controller_period
 
     result = replay(best, device=device, record=True, fps=100.0)
-    traj = result.trajectory
+    traj = result.recorded()
     doc = json.loads(best.read_text(encoding="utf-8"))
     defaulted = seconds is None and factor != 1.0
     if defaulted:

@@ -83,7 +83,7 @@ def load_trajectory(source: str, *, device: str | None = None):
         from crawlies.evolve import replay
 
         result = replay(path, device=device, record=True)
-        traj = result.trajectory
+        traj = result.recorded()
         traj.metadata.setdefault("fitness", result.fitness)
         return traj
     if path.suffix == ".npz":
