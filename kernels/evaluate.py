@@ -143,11 +143,9 @@ class Evaluator:
         control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
         path = self.path_for(len(programs))
         if path == "tiled":
-            from crawlies.kernels.tiled import build_incidence, rollout_tiled
+            from crawlies.kernels.tiled import rollout_tiled
 
-            if len(programs) not in self._tiled:
-                self._tiled[len(programs)] = build_incidence(cm)
-            state = rollout_tiled(self._tiled[len(programs)], control, self.params, new_state(cm), self.steps)
+            state = rollout_tiled(self._tiled_model(cm), control, self.params, new_state(cm), self.steps)
         elif path == "unrolled":
             from crawlies.kernels.unrolled import rollout_unrolled
 
@@ -156,6 +154,14 @@ class Evaluator:
             state = rollout(cm, control, self.params, self.steps, fused=path == "fused").state
         wp.synchronize_device(self.device)
         return self._accumulators(state, len(programs))
+
+    def _tiled_model(self, cm: CompiledModel):
+        """The tiled kernel's incidence lists for this batch size's model (built once)."""
+        from crawlies.kernels.tiled import build_incidence
+
+        if cm.world_count not in self._tiled:
+            self._tiled[cm.world_count] = build_incidence(cm)
+        return self._tiled[cm.world_count]
 
     def _accumulators(self, state, count: int):
         """(final COM, peak COM height, work, failed) per world from a rollout's final state."""

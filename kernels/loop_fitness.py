@@ -34,9 +34,10 @@ def make_evaluator(creature: CreatureSpec, task: Task, **kwargs) -> Evaluator:
 class LoopScoringEvaluator(Evaluator):
     """An :class:`Evaluator` that also records frames and scores how well each gait repeats itself.
 
-    Records with the unrolled kernel where the plain evaluation would use it (the CPU) and with the fused
-    kernel otherwise (the tiled kernel does not record); both give the same frames on the CPU. Scores equal
-    a plain evaluation's except for the loop term: ``fitness = distance − loop_weight × loop_mismatch``.
+    Records with the kernel the plain evaluation would use — the unrolled one on the CPU, the tiled one
+    for CUDA batches below :data:`~crawlies.kernels.evaluate.CUDA_UNROLLED_MIN_WORLDS` — and with the
+    fused kernel for the per-step path; all give the same frames. Scores equal a plain evaluation's except
+    for the loop term: ``fitness = distance − loop_weight × loop_mismatch``.
     """
 
     def __init__(self, creature: CreatureSpec, task: Task, **kwargs) -> None:
@@ -57,18 +58,21 @@ class LoopScoringEvaluator(Evaluator):
     def _run(self, programs: list[Program]):
         cm = self._model(len(programs))
         control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
-        if self.path_for(len(programs)) == "unrolled":
-            from crawlies.kernels.unrolled import rollout_unrolled
-
+        path = self.path_for(len(programs))
+        if path in ("unrolled", "tiled"):
             recorded = wp.zeros((self.steps // self.record_every + 1, cm.node_count), dtype=wp.vec3, device=self.device)
-            state = rollout_unrolled(
-                self._unrolled[len(programs)],
-                control,
-                self.params,
-                new_state(cm),
-                self.steps,
-                record=(recorded, self.record_every),
-            )
+            record = (recorded, self.record_every)
+            if path == "unrolled":
+                from crawlies.kernels.unrolled import rollout_unrolled
+
+                state = rollout_unrolled(
+                    self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps, record=record
+                )
+            else:
+                from crawlies.kernels.tiled import rollout_tiled
+
+                state = rollout_tiled(self._tiled_model(cm), control, self.params, new_state(cm), self.steps,
+                                      record=record)
         else:
             result = rollout(cm, control, self.params, self.steps, record_every=self.record_every, fused=True)
             state, recorded = result.state, result.recorder.node_q

@@ -125,7 +125,16 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
 
 @wp.kernel
 def _rollout_tiled(
-    m: Model, c: Control, s: State, p: SimParams, inc: Incidence, steps: int, stride: int, split: int
+    m: Model,
+    c: Control,
+    s: State,
+    p: SimParams,
+    inc: Incidence,
+    steps: int,
+    stride: int,
+    split: int,
+    rec_q: wp.array2d(dtype=wp.vec3),
+    rec_every: int,
 ):
     block, lane = wp.tid()
     # `stride` lanes per world: a block holds block_dim / stride worlds side by side.
@@ -174,6 +183,8 @@ def _rollout_tiled(
     own_natural = float(0.0)
     if own_spring:
         own_natural = s.spring_natural[spring_state]
+    if rec_every > 0 and active:
+        rec_q[0, node] = q
     for step in range(steps):
         tq = wp.tile(q, preserve_type=True)
         tqd = wp.tile(qd, preserve_type=True)
@@ -370,6 +381,9 @@ def _rollout_tiled(
                 com_y = total[0] / m.world_mass[w]
                 com_max = wp.max(com_max, com_y)
                 height = com_y - m.world_rest_com[w][1]
+        # A failed world is frozen, so its later frames repeat its last good state (as the fused kernel's).
+        if rec_every > 0 and active and (step + 1) % rec_every == 0:
+            rec_q[(step + 1) / rec_every, node] = q
 
     tpow = wp.tile(power)
     if own_spring:
@@ -391,14 +405,39 @@ def _rollout_tiled(
             s.world_failed_step[w] = failed_step
 
 
-def rollout_tiled(tm: TiledModel, control: Control, params: SimParams, state: State, steps: int) -> State:
-    """Run ``steps`` steps of every world from ``state`` with the block-per-world kernel (CUDA)."""
+def rollout_tiled(
+    tm: TiledModel,
+    control: Control,
+    params: SimParams,
+    state: State,
+    steps: int,
+    *,
+    record: tuple[wp.array, int] | None = None,
+) -> State:
+    """Run ``steps`` steps of every world from ``state`` with the block-per-world kernel (CUDA).
+
+    ``record``: (node positions of shape (frames, node_count), every), as for
+    :func:`~crawlies.kernels.unrolled.rollout_unrolled`: frame f receives the positions after f * every
+    steps (frame 0 the start), a failed world's later frames its last good state.
+    """
+    from crawlies.kernels.unrolled import _no_frames
+
+    if record is None:
+        rec = [_no_frames(tm.cm.device), 0]
+    else:
+        frames, every = record
+        if every < 1 or frames.ndim != 2 or frames.shape[1] != tm.cm.node_count or frames.shape[0] <= steps // every:
+            raise ValueError(
+                f"record: expected (node positions of shape (> {steps // max(every, 1)}, {tm.cm.node_count}), "
+                f"every >= 1), got shape {frames.shape} and every {every}"
+            )
+        rec = [frames, int(every)]
     wp.copy(tm.incidence.spring_natural, tm.rest_natural)
     per_block = tm.block_dim // tm.stride
     wp.launch_tiled(
         _rollout_tiled,
         dim=[-(-tm.cm.world_count // per_block)],
-        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride, int(tm.split)],
+        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride, int(tm.split), *rec],
         block_dim=tm.block_dim,
         device=tm.cm.device,
     )

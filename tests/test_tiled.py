@@ -131,3 +131,47 @@ def test_tiled_angular_springs_match_fused(device, dims):
     assert moved > 0.02
     np.testing.assert_allclose(tiled.node_q.numpy(), fused.node_q.numpy(), atol=1e-4 * moved / 0.02)
     np.testing.assert_allclose(tiled.world_work.numpy(), fused.world_work.numpy(), rtol=1e-3, atol=1e-6)
+
+
+@pytest.mark.parametrize("unstable", [False, True], ids=["stable", "unstable"])
+def test_tiled_records_the_fused_kernels_frames(device, unstable, unstable_spec):
+    """Recorded node positions match the fused recorder's frame for frame, a failed world's frozen frames too."""
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.physics import sim_params
+    from crawlies.kernels.rollout import new_state, rollout
+    from crawlies.kernels.tiled import build_incidence, rollout_tiled
+
+    spec = unstable_spec if unstable else load_creature("inchworm-2d")
+    progs = _programs("cpg", spec, 3, np.random.default_rng(5))
+    cm = compile_model([spec] * 3, device)
+    params = sim_params(SimOptions())
+    steps, every = 400, 20
+    fused = rollout(cm, compile_control(cm, progs, 0.4), params, steps, record_every=every, fused=True)
+    frames = wp.zeros((steps // every + 1, cm.node_count), dtype=wp.vec3, device=device)
+    state = rollout_tiled(build_incidence(cm), compile_control(cm, progs, 0.4), params, new_state(cm), steps,
+                          record=(frames, every))
+    expected = fused.recorder.node_q.numpy()
+    assert state.world_failed.numpy().all() == unstable
+    np.testing.assert_array_equal(state.world_failed.numpy(), fused.state.world_failed.numpy())
+    np.testing.assert_allclose(frames.numpy(), expected, atol=1e-4)
+    if not unstable:  # the frames are a motion, not the rest pose (the unstable worlds fail at once)
+        assert np.abs(expected[-1] - expected[0]).max() > 1e-3
+    with pytest.raises(ValueError, match="record"):
+        rollout_tiled(build_incidence(cm), compile_control(cm, progs, 0.4), params, new_state(cm), steps,
+                      record=(wp.zeros((3, cm.node_count), dtype=wp.vec3, device=device), every))
+
+
+def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device):
+    """The loop-aware walk scores a batch the same whether its frames come from the tiled or the fused kernel."""
+    from crawlies.kernels.loop_fitness import LoopScoringEvaluator
+
+    spec = load_creature("quadruped-3d")
+    progs = _programs("opcodes", spec, 4, np.random.default_rng(6))
+    task = Task("walk", loop_weight=40.0)
+    fused = LoopScoringEvaluator(spec, task, seconds=1.5, device=device, path="fused", threads=1).evaluate(progs)
+    tiled = LoopScoringEvaluator(spec, task, seconds=1.5, device=device, path="tiled").evaluate(progs)
+    assert np.ptp(fused.loop_mismatch) > 0
+    np.testing.assert_allclose(tiled.loop_mismatch, fused.loop_mismatch, atol=1e-4)
+    np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=5e-3)
