@@ -54,7 +54,8 @@ class Evaluator:
         path: ``"auto"`` (the morphology-specialised unrolled kernel on the CPU; on CUDA the unrolled
             kernel for batches of at least :data:`CUDA_UNROLLED_MIN_WORLDS` worlds, else the block-per-world
             tiled kernel; morphologies beyond :data:`~crawlies.kernels.unrolled.MAX_UNROLLED_ELEMENTS`
-            elements take the fused kernel on the CPU and the tiled one on CUDA), ``"unrolled"``
+            elements take the fused kernel on the CPU and the tiled one on CUDA, or the fused one where a
+            block cannot hold a lane per node), ``"unrolled"``
             (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic thread-per-world kernel),
             ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
             On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
@@ -106,7 +107,11 @@ class Evaluator:
         """The forward path a batch of ``count`` worlds runs on."""
         if self.path != "auto":
             return self.path
-        return "unrolled" if count >= CUDA_UNROLLED_MIN_WORLDS and unrolled_suits(self.creature) else "tiled"
+        from crawlies.kernels.tiled import tiled_suits
+
+        if count >= CUDA_UNROLLED_MIN_WORLDS and unrolled_suits(self.creature):
+            return "unrolled"
+        return "tiled" if tiled_suits(self.creature) else "fused"
 
     def _model(self, count: int) -> CompiledModel:
         if count not in self._models:

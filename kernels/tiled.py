@@ -36,6 +36,18 @@ wp.set_module_options({"enable_backward": False})
 
 #: Default layout of :func:`build_incidence` (its ``split`` argument).
 SPLIT = False
+#: Most lanes a world may take: CUDA's limit on threads per block.
+MAX_LANES = 1024
+
+
+def _lanes(width: int) -> int:
+    """Lanes per world for a world whose widest per-lane list has ``width`` entries: the next power of two."""
+    return 1 << max(width - 1, 1).bit_length()
+
+
+def tiled_suits(spec) -> bool:
+    """Whether the tiled kernel can run ``spec`` (one lane per node and per channel fits a block)."""
+    return _lanes(max(spec.node_count, spec.channel_count)) <= MAX_LANES
 
 
 @wp.struct
@@ -72,7 +84,11 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
     for its widest element list) and keeps that muscle's natural length in a register; each node
     lane then sums its elements' forces from shared memory instead of evaluating every incident
     spring itself, so a step's critical path is one spring and one angular spring, not a node's
-    whole neighbourhood. ``None``: :data:`SPLIT`.
+    whole neighbourhood. ``None``: :data:`SPLIT`. A world with more springs than :data:`MAX_LANES`
+    takes the gather layout.
+
+    Raises:
+        ValueError: a world has more nodes or channels than :data:`MAX_LANES` (see :func:`tiled_suits`).
 
     When every world has the same morphology, the lists cover world 0 only and every world reads world
     0's element parameters: a few kilobytes that stay in cache, instead of a copy per world streamed from
@@ -115,10 +131,16 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
     inc.shared_params = int(template)
     inc.entries_per_world = int(len(spring_index)) if template else 0
     widest = max(max(s.node_count, s.channel_count) for s in cm.specs)
+    if _lanes(widest) > MAX_LANES:
+        raise ValueError(f"tiled kernel: a world needs one lane per node and per channel, at most {MAX_LANES}; "
+                         f"got {widest} (use the fused or unrolled path)")
     split = SPLIT if split is None else bool(split)
+    elements = max(max(s.spring_count, len(s.angular_springs)) for s in cm.specs)
+    if split and _lanes(max(widest, elements)) > MAX_LANES:
+        split = False  # more springs than a block has lanes: every node gathers its own springs instead
     if split:
-        widest = max(widest, *(max(s.spring_count, len(s.angular_springs)) for s in cm.specs))
-    stride = 1 << max(widest - 1, 1).bit_length()  # lanes per world: the next power of two
+        widest = max(widest, elements)
+    stride = _lanes(widest)
     block_dim = max(stride, block_dim)
     return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural), split)
 

@@ -175,3 +175,31 @@ def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device):
     assert np.ptp(fused.loop_mismatch) > 0
     np.testing.assert_allclose(tiled.loop_mismatch, fused.loop_mismatch, atol=1e-4)
     np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=5e-3)
+
+
+def _chain(nodes: int):
+    from crawlies.creatures.builder import CreatureBuilder
+
+    b = CreatureBuilder(2, f"chain-{nodes}")
+    p = [b.node((0.05 * i, 0.1 + 0.02 * (i % 2), 0.0)) for i in range(nodes)]
+    for i in range(nodes - 1):
+        b.bone(p[i], p[i + 1])
+        if i + 2 < nodes:
+            b.bone(p[i], p[i + 2])
+    return b.build()
+
+
+def test_tiled_layout_limits():
+    """A world needs a lane per node: past a block's 1,024 lanes the kernel refuses (auto picks another path);
+    with more springs than that, the split layout falls back to gathering."""
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.tiled import MAX_LANES, build_incidence, tiled_suits
+
+    wide = _chain(600)  # 600 nodes, 1,197 springs
+    assert wide.spring_count > MAX_LANES and tiled_suits(wide)
+    tm = build_incidence(compile_model([wide], "cpu"), split=True)
+    assert not tm.split and tm.stride == 1024
+    huge = _chain(MAX_LANES + 1)
+    assert not tiled_suits(huge)
+    with pytest.raises(ValueError, match="lane per node"):
+        build_incidence(compile_model([huge], "cpu"))
