@@ -126,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--populations", default="256,4096")
     parser.add_argument("--block-dims", default="16,64", help="tiled-kernel block sizes to try")
     parser.add_argument("--split-block-dims", default="64,128", help="the same for the tiled kernel's split layout")
+    parser.add_argument("--paths", default="tiled,unrolled", help="forward paths to time (the CPU: unrolled only)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--generations", type=int, default=5, help="length of the real GA run (0: skip)")
@@ -145,9 +146,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# {spec.name} on {args.device} ({wp.get_device(args.device).name}), warp {wp.config.version}", flush=True)
     gpu = args.device.startswith("cuda")
     for n in (int(x) for x in args.populations.split(",")):
-        configs = [("tiled", int(b), False) for b in args.block_dims.split(",") if b] if gpu else []
-        configs += [("tiled", int(b), True) for b in args.split_block_dims.split(",") if b] if gpu else []
-        configs += [("unrolled", 64, False)]
+        paths = args.paths.split(",") if gpu else ["unrolled"]
+        tiled_on = "tiled" in paths
+        configs = [("tiled", int(b), False) for b in args.block_dims.split(",") if b] if tiled_on else []
+        configs += [("tiled", int(b), True) for b in args.split_block_dims.split(",") if b] if tiled_on else []
+        configs += [("unrolled", 64, False)] if "unrolled" in paths else []
         for path, bd, split in configs:
             ph = phases(spec, n, args.device, path, bd, args.repeats, args.seconds, split)
             total = sum(ph.values())
@@ -155,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
             label = path + ("-split" if split else "")
             print(f"phases n={n:6d} {label:12s} bd={bd:3d}  {parts}  sum {total * 1e3:8.2f} ms", flush=True)
         layouts = (False, True) if gpu else (False,)
-        for path in ("auto", "tiled", "unrolled") if gpu else ("auto",):
+        for path in ("auto", *paths) if gpu else ("auto",):
             for split in layouts if path != "unrolled" else (False,):
                 tiled.SPLIT = split
                 t = evaluator(spec, n, args.device, path, args.repeats, args.seconds)
