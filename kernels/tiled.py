@@ -145,286 +145,300 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
     return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural), split)
 
 
-@wp.kernel
-def _rollout_tiled(
-    m: Model,
-    c: Control,
-    s: State,
-    p: SimParams,
-    inc: Incidence,
-    steps: int,
-    stride: int,
-    split: int,
-    rec_q: wp.array2d(dtype=wp.vec3),
-    rec_every: int,
-):
-    block, lane = wp.tid()
-    # `stride` lanes per world: a block holds block_dim / stride worlds side by side.
-    slot = lane / stride
-    local = lane - slot * stride
-    base = slot * stride  # this world's first lane in the block's tiles
-    w = wp.min(block * (wp.block_dim() / stride) + slot, m.world_node_start.shape[0] - 2)
-    live = block * (wp.block_dim() / stride) + slot < m.world_node_start.shape[0] - 1
-    n0 = m.world_node_start[w]
-    nn = m.world_node_start[w + 1] - n0
-    chan0 = m.world_channel_start[w]
-    nch = m.world_channel_start[w + 1] - chan0
-    dims = m.world_dims[w]
-    active = live and local < nn
-    node = n0 + wp.min(local, nn - 1)
-    # Element parameters come from the "parameter world": world 0 for a template population.
-    tw = w * (1 - inc.shared_params)
-    pn0 = m.world_node_start[tw]
-    pnode = pn0 + wp.min(local, nn - 1)
-    nat0 = w * inc.entries_per_world
-    q = s.node_q[node]
-    qd = s.node_qd[node]
-    mass = m.node_mass[pnode]
-    radius = m.node_radius[pnode]
-    friction = m.node_friction[pnode]
-    claw = inc.node_claw[pnode]
-    claw_state = claw - m.world_claw_start[tw] + m.world_claw_start[w]
-    anchor = wp.vec3(0.0)
-    grip = int(0)
-    power = float(0.0)
-    com_max = s.world_com_max_y[w]
-    height = float(0.0)
-    command = float(0.0)
-    frozen = int(0)
-    failed_step = int(-1)
-    # split: this lane's spring and angular spring (local index `local`), from the parameter world.
-    ps0 = m.world_spring_start[tw]
-    ns = m.world_spring_start[w + 1] - m.world_spring_start[w]
-    pa0 = m.world_angular_start[tw]
-    na = m.world_angular_start[w + 1] - m.world_angular_start[w]
-    own_spring = split != 0 and live and local < ns
-    own_angular = split != 0 and live and local < na
-    si = ps0 + wp.min(local, wp.max(ns - 1, 0))
-    ai = pa0 + wp.min(local, wp.max(na - 1, 0))
-    spring_state = m.world_spring_start[w] + wp.min(local, wp.max(ns - 1, 0))
-    own_natural = float(0.0)
-    if own_spring:
-        own_natural = s.spring_natural[spring_state]
-    if rec_every > 0 and active:
-        rec_q[0, node] = q
-    for step in range(steps):
-        tq = wp.tile(q, preserve_type=True)
-        tqd = wp.tile(qd, preserve_type=True)
-        tgrip = wp.tile(grip)
-        # Channels: lane `local` owns channel chan0 + local.
-        if step % p.control_every == 0 and c.kind != 0 and local < nch:
-            t = float(step) * p.dt
-            oslot = int(0)
-            later = False
-            if c.kind == 3:
-                oslot, later = opcode_slot(c, w, t)
-            ratio = float(1.0)
-            contact = float(0.0)
-            tilt = float(0.0)
-            if c.kind == 4:
-                g = chan0 + local
-                e = m.channel_element[g]
-                kind = m.channel_kind[g]
-                if kind == 0:
-                    qa = tq[base + m.spring_a[e] - n0]
-                    qb = tq[base + m.spring_b[e] - n0]
-                    ratio = wp.length(qb - qa) / m.spring_rest_length[e]
-                    if (
-                        wp.max(
-                            penetration(p, qa, m.node_radius[m.spring_a[e]]),
-                            penetration(p, qb, m.node_radius[m.spring_b[e]]),
-                        )
-                        > 0.0
-                    ):
-                        contact = 1.0
-                elif kind == 1:
-                    qa = tq[base + m.angular_a[e] - n0]
-                    qc = tq[base + m.angular_c[e] - n0]
-                    rest = m.node_rest[m.angular_a[e]] - m.node_rest[m.angular_c[e]]
-                    ratio = wp.length(qa - qc) / wp.length(rest)
-                else:
-                    cn = m.claw_node[e]
-                    if penetration(p, tq[base + cn - n0], m.node_radius[cn]) > -p.claw_contact_margin:
-                        contact = 1.0
-                    if tgrip[base + cn - n0] != 0:
-                        ratio = 0.0
-                d = tq[base + m.world_head_node[w] - n0] - tq[base + m.world_tail_node[w] - n0]
-                tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
-            command = channel_command(m, c, w, chan0 + local, t, oslot, later, ratio, contact, height, tilt)
-        tcmd = wp.tile(command)
+def _make_rollout_tiled(split: bool):
+    """The block-per-world kernel for one layout (``split``: see :func:`build_incidence`); the other
+    layout's code is left out of it at code generation (``wp.static``), so each layout compiles alone."""
 
-        f = wp.vec3(0.0)
-        if split != 0:
-            fs = wp.vec3(0.0)
-            if own_spring:
-                ch = m.spring_channel[si]
-                if ch >= 0:
-                    own_natural = muscle_natural_next(
-                        own_natural,
-                        tcmd[base + ch],
-                        m.spring_rest_length[si],
-                        m.spring_min_ratio[si],
-                        m.spring_max_ratio[si],
-                        m.spring_time_constant[si],
-                        p.dt,
-                    )
-                la = base + m.spring_a[si] - pn0
-                lb = base + m.spring_b[si] - pn0
-                fs, rel_v = spring_force(
-                    tq[la], tq[lb], tqd[la], tqd[lb], own_natural, m.spring_stiffness[si], m.spring_damping[si]
-                )
-                if ch >= 0:
-                    power += wp.abs(wp.length(fs) * rel_v)
-            fa = wp.vec3(0.0)
-            fc = wp.vec3(0.0)
-            if own_angular:
-                target = m.angular_target[ai]
-                ch = m.angular_channel[ai]
-                if ch >= 0:
-                    target = target + tcmd[base + ch] * m.angular_range[ai]
-                la = base + m.angular_a[ai] - pn0
-                lb = base + m.angular_b[ai] - pn0
-                lc = base + m.angular_c[ai] - pn0
-                fa, fc, pw = angular_force(
-                    tq[la],
-                    tq[lb],
-                    tq[lc],
-                    tqd[la],
-                    tqd[lb],
-                    tqd[lc],
-                    target,
-                    m.angular_stiffness[ai],
-                    m.angular_damping[ai],
-                    dims,
-                )
-                if ch >= 0:
-                    power += wp.abs(pw)
-            tfs = wp.tile(fs, preserve_type=True)
-            tfa = wp.tile(fa, preserve_type=True)
-            tfc = wp.tile(fc, preserve_type=True)
-            if active:
-                for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
-                    f = f + tfs[base + inc.spring_index[k] - ps0] * inc.spring_sign[k]
-                for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
-                    la = base + inc.angular_index[k] - pa0
-                    role = inc.angular_role[k]
-                    if role == 0:
-                        f = f + tfa[la]
-                    elif role == 1:
-                        f = f - tfa[la] - tfc[la]
+    @wp.kernel(module="unique", enable_backward=False)
+    def _rollout_tiled(
+        m: Model,
+        c: Control,
+        s: State,
+        p: SimParams,
+        inc: Incidence,
+        steps: int,
+        stride: int,
+        rec_q: wp.array2d(dtype=wp.vec3),
+        rec_every: int,
+    ):
+        block, lane = wp.tid()
+        # `stride` lanes per world: a block holds block_dim / stride worlds side by side.
+        slot = lane / stride
+        local = lane - slot * stride
+        base = slot * stride  # this world's first lane in the block's tiles
+        w = wp.min(block * (wp.block_dim() / stride) + slot, m.world_node_start.shape[0] - 2)
+        live = block * (wp.block_dim() / stride) + slot < m.world_node_start.shape[0] - 1
+        n0 = m.world_node_start[w]
+        nn = m.world_node_start[w + 1] - n0
+        chan0 = m.world_channel_start[w]
+        nch = m.world_channel_start[w + 1] - chan0
+        dims = m.world_dims[w]
+        active = live and local < nn
+        node = n0 + wp.min(local, nn - 1)
+        # Element parameters come from the "parameter world": world 0 for a template population.
+        tw = w * (1 - inc.shared_params)
+        pn0 = m.world_node_start[tw]
+        pnode = pn0 + wp.min(local, nn - 1)
+        nat0 = w * inc.entries_per_world
+        q = s.node_q[node]
+        qd = s.node_qd[node]
+        mass = m.node_mass[pnode]
+        radius = m.node_radius[pnode]
+        friction = m.node_friction[pnode]
+        claw = inc.node_claw[pnode]
+        claw_state = claw - m.world_claw_start[tw] + m.world_claw_start[w]
+        anchor = wp.vec3(0.0)
+        grip = int(0)
+        power = float(0.0)
+        com_max = s.world_com_max_y[w]
+        height = float(0.0)
+        command = float(0.0)
+        frozen = int(0)
+        failed_step = int(-1)
+        # split: this lane's spring and angular spring (local index `local`), from the parameter world.
+        ps0 = m.world_spring_start[tw]
+        ns = m.world_spring_start[w + 1] - m.world_spring_start[w]
+        pa0 = m.world_angular_start[tw]
+        na = m.world_angular_start[w + 1] - m.world_angular_start[w]
+        own_spring = wp.static(split) and live and local < ns
+        own_angular = wp.static(split) and live and local < na
+        si = ps0 + wp.min(local, wp.max(ns - 1, 0))
+        ai = pa0 + wp.min(local, wp.max(na - 1, 0))
+        spring_state = m.world_spring_start[w] + wp.min(local, wp.max(ns - 1, 0))
+        own_natural = float(0.0)
+        if own_spring:
+            own_natural = s.spring_natural[spring_state]
+        if rec_every > 0 and active:
+            rec_q[0, node] = q
+        for step in range(steps):
+            tq = wp.tile(q, preserve_type=True)
+            tqd = wp.tile(qd, preserve_type=True)
+            tgrip = wp.tile(grip)
+            # Channels: lane `local` owns channel chan0 + local.
+            if step % p.control_every == 0 and c.kind != 0 and local < nch:
+                t = float(step) * p.dt
+                oslot = int(0)
+                later = False
+                if c.kind == 3:
+                    oslot, later = opcode_slot(c, w, t)
+                ratio = float(1.0)
+                contact = float(0.0)
+                tilt = float(0.0)
+                if c.kind == 4:
+                    g = chan0 + local
+                    e = m.channel_element[g]
+                    kind = m.channel_kind[g]
+                    if kind == 0:
+                        qa = tq[base + m.spring_a[e] - n0]
+                        qb = tq[base + m.spring_b[e] - n0]
+                        ratio = wp.length(qb - qa) / m.spring_rest_length[e]
+                        if (
+                            wp.max(
+                                penetration(p, qa, m.node_radius[m.spring_a[e]]),
+                                penetration(p, qb, m.node_radius[m.spring_b[e]]),
+                            )
+                            > 0.0
+                        ):
+                            contact = 1.0
+                    elif kind == 1:
+                        qa = tq[base + m.angular_a[e] - n0]
+                        qc = tq[base + m.angular_c[e] - n0]
+                        rest = m.node_rest[m.angular_a[e]] - m.node_rest[m.angular_c[e]]
+                        ratio = wp.length(qa - qc) / wp.length(rest)
                     else:
-                        f = f + tfc[la]
+                        cn = m.claw_node[e]
+                        if penetration(p, tq[base + cn - n0], m.node_radius[cn]) > -p.claw_contact_margin:
+                            contact = 1.0
+                        if tgrip[base + cn - n0] != 0:
+                            ratio = 0.0
+                    d = tq[base + m.world_head_node[w] - n0] - tq[base + m.world_tail_node[w] - n0]
+                    tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
+                command = channel_command(m, c, w, chan0 + local, t, oslot, later, ratio, contact, height, tilt)
+            tcmd = wp.tile(command)
+
+            f = wp.vec3(0.0)
+            if wp.static(split):
+                fs = wp.vec3(0.0)
+                if own_spring:
+                    ch = m.spring_channel[si]
+                    if ch >= 0:
+                        own_natural = muscle_natural_next(
+                            own_natural,
+                            tcmd[base + ch],
+                            m.spring_rest_length[si],
+                            m.spring_min_ratio[si],
+                            m.spring_max_ratio[si],
+                            m.spring_time_constant[si],
+                            p.dt,
+                        )
+                    la = base + m.spring_a[si] - pn0
+                    lb = base + m.spring_b[si] - pn0
+                    fs, rel_v = spring_force(
+                        tq[la], tq[lb], tqd[la], tqd[lb], own_natural, m.spring_stiffness[si], m.spring_damping[si]
+                    )
+                    if ch >= 0:
+                        power += wp.abs(wp.length(fs) * rel_v)
+                fa = wp.vec3(0.0)
+                fc = wp.vec3(0.0)
+                if own_angular:
+                    target = m.angular_target[ai]
+                    ch = m.angular_channel[ai]
+                    if ch >= 0:
+                        target = target + tcmd[base + ch] * m.angular_range[ai]
+                    la = base + m.angular_a[ai] - pn0
+                    lb = base + m.angular_b[ai] - pn0
+                    lc = base + m.angular_c[ai] - pn0
+                    fa, fc, pw = angular_force(
+                        tq[la],
+                        tq[lb],
+                        tq[lc],
+                        tqd[la],
+                        tqd[lb],
+                        tqd[lc],
+                        target,
+                        m.angular_stiffness[ai],
+                        m.angular_damping[ai],
+                        dims,
+                    )
+                    if ch >= 0:
+                        power += wp.abs(pw)
+                tfs = wp.tile(fs, preserve_type=True)
+                tfa = wp.tile(fa, preserve_type=True)
+                tfc = wp.tile(fc, preserve_type=True)
+                if active:
+                    for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
+                        f = f + tfs[base + inc.spring_index[k] - ps0] * inc.spring_sign[k]
+                    for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
+                        la = base + inc.angular_index[k] - pa0
+                        role = inc.angular_role[k]
+                        if role == 0:
+                            f = f + tfa[la]
+                        elif role == 1:
+                            f = f - tfa[la] - tfc[la]
+                        else:
+                            f = f + tfc[la]
+                    if claw >= 0:
+                        closed = tcmd[base + m.claw_channel[claw]] > 0.0
+                        fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
+                                                       m.claw_damping[claw], m.claw_strength[claw])
+                        f = f + fcl
+            elif active:
+                for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
+                    i = inc.spring_index[k]
+                    natural = inc.spring_natural[nat0 + k]
+                    ch = m.spring_channel[i]
+                    if ch >= 0:
+                        natural = muscle_natural_next(
+                            natural,
+                            tcmd[base + ch],
+                            m.spring_rest_length[i],
+                            m.spring_min_ratio[i],
+                            m.spring_max_ratio[i],
+                            m.spring_time_constant[i],
+                            p.dt,
+                        )
+                        inc.spring_natural[nat0 + k] = natural
+                    la = base + m.spring_a[i] - pn0
+                    lb = base + m.spring_b[i] - pn0
+                    fa, rel_v = spring_force(
+                        tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i]
+                    )
+                    f = f + fa * inc.spring_sign[k]
+                    if ch >= 0:
+                        power += 0.5 * wp.abs(wp.length(fa) * rel_v)
+                for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
+                    i = inc.angular_index[k]
+                    role = inc.angular_role[k]
+                    target = m.angular_target[i]
+                    ch = m.angular_channel[i]
+                    if ch >= 0:
+                        target = target + tcmd[base + ch] * m.angular_range[i]
+                    la = base + m.angular_a[i] - pn0
+                    lb = base + m.angular_b[i] - pn0
+                    lc = base + m.angular_c[i] - pn0
+                    fa, fc, pw = angular_force(
+                        tq[la],
+                        tq[lb],
+                        tq[lc],
+                        tqd[la],
+                        tqd[lb],
+                        tqd[lc],
+                        target,
+                        m.angular_stiffness[i],
+                        m.angular_damping[i],
+                        dims,
+                    )
+                    if role == 0:
+                        f = f + fa
+                    elif role == 1:
+                        f = f - fa - fc
+                    else:
+                        f = f + fc
+                    if ch >= 0:
+                        power += wp.abs(pw) / 3.0
                 if claw >= 0:
                     closed = tcmd[base + m.claw_channel[claw]] > 0.0
                     fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
                                                    m.claw_damping[claw], m.claw_strength[claw])
                     f = f + fcl
-        elif active:
-            for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
-                i = inc.spring_index[k]
-                natural = inc.spring_natural[nat0 + k]
-                ch = m.spring_channel[i]
-                if ch >= 0:
-                    natural = muscle_natural_next(
-                        natural,
-                        tcmd[base + ch],
-                        m.spring_rest_length[i],
-                        m.spring_min_ratio[i],
-                        m.spring_max_ratio[i],
-                        m.spring_time_constant[i],
-                        p.dt,
-                    )
-                    inc.spring_natural[nat0 + k] = natural
-                la = base + m.spring_a[i] - pn0
-                lb = base + m.spring_b[i] - pn0
-                fa, rel_v = spring_force(
-                    tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i]
-                )
-                f = f + fa * inc.spring_sign[k]
-                if ch >= 0:
-                    power += 0.5 * wp.abs(wp.length(fa) * rel_v)
-            for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
-                i = inc.angular_index[k]
-                role = inc.angular_role[k]
-                target = m.angular_target[i]
-                ch = m.angular_channel[i]
-                if ch >= 0:
-                    target = target + tcmd[base + ch] * m.angular_range[i]
-                la = base + m.angular_a[i] - pn0
-                lb = base + m.angular_b[i] - pn0
-                lc = base + m.angular_c[i] - pn0
-                fa, fc, pw = angular_force(
-                    tq[la],
-                    tq[lb],
-                    tq[lc],
-                    tqd[la],
-                    tqd[lb],
-                    tqd[lc],
-                    target,
-                    m.angular_stiffness[i],
-                    m.angular_damping[i],
-                    dims,
-                )
-                if role == 0:
-                    f = f + fa
-                elif role == 1:
-                    f = f - fa - fc
+            q_new, qd_new = integrate_node(p, q, qd, f, mass, radius, friction, dims)
+            bad = float(0.0)
+            my = float(0.0)
+            if active:
+                my = mass * q_new[1]
+                if not (
+                    wp.dot(q_new, q_new) < p.max_distance * p.max_distance
+                    and wp.dot(qd_new, qd_new) < p.max_speed * p.max_speed
+                ):
+                    bad = 1.0
+            # Per-world sums by gathering the world's lanes from shared memory (worlds share the block).
+            tsum = wp.tile(wp.vec2(my, bad), preserve_type=True)
+            total = wp.vec2(0.0)
+            for j in range(nn):
+                total = total + tsum[base + j]
+            if frozen == 0:
+                if total[1] > 0.0 or not wp.isfinite(total[0]):
+                    frozen = 1
+                    failed_step = step
                 else:
-                    f = f + fc
-                if ch >= 0:
-                    power += wp.abs(pw) / 3.0
-            if claw >= 0:
-                closed = tcmd[base + m.claw_channel[claw]] > 0.0
-                fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
-                                               m.claw_damping[claw], m.claw_strength[claw])
-                f = f + fcl
-        q_new, qd_new = integrate_node(p, q, qd, f, mass, radius, friction, dims)
-        bad = float(0.0)
-        my = float(0.0)
-        if active:
-            my = mass * q_new[1]
-            if not (
-                wp.dot(q_new, q_new) < p.max_distance * p.max_distance
-                and wp.dot(qd_new, qd_new) < p.max_speed * p.max_speed
-            ):
-                bad = 1.0
-        # Per-world sums by gathering the world's lanes from shared memory (worlds share the block).
-        tsum = wp.tile(wp.vec2(my, bad), preserve_type=True)
-        total = wp.vec2(0.0)
-        for j in range(nn):
-            total = total + tsum[base + j]
-        if frozen == 0:
-            if total[1] > 0.0 or not wp.isfinite(total[0]):
-                frozen = 1
-                failed_step = step
-            else:
-                q = q_new
-                qd = qd_new
-                com_y = total[0] / m.world_mass[w]
-                com_max = wp.max(com_max, com_y)
-                height = com_y - m.world_rest_com[w][1]
-        # A failed world is frozen, so its later frames repeat its last good state (as the fused kernel's).
-        if rec_every > 0 and active and (step + 1) % rec_every == 0:
-            rec_q[(step + 1) / rec_every, node] = q
+                    q = q_new
+                    qd = qd_new
+                    com_y = total[0] / m.world_mass[w]
+                    com_max = wp.max(com_max, com_y)
+                    height = com_y - m.world_rest_com[w][1]
+            # A failed world is frozen, so its later frames repeat its last good state (as the fused kernel's).
+            if rec_every > 0 and active and (step + 1) % rec_every == 0:
+                rec_q[(step + 1) / rec_every, node] = q
 
-    tpow = wp.tile(power)
-    if own_spring:
-        s.spring_natural[spring_state] = own_natural
-    if active:
-        s.node_q[node] = q
-        s.node_qd[node] = qd
-        if claw >= 0:
-            s.claw_grip[claw_state] = grip
-            s.claw_anchor[claw_state] = anchor
-    if live and local == 0:
-        work = float(0.0)
-        for j in range(stride):
-            work += tpow[base + j]
-        s.world_work[w] = s.world_work[w] + work * p.dt
-        s.world_com_max_y[w] = com_max
-        if frozen != 0:
-            s.world_failed[w] = 1
-            s.world_failed_step[w] = failed_step
+        tpow = wp.tile(power)
+        if own_spring:
+            s.spring_natural[spring_state] = own_natural
+        if active:
+            s.node_q[node] = q
+            s.node_qd[node] = qd
+            if claw >= 0:
+                s.claw_grip[claw_state] = grip
+                s.claw_anchor[claw_state] = anchor
+        if live and local == 0:
+            work = float(0.0)
+            for j in range(stride):
+                work += tpow[base + j]
+            s.world_work[w] = s.world_work[w] + work * p.dt
+            s.world_com_max_y[w] = com_max
+            if frozen != 0:
+                s.world_failed[w] = 1
+                s.world_failed_step[w] = failed_step
+
+    return _rollout_tiled
+
+
+_KERNELS: dict[bool, object] = {}
+
+
+def _kernel(split: bool):
+    if split not in _KERNELS:
+        _KERNELS[split] = _make_rollout_tiled(split)
+    return _KERNELS[split]
 
 
 def rollout_tiled(
@@ -457,9 +471,9 @@ def rollout_tiled(
     wp.copy(tm.incidence.spring_natural, tm.rest_natural)
     per_block = tm.block_dim // tm.stride
     wp.launch_tiled(
-        _rollout_tiled,
+        _kernel(tm.split),
         dim=[-(-tm.cm.world_count // per_block)],
-        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride, int(tm.split), *rec],
+        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride, *rec],
         block_dim=tm.block_dim,
         device=tm.cm.device,
     )
