@@ -236,10 +236,10 @@ def loop_mismatch(
     unrelated poses give). Poses between frames are interpolated linearly.
 
     A window that hardly moves closes trivially, but the exporter does not call it a gait (its poses
-    must spread at least :data:`~crawlies.render.loop.MIN_MOTION` of the body length): below
-    :data:`LOOP_MOTION_MARGIN` × that floor f, √2 × (f − spread) is added — what unrelated poses
-    of the missing spread would give — so the term pulls near-still gaits towards clips the
-    exporter can cut.
+    must spread at least :data:`~crawlies.render.loop.MIN_MOTION` of the body length). With
+    f = :data:`LOOP_MOTION_MARGIN` × that floor, a window whose pose spread is below f gets
+    √2 × (f − spread) added — what unrelated poses of the missing spread would give — so the term
+    pulls near-still gaits towards clips the exporter can cut.
 
     Args:
         spec: The creature.
