@@ -145,6 +145,16 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
     return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural), split)
 
 
+@wp.func
+def angular_add(f: wp.vec3, role: int, fa: wp.vec3, fc: wp.vec3):
+    """``f`` plus an angular spring's force on its arm end a (role 0), vertex b (1) or arm end c (2)."""
+    if role == 0:
+        return f + fa
+    if role == 1:
+        return f - fa - fc
+    return f + fc
+
+
 def _make_rollout_tiled(split: bool):
     """The block-per-world kernel for one layout (``split``: see :func:`build_incidence`); the other
     layout's code is left out of it at code generation (``wp.static``), so each layout compiles alone."""
@@ -310,18 +320,7 @@ def _make_rollout_tiled(split: bool):
                         f = f + tfs[base + inc.spring_index[k] - ps0] * inc.spring_sign[k]
                     for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
                         la = base + inc.angular_index[k] - pa0
-                        role = inc.angular_role[k]
-                        if role == 0:
-                            f = f + tfa[la]
-                        elif role == 1:
-                            f = f - tfa[la] - tfc[la]
-                        else:
-                            f = f + tfc[la]
-                    if claw >= 0:
-                        closed = tcmd[base + m.claw_channel[claw]] > 0.0
-                        fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
-                                                       m.claw_damping[claw], m.claw_strength[claw])
-                        f = f + fcl
+                        f = angular_add(f, inc.angular_role[k], tfa[la], tfc[la])
             elif active:
                 for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
                     i = inc.spring_index[k]
@@ -368,19 +367,14 @@ def _make_rollout_tiled(split: bool):
                         m.angular_damping[i],
                         dims,
                     )
-                    if role == 0:
-                        f = f + fa
-                    elif role == 1:
-                        f = f - fa - fc
-                    else:
-                        f = f + fc
+                    f = angular_add(f, role, fa, fc)
                     if ch >= 0:
                         power += wp.abs(pw) / 3.0
-                if claw >= 0:
-                    closed = tcmd[base + m.claw_channel[claw]] > 0.0
-                    fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
-                                                   m.claw_damping[claw], m.claw_strength[claw])
-                    f = f + fcl
+            if active and claw >= 0:
+                closed = tcmd[base + m.claw_channel[claw]] > 0.0
+                fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
+                                               m.claw_damping[claw], m.claw_strength[claw])
+                f = f + fcl
             q_new, qd_new = integrate_node(p, q, qd, f, mass, radius, friction, dims)
             bad = float(0.0)
             my = float(0.0)
