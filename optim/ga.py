@@ -216,7 +216,7 @@ class GeneticAlgorithm(Optimizer):
     def _mutate(self, genome):
         p, c, rng = self.problem, self.config, self.rng
         if p.genome_kind == "opcodes":
-            which = _weighted_choice(rng, c.opcode_mutation_weights)
+            which = weighted_index(rng, c.opcode_mutation_weights)
             if which == 0:
                 return ops.replace_op(genome, rng, p.actuator_count, p.claw_count, p.opcodes)
             if which == 1:
@@ -227,7 +227,7 @@ class GeneticAlgorithm(Optimizer):
         if p.genome_kind == "trees":
             k = int(rng.integers(len(genome.trees)))
             tree = genome.trees[k]
-            if _weighted_choice(rng, c.tree_mutation_weights) == 0:
+            if weighted_index(rng, c.tree_mutation_weights) == 0:
                 tree = ops.point_mutation(tree, rng, c.mutation_sigma)
             else:
                 tree = ops.subtree_mutation(tree, rng, p.trees, tries=c.crossover_tries)
@@ -255,6 +255,3 @@ class GeneticAlgorithm(Optimizer):
                 f"ga state: population: expected {self.config.population} individuals, got {len(self.population)}"
             )
 
-
-def _weighted_choice(rng: np.random.Generator, weights) -> int:
-    return weighted_index(rng, weights)

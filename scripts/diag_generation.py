@@ -36,6 +36,7 @@ def phases(spec, n: int, device: str, path: str, block_dim: int, repeats: int, s
 
     from crawlies.kernels.control import compile_control
     from crawlies.kernels.controllers import OpcodeProgram
+    from crawlies.kernels.evaluate import Evaluator
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
@@ -63,11 +64,10 @@ def phases(spec, n: int, device: str, path: str, block_dim: int, repeats: int, s
         def run(control, state):
             return rollout_unrolled(um, control, params, state, steps, block_dim=block_dim)
 
-    def readback(state):
-        q = state.node_q.numpy().astype(np.float64).reshape(n, spec.node_count, 3)
-        com = (q * spec.masses[None, :, None]).sum(axis=1) / spec.masses.sum()
-        return score(task, spec, com, state.world_com_max_y.numpy().astype(np.float64),
-                     state.world_work.numpy().astype(np.float64), state.world_failed.numpy() != 0)
+    evaluator = Evaluator(spec, task, seconds=seconds, device=device, threads=1)
+
+    def readback(state):  # what Evaluator.evaluate does after the rollout
+        return score(task, spec, *evaluator._accumulators(state, n))
 
     control = compile_control(cm, progs, seconds)
     run(control, new_state(cm))
