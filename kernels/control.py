@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import operator
 from collections.abc import Sequence
+from typing import Any, cast
 
 import numpy as np
 import warp as wp
@@ -298,7 +299,9 @@ def control_layout(c: Control) -> tuple:
     every scalar's value. Two controls of one layout can share launches (and captured graphs) by copying
     one's arrays into the other's (:func:`copy_control`)."""
     out = []
-    for name in Control.vars:
+    # mypy types a @wp.struct class as the plain class (it ignores a class decorator's return type); at run
+    # time Control is a Warp Struct, whose ``vars`` are its fields in declaration order.
+    for name in cast(Any, Control).vars:
         v = getattr(c, name)
         out.append((name, v.shape, v.dtype.__name__) if isinstance(v, wp.array) else (name, v))
     return tuple(out)
@@ -308,7 +311,7 @@ def copy_control(dst: Control, src: Control) -> None:
     """Copy ``src``'s array contents into ``dst``'s arrays (same :func:`control_layout`), on the device."""
     if control_layout(dst) != control_layout(src):
         raise ValueError("copy_control: the two controls differ in layout")
-    for name in Control.vars:
+    for name in cast(Any, Control).vars:
         a, b = getattr(dst, name), getattr(src, name)
         if isinstance(a, wp.array) and a is not b:
             wp.copy(a, b)
@@ -357,7 +360,7 @@ def compile_table(cm: CompiledModel, tables: Sequence[np.ndarray], seconds: floa
 def compile_cpg(cm: CompiledModel, programs: Sequence[CpgProgram]) -> Control:
     c = _empty_control(cm.device)
     c.kind = CONTROL_CPG
-    cols = {k: [] for k in ("frequency", "amplitude", "phase", "offset")}
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("frequency", "amplitude", "phase", "offset")}
     for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
         if len(prog.amplitude) != spec.channel_count:
             raise ValueError(f"cpg: world {w}: expected {spec.channel_count} channels, got {len(prog.amplitude)}")
@@ -526,7 +529,9 @@ def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: Tr
     config = config or TreeConfig()
     c = _empty_control(cm.device)
     c.kind = CONTROL_TREES
-    ops, vals, lengths = [], [], []
+    ops: list[int] = []
+    vals: list[float] = []
+    lengths: list[int] = []
     for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
         try:
             prog.validate(spec.channel_count, config)

@@ -33,6 +33,7 @@ import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -291,10 +292,10 @@ class DiffSimulator:
         """One forward dict (and its score) from the shards', in world order."""
         if len(forwards) == 1:
             return forwards[0]
-        out = {"final_com": np.concatenate([f["final_com"] for f in forwards]),
-               "com_y": np.concatenate([f["com_y"] for f in forwards], axis=1),
-               "work": np.concatenate([f["work"] for f in forwards]),
-               "failed": np.concatenate([f["failed"] for f in forwards])}
+        out: dict[str, Any] = {"final_com": np.concatenate([f["final_com"] for f in forwards]),
+                               "com_y": np.concatenate([f["com_y"] for f in forwards], axis=1),
+                               "work": np.concatenate([f["work"] for f in forwards]),
+                               "failed": np.concatenate([f["failed"] for f in forwards])}
         out["score"] = score(self.task, self.creature, out["final_com"], out["com_y"].max(axis=0), out["work"],
                              out["failed"])
         if "positions" in forwards[0]:

@@ -133,12 +133,12 @@ class _Call:
     :mod:`crawlies.kernels.diff_adjoints` the replay engine launches instead of Warp's generated adjoint.
     """
 
-    kernel: object
+    kernel: wp.Kernel
     dim: tuple[int, ...]
     inputs: list
     outputs: list
     per_step: bool
-    adjoint_kernel: object | None = None
+    adjoint_kernel: wp.Kernel | None = None
     adjoint_dim: tuple[int, ...] = ()
     adjoint_inputs: list | None = None
     forward: wp.Launch | None = None
@@ -165,7 +165,7 @@ class SegmentLaunches:
         cm, m = b.cm, b.cm.model
         self.engine, self.b, self.device = engine, b, cm.device
         #: Captured graphs by (direction, start step, length); ``None``: launch kernel by kernel.
-        self.graphs: dict[tuple[str, int, int], object] | None = {} if graphs and engine != "tape" else None
+        self.graphs: dict[tuple[str, int, int], wp.Graph] | None = {} if graphs and engine != "tape" else None
         self.calls: list[_Call] = []
         if cm.channel_count:
             self._add(dk.commands_kernel, (b.segment_steps, cm.channel_count),
@@ -252,9 +252,10 @@ class SegmentLaunches:
             launch.set_dim((length, call.dim[1]))
         launch.launch()
 
-    def _replay(self, key: tuple[str, int, int], body) -> None:
-        """Launch the graph of ``key``, capturing ``body`` (the launches) into it the first time."""
-        graph = self.graphs.get(key)
+    def _replay(self, graphs: dict[tuple[str, int, int], wp.Graph], key: tuple[str, int, int], body) -> None:
+        """Launch the graph of ``key`` in ``graphs`` (``self.graphs``), capturing ``body`` (the launches) into it
+        the first time."""
+        graph = graphs.get(key)
         if graph is None:
             try:
                 with wp.ScopedCapture(device=self.device) as capture:
@@ -265,13 +266,13 @@ class SegmentLaunches:
                 self.graphs = None
                 body()
                 return
-            graph = self.graphs[key] = capture.graph
+            graph = graphs[key] = capture.graph
         wp.capture_launch(graph)
 
     def forward(self, start: int, length: int, *, record: bool) -> None:
         """Run ``length`` steps from step ``start`` (rows 0 → length); ``record``: keep what backward needs."""
         if self.graphs is not None:
-            self._replay(("forward", start, length), lambda: self._forward_launches(start, length))
+            self._replay(self.graphs, ("forward", start, length), lambda: self._forward_launches(start, length))
             return
         self._tape = wp.Tape() if (record and self.engine == "tape") else None
         if self._tape is not None:
@@ -294,11 +295,12 @@ class SegmentLaunches:
     def backward(self, start: int, length: int) -> None:
         """Adjoints of the segment just run forward, from its seeded last row back to row 0."""
         if self.engine == "tape":
+            assert self._tape is not None, "backward: run forward(..., record=True) first"
             self._tape.backward()
             self._tape = None
             return
         if self.graphs is not None:
-            self._replay(("backward", start, length), lambda: self._backward_launches(start, length))
+            self._replay(self.graphs, ("backward", start, length), lambda: self._backward_launches(start, length))
             return
         self._backward_launches(start, length)
 

@@ -25,7 +25,7 @@ from crawlies.kernels.physics import sim_params
 from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.simulate import resolve_device, simulate
 from crawlies.kernels.tasks import Score, Task, score
-from crawlies.kernels.unrolled import unrolled_suits
+from crawlies.kernels.unrolled import UnrolledModel, unrolled_suits
 
 #: Forward paths an :class:`Evaluator` can use (see its ``path`` argument).
 PATHS = ("auto", "unrolled", "fused", "tiled", "per-step")
@@ -93,7 +93,7 @@ class Evaluator:
         self.tree_config = tree_config
         self._models: dict[int, CompiledModel] = {}
         self._tiled: dict[int, object] = {}
-        self._unrolled: dict[int, object] = {}
+        self._unrolled: dict[int, UnrolledModel] = {}
         self.rollouts = 0
         self.last = EvaluationStats(0, 0.0)
         if threads is None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from crawlies.creatures.spec import CreatureSpec
+from crawlies.creatures.spec import Bone, CreatureSpec, Muscle
 from crawlies.kernels.options import SimOptions
 
 
@@ -30,7 +30,7 @@ class ReferenceSim:
         if spec.claws:
             raise ValueError("ReferenceSim: claws are not modelled by the NumPy reference")
         self.spec, self.options, self.world_count = spec, options or SimOptions(), world_count
-        springs = [*spec.bones, *spec.muscles]
+        springs: list[Bone | Muscle] = [*spec.bones, *spec.muscles]
         self.a = np.array([s.a for s in springs], dtype=int)
         self.b = np.array([s.b for s in springs], dtype=int)
         self.rest = np.array([s.rest_length for s in springs])
@@ -68,8 +68,10 @@ class ReferenceSim:
         direction = d / np.maximum(length, 1e-9)[..., None]
         rel_v = np.einsum("wsk,wsk->ws", st.qd[:, self.b] - st.qd[:, self.a], direction)
         mag = self.k * (length - natural) + self.c * rel_v
-        np.add.at(f, (slice(None), self.a), mag[..., None] * direction)
-        np.add.at(f, (slice(None), self.b), -mag[..., None] * direction)
+        # NumPy's stubs type ufunc.at's indices as integer arrays only; a tuple of index objects (every world,
+        # each spring's end node) is ufunc.at's documented form for a multi-dimensional first operand.
+        np.add.at(f, (slice(None), self.a), mag[..., None] * direction)  # type: ignore[arg-type]
+        np.add.at(f, (slice(None), self.b), -mag[..., None] * direction)  # type: ignore[arg-type]
         self._angular(st, f, commands[:, nm:])
         f += self._contact(st)
         f[..., 1] -= o.gravity * self.mass
@@ -100,7 +102,7 @@ class ReferenceSim:
                 safe = np.where(sn > 1e-6, sn, 1.0)
                 gu = np.where((sn > 1e-6)[:, None], (uh * cos[:, None] - vh) / (lu * safe)[:, None], 0.0)
                 gv = np.where((sn > 1e-6)[:, None], (vh * cos[:, None] - uh) / (lv * safe)[:, None], 0.0)
-            target = s.target
+            target: float | NDArray[np.float64] = s.target
             if s.actuated:
                 target = s.target + np.clip(commands[:, channel], -1, 1) * s.range
                 channel += 1

@@ -115,7 +115,7 @@ def simulate(
     trajs = trajectories_from(result, options, record_every)
     for w, t in enumerate(trajs):
         if t.failed:
-            log.warning("world %d (%s) failed at step %d", w, t.creature.name, t.failed_step)
+            log.warning("world %d (%s) failed at step %d", w, cm.specs[w].name, t.failed_step)
     return trajs
 
 

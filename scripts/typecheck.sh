@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Type-check crawlies with mypy (settings: pyproject.toml [tool.mypy]): every module directly in crawlies/
 # (cli, evolve, runs, distributed, ...) and the packages crawlies.commands, crawlies.creatures,
-# crawlies.optim and crawlies.render. The Warp kernels (crawlies.kernels) are not checked: imports of
-# them are followed silently (follow_imports = "silent"), so only their signatures are used.
+# crawlies.kernels, crawlies.optim and crawlies.render. In the Warp kernel modules, per-module overrides
+# in pyproject.toml turn off only the error codes that Warp's kernel language produces.
 # pyproject.toml maps the top-level folders into the crawlies namespace, which mypy cannot follow, so it
 # checks a temporary tree of links laid out as the installed package.
 set -euo pipefail
@@ -12,7 +12,7 @@ trap 'rm -rf "$tree"' EXIT
 mkdir "$tree/crawlies"
 for entry in "$root"/crawlies/*; do ln -s "$entry" "$tree/crawlies/"; done
 for sub in creatures kernels optim render; do ln -s "$root/$sub" "$tree/crawlies/$sub"; done
-targets=(-p crawlies.creatures -p crawlies.optim -p crawlies.render)
+targets=(-p crawlies.creatures -p crawlies.kernels -p crawlies.optim -p crawlies.render)
 for module in "$root"/crawlies/*.py; do
     name=$(basename "$module" .py)
     if [[ $name == __init__ ]]; then targets+=(-m crawlies); else targets+=(-m "crawlies.$name"); fi
