@@ -295,7 +295,8 @@ class SegmentLaunches:
     def backward(self, start: int, length: int) -> None:
         """Adjoints of the segment just run forward, from its seeded last row back to row 0."""
         if self.engine == "tape":
-            assert self._tape is not None, "backward: run forward(..., record=True) first"
+            if self._tape is None:
+                raise RuntimeError("SegmentLaunches.backward: run forward(..., record=True) first")
             self._tape.backward()
             self._tape = None
             return
