@@ -7,6 +7,7 @@ accumulators the kernel keeps (peak COM height, actuator work) and the final sta
 from __future__ import annotations
 
 import itertools
+import logging
 import os
 import time
 from collections.abc import Sequence
@@ -26,6 +27,8 @@ from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.simulate import resolve_device, simulate
 from crawlies.kernels.tasks import Score, Task, score
 from crawlies.kernels.unrolled import UnrolledModel, unrolled_suits
+
+log = logging.getLogger(__name__)
 
 #: Forward paths an :class:`Evaluator` can use (see its ``path`` argument).
 PATHS = ("auto", "unrolled", "fused", "tiled", "per-step")
@@ -55,7 +58,8 @@ class Evaluator:
             kernel for batches of at least :data:`CUDA_UNROLLED_MIN_WORLDS` worlds, else the block-per-world
             tiled kernel; morphologies beyond :data:`~crawlies.kernels.unrolled.MAX_UNROLLED_ELEMENTS`
             elements take the fused kernel on the CPU and the tiled one on CUDA, or the fused one where a
-            block cannot hold a lane per node), ``"unrolled"``
+            block cannot hold a lane per node; should the tiled kernel fail to compile or launch on its
+            first batch, a warning is logged and "auto" takes the fused kernel from then on), ``"unrolled"``
             (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic thread-per-world kernel),
             ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
             On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
@@ -94,6 +98,9 @@ class Evaluator:
         self._models: dict[int, CompiledModel] = {}
         self._tiled: dict[int, object] = {}
         self._unrolled: dict[int, UnrolledModel] = {}
+        self._tiled_ran: set[int] = set()  # batch sizes the tiled kernel has run
+        #: Why "auto" stopped using the tiled kernel (its first launch failed), or ``None``.
+        self.tiled_failure: str | None = None
         self.rollouts = 0
         self.last = EvaluationStats(0, 0.0)
         if threads is None:
@@ -111,7 +118,7 @@ class Evaluator:
 
         if count >= CUDA_UNROLLED_MIN_WORLDS and unrolled_suits(self.creature):
             return "unrolled"
-        return "tiled" if tiled_suits(self.creature) else "fused"
+        return "tiled" if self.tiled_failure is None and tiled_suits(self.creature) else "fused"
 
     def _model(self, count: int) -> CompiledModel:
         if count not in self._models:
@@ -147,18 +154,36 @@ class Evaluator:
         cm = self._model(len(programs))
         control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
         path = self.path_for(len(programs))
-        if path == "tiled":
-            from crawlies.kernels.tiled import rollout_tiled
-
-            state = rollout_tiled(self._tiled_model(cm), control, self.params, new_state(cm), self.steps)
-        elif path == "unrolled":
+        state = self._rollout_tiled(cm, control) if path == "tiled" else None  # None: fall back to fused
+        if path == "unrolled":
             from crawlies.kernels.unrolled import rollout_unrolled
 
             state = rollout_unrolled(self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps)
-        else:
-            state = rollout(cm, control, self.params, self.steps, fused=path == "fused").state
+        elif state is None:
+            state = rollout(cm, control, self.params, self.steps, fused=path != "per-step").state
         wp.synchronize_device(self.device)
         return self._accumulators(state, len(programs))
+
+    def _rollout_tiled(self, cm: CompiledModel, control, **kwargs):
+        """The tiled kernel's rollout of ``cm`` (``kwargs`` go to ``rollout_tiled``); ``None`` when "auto"'s
+        first tiled launch of this batch size fails (the error is logged and the caller runs the fused kernel,
+        as "auto" does from then on) — a kernel that cannot be built for this GPU costs speed, not the run."""
+        from crawlies.kernels.tiled import rollout_tiled
+
+        first = cm.world_count not in self._tiled_ran
+        try:
+            state = rollout_tiled(self._tiled_model(cm), control, self.params, new_state(cm), self.steps, **kwargs)
+            if first:
+                wp.synchronize_device(self.device)  # a launch error surfaces here, not in a later call
+        except Exception as e:
+            if self.path != "auto" or not first:
+                raise
+            self.tiled_failure = f"{type(e).__name__}: {e}"
+            log.warning("the tiled kernel failed on %s (%s); evaluating on the fused kernel instead",
+                        self.device, self.tiled_failure)
+            return None
+        self._tiled_ran.add(cm.world_count)
+        return state
 
     def _tiled_model(self, cm: CompiledModel):
         """The tiled kernel's incidence lists for this batch size's model (built once)."""

@@ -59,6 +59,7 @@ class LoopScoringEvaluator(Evaluator):
         cm = self._model(len(programs))
         control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
         path = self.path_for(len(programs))
+        state = None
         if path in ("unrolled", "tiled"):
             recorded = wp.zeros((self.steps // self.record_every + 1, cm.node_count), dtype=wp.vec3, device=self.device)
             record = (recorded, self.record_every)
@@ -69,11 +70,8 @@ class LoopScoringEvaluator(Evaluator):
                     self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps, record=record
                 )
             else:
-                from crawlies.kernels.tiled import rollout_tiled
-
-                state = rollout_tiled(self._tiled_model(cm), control, self.params, new_state(cm), self.steps,
-                                      record=record)
-        else:
+                state = self._rollout_tiled(cm, control, record=record)  # None: fall back to the fused kernel
+        if state is None:
             result = rollout(cm, control, self.params, self.steps, record_every=self.record_every, fused=True)
             state, recorded = result.state, result.recorder.node_q
         wp.synchronize_device(self.device)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import warp as wp
 
 from crawlies.creatures import CreatureBuilder
 from crawlies.kernels.controllers import CpgConfig, CpgProgram
@@ -82,3 +83,52 @@ def test_climb_task_builds_a_step_in_front():
     opts = Task("climb", step_height=0.05).sim_options(spec, Evaluator(spec, Task()).options)
     assert opts.terrain.kind == "step" and opts.terrain.height == 0.05
     assert opts.terrain.position > spec.rest_positions[:, 0].max()
+
+
+@pytest.mark.parametrize("loop", [False, True], ids=["walk", "walk-loop"])
+def test_auto_falls_back_to_fused_when_the_tiled_kernel_fails(monkeypatch, caplog, loop):
+    """CUDA "auto" runs small batches on the tiled kernel; if that kernel fails on its first launch (say, it
+    does not compile for this GPU) the batch and the rest of the run go to the fused kernel, with a warning.
+    A failure after the tiled kernel has run, or with the tiled path asked for explicitly, still raises."""
+    import crawlies.kernels.tiled as tiled
+    from crawlies.creatures.format import load_creature
+    from crawlies.kernels.loop_fitness import make_evaluator
+
+    spec = load_creature("inchworm-2d")
+    task = Task("walk", loop_weight=10.0) if loop else Task("walk")
+    progs = _programs(spec, 4)
+    calls = []
+
+    def broken(*args, **kwargs):
+        calls.append(1)
+        raise RuntimeError("nvrtc: cannot compile")
+
+    def cuda_auto(**kw):  # CUDA's "auto" resolution, on the CPU (there "auto" is resolved to unrolled at once)
+        ev = make_evaluator(spec, task, seconds=0.5, device="cpu", threads=1, **kw)
+        ev.path = "auto"
+        return ev
+
+    fused = make_evaluator(spec, task, seconds=0.5, device="cpu", path="fused", threads=1).evaluate(progs)
+    monkeypatch.setattr(tiled, "rollout_tiled", broken)
+    ev = cuda_auto()
+    assert ev.path_for(len(progs)) == "tiled"
+    with caplog.at_level("WARNING", logger="crawlies.kernels.evaluate"):
+        first = ev.evaluate(progs)
+    assert "nvrtc: cannot compile" in caplog.text and ev.tiled_failure is not None
+    assert ev.path_for(len(progs)) == "fused"
+    second = ev.evaluate(progs[:3])
+    assert len(calls) == 1  # not tried again
+    np.testing.assert_array_equal(first.fitness, fused.fitness)
+    np.testing.assert_array_equal(second.fitness, fused.fitness[:3])
+
+    explicit = make_evaluator(spec, task, seconds=0.5, device="cpu", path="tiled", threads=1)
+    with pytest.raises(RuntimeError, match="nvrtc"):
+        explicit.evaluate(progs)
+
+    monkeypatch.undo()
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)  # the tiled kernel's blocks on the CPU
+    works_then_fails = cuda_auto()
+    works_then_fails.evaluate(progs)  # the tiled kernel runs for this batch size ...
+    monkeypatch.setattr(tiled, "rollout_tiled", broken)
+    with pytest.raises(RuntimeError, match="nvrtc"):  # ... so a later failure is a real error
+        works_then_fails.evaluate(progs)
