@@ -24,6 +24,7 @@ from crawlies.kernels.physics import (
     SimParams,
     angular_force,
     claw_force,
+    friction_force,
     ground_normal,
     integrate_node,
     muscle_natural_next,
@@ -271,14 +272,7 @@ def smooth_contact_force(p: SimParams, q: wp.vec3, qd: wp.vec3, mass: float, rad
     n = ground_normal(p, q[0])
     vn = wp.dot(qd, n)
     fn = wp.max(mass * (p.ground_stiffness * width * softplus(x) - p.ground_damping * vn * logistic(x)), 0.0)
-    vt = qd - n * vn
-    speed = wp.length(vt)
-    ft_mag = mu * p.ground_friction * fn * speed / wp.sqrt(speed * speed + p.friction_velocity * p.friction_velocity)
-    ft_mag = wp.min(ft_mag, mass * speed / p.dt)
-    ft = wp.vec3(0.0)
-    if speed > 0.0:
-        ft = -vt * (ft_mag / speed)
-    return n * fn + ft
+    return n * fn + friction_force(p, qd - n * vn, fn, mass, mu)
 
 
 @wp.kernel

@@ -258,6 +258,20 @@ def angular_forces(m: Model, s: State, i: int, dims: int, chan0: int):
 
 
 @wp.func
+def friction_force(p: SimParams, vt: wp.vec3, fn: float, mass: float, mu: float):
+    """Regularised Coulomb friction [N] on a node sliding at tangential velocity ``vt`` under normal force
+    ``fn``: μ · fn · |vt| / √(|vt|² + v₀²) against the motion (v₀: ``friction_velocity``)."""
+    speed = wp.length(vt)
+    ft_mag = mu * p.ground_friction * fn * speed / wp.sqrt(speed * speed + p.friction_velocity * p.friction_velocity)
+    # Friction may stop a node within a step but never reverse it (keeps small regularisation stable).
+    ft_mag = wp.min(ft_mag, mass * speed / p.dt)
+    ft = wp.vec3(0.0)
+    if speed > 0.0:
+        ft = -vt * (ft_mag / speed)
+    return ft
+
+
+@wp.func
 def contact_force(p: SimParams, q: wp.vec3, qd: wp.vec3, mass: float, radius: float, mu: float):
     """Penalty normal force with damping plus regularised Coulomb friction [N]."""
     depth = penetration(p, q, radius)
@@ -266,15 +280,7 @@ def contact_force(p: SimParams, q: wp.vec3, qd: wp.vec3, mass: float, radius: fl
     n = ground_normal(p, q[0])
     vn = wp.dot(qd, n)
     fn = wp.max(mass * (p.ground_stiffness * depth - p.ground_damping * vn), 0.0)
-    vt = qd - n * vn
-    speed = wp.length(vt)
-    ft_mag = mu * p.ground_friction * fn * speed / wp.sqrt(speed * speed + p.friction_velocity * p.friction_velocity)
-    # Friction may stop a node within a step but never reverse it (keeps small regularisation stable).
-    ft_mag = wp.min(ft_mag, mass * speed / p.dt)
-    ft = wp.vec3(0.0)
-    if speed > 0.0:
-        ft = -vt * (ft_mag / speed)
-    return n * fn + ft
+    return n * fn + friction_force(p, qd - n * vn, fn, mass, mu)
 
 
 @wp.func
