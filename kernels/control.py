@@ -538,10 +538,10 @@ def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: Tr
         except ValueError as exc:
             raise ValueError(f"world {w}: {exc}") from exc
         for tree in prog.trees:
-            code = tree.postfix()
-            ops.extend(op for op, _ in code)
-            vals.extend(v for _, v in code)
-            lengths.append(len(code))
+            tree_ops, tree_vals = tree.postfix_code()
+            ops.extend(tree_ops)
+            vals.extend(tree_vals)
+            lengths.append(len(tree_ops))
     c.tree_code_start = _i32(np.concatenate([[0], np.cumsum(lengths)]), cm.device)
     c.tree_op = _i32(ops, cm.device)
     c.tree_value = _f32(vals, cm.device)

@@ -182,6 +182,11 @@ class OpcodeProgram:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "ops": [_op_to_list(o) for o in self.ops]}
 
+    def json_form(self) -> dict:
+        """The JSON-ready form checkpoints encode: :meth:`to_dict` (cheap for op-codes; see
+        :meth:`TreeProgram.json_form`)."""
+        return self.to_dict()
+
     @classmethod
     def from_dict(cls, d: dict, *, format_version: int = CONTROLLER_FORMAT_VERSION) -> OpcodeProgram:
         """Read ``{"ops": [[kind, target, magnitude, duration(, stride, count, shift, hold)], ...]}``; format
@@ -222,6 +227,7 @@ def _op_to_list(op: Op) -> list:
     if op.kind in WAVE_KINDS:
         return [op.kind, op.target, op.magnitude, op.duration, op.stride, op.count, op.shift, op.hold]
     return [op.kind, op.target, op.magnitude, op.duration]
+
 
 
 def _validate_group(k: int, op: Op, actuator_count: int, config: OpcodeConfig) -> None:
@@ -365,11 +371,23 @@ class TreeNode:
     value: float = 0.0
     children: tuple[TreeNode, ...] = ()
 
+    # Nodes are immutable and subtrees are shared between parents and offspring, so what breeding and
+    # compilation ask of every tree of a population each generation (depth, size, bytecode, JSON form) is
+    # computed once per node and kept on it, as attributes outside the dataclass fields (equality, hashing
+    # and repr ignore them).
     def depth(self) -> int:
-        return 1 + max((c.depth() for c in self.children), default=0)
+        d = self.__dict__.get("_depth")
+        if d is None:
+            d = 1 + max((c.depth() for c in self.children), default=0)
+            object.__setattr__(self, "_depth", d)
+        return d
 
     def size(self) -> int:
-        return 1 + sum(c.size() for c in self.children)
+        n = self.__dict__.get("_size")
+        if n is None:
+            n = 1 + sum(c.size() for c in self.children)
+            object.__setattr__(self, "_size", n)
+        return n
 
     def evaluate(self, sensors: dict[str, float]) -> float:
         """Reference evaluation in float64; ``sensors`` maps terminal names to values."""
@@ -382,11 +400,30 @@ class TreeNode:
 
     def postfix(self) -> list[tuple[int, float]]:
         """Bytecode: (opcode, value) pairs, children before their operator."""
-        code: list[tuple[int, float]] = []
-        for c in self.children:
-            code.extend(c.postfix())
-        code.append((TERMINALS[self.op], self.value) if self.op in TERMINALS else (OPERATORS[self.op][0], 0.0))
+        ops, values = self.postfix_code()
+        return list(zip(ops, values, strict=True))
+
+    def postfix_code(self) -> tuple[tuple[int, ...], tuple[float, ...]]:
+        """:meth:`postfix` as (opcodes, values), kept on the node it is asked of (a tree's root, in
+        compilation; the nodes below are walked, not filled, so a population keeps one copy per tree)."""
+        code = self.__dict__.get("_code")
+        if code is None:
+            ops: list[int] = []
+            values: list[float] = []
+            self._emit(ops, values)
+            code = (tuple(ops), tuple(values))
+            object.__setattr__(self, "_code", code)
         return code
+
+    def _emit(self, ops: list[int], values: list[float]) -> None:
+        for c in self.children:
+            c._emit(ops, values)
+        if self.op in TERMINALS:
+            ops.append(TERMINALS[self.op])
+            values.append(self.value)
+        else:
+            ops.append(OPERATORS[self.op][0])
+            values.append(0.0)
 
     def to_list(self):
         if self.op == "const":
@@ -394,6 +431,21 @@ class TreeNode:
         if not self.children:
             return self.op
         return [self.op, *(c.to_list() for c in self.children)]
+
+    def json_form(self):
+        """:meth:`to_list` with tuples for lists, kept on every node (a population's checkpoint re-encodes
+        only the nodes breeding created); ``json.dumps`` writes the same text for both, and :meth:`from_list`
+        reads either."""
+        form = self.__dict__.get("_json")
+        if form is None:
+            if self.op == "const":
+                form = self.value
+            elif not self.children:
+                form = self.op
+            else:
+                form = (self.op, *(c.json_form() for c in self.children))
+            object.__setattr__(self, "_json", form)  # not a field: equality, hashing and repr ignore it
+        return form
 
     @classmethod
     def from_list(cls, x) -> TreeNode:
@@ -403,7 +455,7 @@ class TreeNode:
             if x not in TERMINALS or x == "const":
                 raise ValueError(f"tree: expected a terminal in {sorted(set(TERMINALS) - {'const'})}, got {x!r}")
             return cls(x)
-        if not isinstance(x, list) or not x or x[0] not in OPERATORS:
+        if not isinstance(x, (list, tuple)) or not x or x[0] not in OPERATORS:
             raise ValueError(
                 f"tree: expected [operator, ...children] with an operator in {sorted(OPERATORS)}, got {x!r}"
             )
@@ -462,6 +514,11 @@ class TreeProgram:
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "trees": [t.to_list() for t in self.trees]}
+
+    def json_form(self) -> dict:
+        """The JSON-ready form checkpoints encode: :meth:`to_dict` with immutable tuples for lists, shared
+        with the trees' nodes (see :meth:`TreeNode.json_form`); ``json.dumps`` writes the same text."""
+        return {"kind": self.kind, "trees": tuple(t.json_form() for t in self.trees)}
 
     @classmethod
     def from_dict(cls, d: dict) -> TreeProgram:

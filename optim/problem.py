@@ -75,9 +75,11 @@ class Problem:
         return {k: float(v[index]) for k, v in self.last_metrics.items()}
 
     def genome_to_json(self, genome: Any) -> Any:
+        """JSON-ready form of ``genome`` (a program's ``json_form``: for trees, immutable tuples shared with the
+        program's nodes, which ``json.dumps`` writes as lists and :meth:`genome_from_json` reads back)."""
         if self.genome_kind == "vector":
             return [float(v) for v in np.asarray(genome, dtype=np.float64)]
-        return genome.to_dict()
+        return genome.json_form()
 
     def genome_from_json(self, data: Any) -> Any:
         """Inverse of :meth:`genome_to_json`; raises ``ValueError`` when malformed."""

@@ -287,3 +287,53 @@ def test_weighted_index_draws_what_generator_choice_draws(weights):
     if len(weights) > 1:
         counts = np.bincount(got, minlength=len(w)) / len(got)
         np.testing.assert_allclose(counts, w / w.sum(), atol=0.02)
+
+
+def _ref_depth(x) -> int:
+    return 1 + max(map(_ref_depth, x[1:]), default=0) if isinstance(x, list) else 1
+
+
+def _ref_size(x) -> int:
+    return 1 + sum(map(_ref_size, x[1:])) if isinstance(x, list) else 1
+
+
+def _ref_postfix(x) -> list:
+    from crawlies.kernels.controllers import TERMINALS
+
+    if isinstance(x, list):
+        return [c for child in x[1:] for c in _ref_postfix(child)] + [(OPERATORS[x[0]][0], 0.0)]
+    return [(TERMINALS["const"], x)] if isinstance(x, float) else [(TERMINALS[x], 0.0)]
+
+
+@FAST
+@given(seeds, tree_configs)
+def test_tree_node_caches_agree_with_a_fresh_walk_through_breeding(seed, config):
+    """Depth, size, bytecode and JSON form are kept on each (immutable, shared) node; through generations
+    of crossover and mutation, whose offspring share subtrees with their parents, every tree's cached
+    answers equal ones computed afresh from its nested-list form, and equality, hashing and repr ignore
+    the caches."""
+    from crawlies.kernels.controllers import TreeNode
+
+    rng = np.random.default_rng(seed)
+    population = [_trees(rng, config, count=3) for _ in range(4)]
+    for _ in range(4):
+        for prog in population:
+            for tree in prog.trees:
+                x = tree.to_list()
+                assert (tree.depth(), tree.size()) == (_ref_depth(x), _ref_size(x))
+                assert tree.postfix() == _ref_postfix(x)
+                ops_, values = tree.postfix_code()
+                assert list(zip(ops_, values, strict=True)) == _ref_postfix(x)
+                assert json.dumps(tree.json_form()) == json.dumps(x)
+                fresh = TreeNode.from_list(x)
+                assert fresh == tree and hash(fresh) == hash(tree) and repr(fresh) == repr(tree)
+                assert TreeNode.from_list(tree.json_form()) == tree
+            assert json.dumps(prog.json_form()) == json.dumps(prog.to_dict())
+            assert TreeProgram.from_dict(prog.json_form()) == prog
+        children = []
+        for a, b in zip(population, population[1:] + population[:1], strict=True):
+            c1, c2 = ops.tree_crossover(a, b, rng, config, tries=4)
+            k = int(rng.integers(3))
+            children.append(ops.with_tree(c1, k, ops.subtree_mutation(c1.trees[k], rng, config)))
+            children.append(ops.with_tree(c2, k, ops.point_mutation(c2.trees[k], rng, sigma=0.3)))
+        population = children[::2]
