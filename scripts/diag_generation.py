@@ -107,13 +107,14 @@ def evaluator(spec, n: int, device: str, path: str, repeats: int, seconds: float
     return best
 
 
-def run_generations(creature: str, n: int, device: str, generations: int, seconds: float) -> list[float]:
+def run_generations(creature: str, n: int, device: str, generations: int, seconds: float,
+                    controller: str = "opcodes") -> list[float]:
     """Per-generation wall seconds of a real GA run (log.csv is cumulative)."""
     from crawlies.evolve import evolve
 
     with tempfile.TemporaryDirectory() as tmp:
-        evolve(creature, population=n, generations=generations, device=device, out=Path(tmp) / "run", seed=0,
-               seconds=seconds)
+        evolve(creature, controller=controller, population=n, generations=generations, device=device,
+               out=Path(tmp) / "run", seed=0, seconds=seconds)
         with open(Path(tmp) / "run" / "log.csv") as f:
             wall = [float(r["wall_seconds"]) for r in csv.DictReader(f)]
     return list(np.diff([0.0, *wall]))
@@ -130,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--generations", type=int, default=5, help="length of the real GA run (0: skip)")
+    parser.add_argument("--controller", default="opcodes",
+                        help="controller of the real GA run: opcodes, trees or cpg (the phases time op-codes)")
     args = parser.parse_args(argv)
 
     import warp as wp
@@ -166,8 +169,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
         for split in layouts if args.generations else ():
             tiled.SPLIT = split
-            per = run_generations(args.creature, n, args.device, args.generations, args.seconds)
-            print(f"evolve n={n:6d} tiled split={split!s:5s} per-generation wall [ms]: "
+            per = run_generations(args.creature, n, args.device, args.generations, args.seconds, args.controller)
+            print(f"evolve n={n:6d} {args.controller} tiled split={split!s:5s} per-generation wall [ms]: "
                   + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
         tiled.SPLIT = default_split
     return 0
