@@ -229,7 +229,6 @@ def _op_to_list(op: Op) -> list:
     return [op.kind, op.target, op.magnitude, op.duration]
 
 
-
 def _validate_group(k: int, op: Op, actuator_count: int, config: OpcodeConfig) -> None:
     """Wave ops: stride >= 1, count in [1, actuator_count], |shift| <= max_shift, hold in [0, max_hold];
     other kinds: the defaults."""
