@@ -20,3 +20,17 @@ def test_smoke_mode(script, tmp_path):
     res = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip()
+
+
+@pytest.mark.parametrize("controller", ["opcodes", "trees"])
+def test_diag_generation_runs_on_the_cpu(controller):
+    """scripts/diag_generation.py times a generation's phases and a real GA run; a tiny CPU run prints them."""
+    args = [sys.executable, str(ROOT / "scripts" / "diag_generation.py"), "--device", "cpu", "--populations", "8",
+            "--seconds", "0.002", "--repeats", "1", "--generations", "2", "--controller", controller]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    lines = res.stdout.splitlines()
+    assert any(line.startswith("phases n=     8 unrolled") for line in lines), res.stdout
+    evolve = [line for line in lines if line.startswith(f"evolve n=     8 {controller} ")]
+    # one time per generation: the random start and the 2 after it
+    assert len(evolve) == 1 and len(evolve[0].split(":")[-1].split()) == 3, res.stdout
