@@ -170,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
         for split in layouts if args.generations else ():
             tiled.SPLIT = split
             per = run_generations(args.creature, n, args.device, args.generations, args.seconds, args.controller)
-            print(f"evolve n={n:6d} {args.controller} tiled split={split!s:5s} per-generation wall [ms]: "
+            layout = f" tiled split={split!s:5s}" if gpu else ""
+            print(f"evolve n={n:6d} {args.controller}{layout} per-generation wall [ms]: "
                   + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
         tiled.SPLIT = default_split
     return 0
