@@ -12,7 +12,9 @@ from a :class:`RunCheckpoint` taken by a callback, and then ends exactly as the 
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import gc
 import logging
 import math
 import time
@@ -426,6 +428,36 @@ def _record(iteration: int, optimizer: Optimizer, rollouts: int, wall_seconds: f
     )
 
 
+#: Iterations between full collections while :func:`collect_between_iterations` holds the cyclic collector.
+FULL_COLLECTION_EVERY = 100
+
+
+@contextlib.contextmanager
+def collect_between_iterations():
+    """Hold Python's automatic cyclic garbage collector during a run loop and collect at iteration ends.
+
+    Breeding a large population allocates enough long-lived objects to set off the automatic collector's
+    full passes over every live object again and again: holding it made a 4,096-genome GA generation's host
+    work 10–23 % faster in seven of eight A/Bs on a 2-core CPU (benchmarks/sim-cpu.md). Almost nothing a run
+    allocates forms reference cycles,
+    so reference counting frees it at once; the yielded ``after_iteration(i)`` collects the young
+    generations (whatever cyclic garbage this iteration left) and every :data:`FULL_COLLECTION_EVERY`
+    iterations everything. The collector's previous state is restored on exit, exception or not; a
+    collector the caller had disabled stays off and is not run."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+
+    def after_iteration(iteration: int) -> None:
+        if was_enabled:
+            gc.collect(2 if (iteration + 1) % FULL_COLLECTION_EVERY == 0 else 1)
+
+    try:
+        yield after_iteration
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def run(
     problem: Problem,
     optimizer: Optimizer,
@@ -461,29 +493,33 @@ def run(
         base_rollouts, base_wall, best_metrics = resume.rollouts, resume.wall_seconds, dict(resume.best_metrics)
         log.info("resuming after iteration %d (%d rollouts)", resume.iteration, resume.rollouts)
     start, start_rollouts = time.perf_counter(), problem.rollouts
-    while True:
-        rollouts = base_rollouts + problem.rollouts - start_rollouts
-        if optimizer.done:
-            status, message = Status.OPTIMIZER_DONE, optimizer.stop_reason
-            break
-        cost = optimizer.next_batch_rollouts
-        if budget_rollouts is not None and rollouts + cost > budget_rollouts:
-            status = Status.BUDGET_EXHAUSTED
-            message = f"{rollouts} of {budget_rollouts} rollouts spent; the next batch may need {cost}"
-            break
-        candidates = optimizer.ask()
-        fitness = problem.evaluate(candidates)
-        optimizer.tell(candidates, fitness)
-        if optimizer.last_improved_index is not None:
-            best_metrics = problem.metrics_of(optimizer.last_improved_index)
-        rollouts = base_rollouts + problem.rollouts - start_rollouts
-        record = _record(len(trace), optimizer, rollouts, base_wall + time.perf_counter() - start, best_metrics)
-        trace.append(record)
-        log.debug("iteration %d: best %.6g, median %.6g", record.iteration, record.best, record.median)
-        progress = Progress(record, problem, optimizer, tuple(trace), dict(best_metrics))
-        if any([bool(cb(progress)) for cb in callbacks]):
-            status, message = Status.STOPPED_BY_CALLBACK, f"stopped by a callback after iteration {record.iteration}"
-            break
+    with collect_between_iterations() as after_iteration:
+        while True:
+            rollouts = base_rollouts + problem.rollouts - start_rollouts
+            if optimizer.done:
+                status, message = Status.OPTIMIZER_DONE, optimizer.stop_reason
+                break
+            cost = optimizer.next_batch_rollouts
+            if budget_rollouts is not None and rollouts + cost > budget_rollouts:
+                status = Status.BUDGET_EXHAUSTED
+                message = f"{rollouts} of {budget_rollouts} rollouts spent; the next batch may need {cost}"
+                break
+            candidates = optimizer.ask()
+            fitness = problem.evaluate(candidates)
+            optimizer.tell(candidates, fitness)
+            if optimizer.last_improved_index is not None:
+                best_metrics = problem.metrics_of(optimizer.last_improved_index)
+            rollouts = base_rollouts + problem.rollouts - start_rollouts
+            record = _record(len(trace), optimizer, rollouts, base_wall + time.perf_counter() - start, best_metrics)
+            trace.append(record)
+            log.debug("iteration %d: best %.6g, median %.6g", record.iteration, record.best, record.median)
+            progress = Progress(record, problem, optimizer, tuple(trace), dict(best_metrics))
+            stop = any([bool(cb(progress)) for cb in callbacks])
+            after_iteration(record.iteration)
+            if stop:
+                status = Status.STOPPED_BY_CALLBACK
+                message = f"stopped by a callback after iteration {record.iteration}"
+                break
     return Result(
         status=status,
         message=message,

@@ -40,6 +40,7 @@ from crawlies.optim.base import (
     Result,
     RunCheckpoint,
     Status,
+    collect_between_iterations,
     selection_fitness,
 )
 from crawlies.optim.ga import GeneticAlgorithm
@@ -372,19 +373,23 @@ def run_islands(
         rollouts, base_wall, best_metrics = resume.rollouts, resume.wall_seconds, dict(resume.best_metrics)
         log.info("resuming %d islands after generation %d", model.config.count, resume.iteration)
     start = time.perf_counter()
-    while True:
-        if model.done:
-            status, message = Status.OPTIMIZER_DONE, model.stop_reason
-            break
-        steps, new_metrics = model.generation()
-        rollouts += sum(s.rollouts for s in steps)
-        best_metrics = new_metrics if new_metrics is not None else best_metrics
-        record = _record(model, steps, rollouts, base_wall + time.perf_counter() - start, best_metrics)
-        trace.append(record)
-        progress = Progress(record, problem, model, tuple(trace), dict(best_metrics))  # type: ignore[arg-type]
-        if any([bool(cb(progress)) for cb in callbacks]):
-            status, message = Status.STOPPED_BY_CALLBACK, f"stopped by a callback after generation {record.iteration}"
-            break
+    with collect_between_iterations() as after_iteration:
+        while True:
+            if model.done:
+                status, message = Status.OPTIMIZER_DONE, model.stop_reason
+                break
+            steps, new_metrics = model.generation()
+            rollouts += sum(s.rollouts for s in steps)
+            best_metrics = new_metrics if new_metrics is not None else best_metrics
+            record = _record(model, steps, rollouts, base_wall + time.perf_counter() - start, best_metrics)
+            trace.append(record)
+            progress = Progress(record, problem, model, tuple(trace), dict(best_metrics))  # type: ignore[arg-type]
+            stop = any([bool(cb(progress)) for cb in callbacks])
+            after_iteration(record.iteration)
+            if stop:
+                status = Status.STOPPED_BY_CALLBACK
+                message = f"stopped by a callback after generation {record.iteration}"
+                break
     return Result(
         status=status,
         message=message,

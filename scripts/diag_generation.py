@@ -108,11 +108,22 @@ def evaluator(spec, n: int, device: str, path: str, repeats: int, seconds: float
 
 
 def run_generations(creature: str, n: int, device: str, generations: int, seconds: float,
-                    controller: str = "opcodes") -> list[float]:
-    """Per-generation wall seconds of a real GA run (log.csv is cumulative)."""
+                    controller: str = "opcodes", automatic_gc: bool = False) -> list[float]:
+    """Per-generation wall seconds of a real GA run (log.csv is cumulative); ``automatic_gc``: leave Python's
+    cyclic collector running through the loop instead of the run's collection between generations."""
+    import contextlib
+    from unittest import mock
+
+    import crawlies.optim.base as base
     from crawlies.evolve import evolve
 
-    with tempfile.TemporaryDirectory() as tmp:
+    @contextlib.contextmanager
+    def automatic():
+        yield lambda iteration: None
+
+    held = contextlib.nullcontext()
+    policy = mock.patch.object(base, "collect_between_iterations", automatic) if automatic_gc else held
+    with tempfile.TemporaryDirectory() as tmp, policy:
         evolve(creature, controller=controller, population=n, generations=generations, device=device,
                out=Path(tmp) / "run", seed=0, seconds=seconds)
         with open(Path(tmp) / "run" / "log.csv") as f:
@@ -133,6 +144,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--generations", type=int, default=5, help="length of the real GA run (0: skip)")
     parser.add_argument("--controller", default="opcodes",
                         help="controller of the real GA run: opcodes, trees or cpg (the phases time op-codes)")
+    parser.add_argument("--automatic-gc", action="store_true",
+                        help="real GA run: leave Python's cyclic collector automatic (as before it was held)")
+    parser.add_argument("--gc-ab", type=int, default=0, metavar="ROUNDS",
+                        help="also compare the real GA run with the collector held and automatic, alternating in "
+                             "this process for ROUNDS rounds (median per-generation wall, generations 2 on)")
     args = parser.parse_args(argv)
 
     import warp as wp
@@ -169,11 +185,21 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
         for split in layouts if args.generations else ():
             tiled.SPLIT = split
-            per = run_generations(args.creature, n, args.device, args.generations, args.seconds, args.controller)
+            per = run_generations(args.creature, n, args.device, args.generations, args.seconds, args.controller,
+                                  args.automatic_gc)
             layout = f" tiled split={split!s:5s}" if gpu else ""
             print(f"evolve n={n:6d} {args.controller}{layout} per-generation wall [ms]: "
                   + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
         tiled.SPLIT = default_split
+        if args.gc_ab:
+            walls: dict[bool, list[float]] = {False: [], True: []}
+            for r in range(args.gc_ab):
+                for automatic_gc in (False, True) if r % 2 == 0 else (True, False):
+                    walls[automatic_gc] += run_generations(args.creature, n, args.device, args.generations,
+                                                           args.seconds, args.controller, automatic_gc)[2:]
+            print(f"gc n={n:6d} {args.controller} median per-generation wall over {len(walls[False])} generations: "
+                  f"held {np.median(walls[False]) * 1e3:.1f} ms, automatic {np.median(walls[True]) * 1e3:.1f} ms",
+                  flush=True)
     return 0
 
 

@@ -231,3 +231,51 @@ def test_grad_of_wrong_shape_is_a_runtime_error(pair):
     batch = opt.ask()
     with pytest.raises(RuntimeError, match="grad"):
         opt.tell(batch, problem.evaluate(batch), grad=np.zeros((len(batch), 99)))
+
+
+class _Cycle:
+    """A reference cycle only the cyclic collector can free."""
+
+    def __init__(self) -> None:
+        self.me = self
+
+
+def test_run_collects_cyclic_garbage_between_iterations_and_restores_the_collector():
+    """During run() the automatic collector is held and each iteration's cyclic garbage is collected at its
+    end; afterwards the collector is as it was (on, or left off by the caller), also when a callback raises."""
+    import gc
+    import weakref
+
+    refs: list[weakref.ref] = []
+    seen: list[tuple[bool, int]] = []
+
+    def sphere(x):
+        seen.append((gc.isenabled(), sum(r() is not None for r in refs)))  # earlier iterations' cycles alive
+        refs.append(weakref.ref(_Cycle()))  # garbage at once, but only a collection frees it
+        return (x**2).sum(axis=1)
+
+    assert gc.isenabled()
+    run(FunctionProblem(sphere, 2), GeneticAlgorithm(GAConfig(population=6, generations=12)), seed=0)
+    assert gc.isenabled()
+    assert all(not enabled for enabled, _ in seen)  # held inside the loop
+    assert all(alive == 0 for _, alive in seen)  # every earlier iteration's cycle was freed before the next
+    assert len(seen) == 13
+
+    def boom(progress):
+        raise RuntimeError("callback failed")
+
+    with pytest.raises(RuntimeError, match="callback failed"):
+        run(FunctionProblem("sphere", 2), GeneticAlgorithm(GAConfig(population=4, generations=3)), seed=0,
+            callbacks=[boom])
+    assert gc.isenabled()
+
+    gc.disable()
+    try:
+        refs.clear()
+        seen.clear()
+        run(FunctionProblem(sphere, 2), GeneticAlgorithm(GAConfig(population=4, generations=3)), seed=0)
+        assert not gc.isenabled()  # the caller's choice stands ...
+        assert seen[-1][1] == 3  # ... and the run does not collect behind its back
+    finally:
+        gc.enable()
+        gc.collect()
