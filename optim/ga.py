@@ -192,9 +192,11 @@ class GeneticAlgorithm(Optimizer):
     def _offspring(self, count: int) -> list[Any]:
         c = self.config
         out: list[Any] = []
+        f = selection_fitness(self.fitness)  # once, not per pair
         while len(out) < count:
             i, j = ops.select(
-                self.fitness, 2, self.rng, c.selection, tournament_size=c.tournament_size, rank_pressure=c.rank_pressure
+                f, 2, self.rng, c.selection, tournament_size=c.tournament_size, rank_pressure=c.rank_pressure,
+                prepared=True,
             )
             a, b = self.population[int(i)], self.population[int(j)]
             if self.rng.random() < c.crossover_rate:

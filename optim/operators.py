@@ -58,8 +58,11 @@ def select(
     *,
     tournament_size: int = 3,
     rank_pressure: float = 1.7,
+    prepared: bool = False,
 ) -> NDArray[np.int64]:
-    """Indices of ``count`` parents drawn from a population with ``fitness`` (NaN is treated as ``-inf``).
+    """Indices of ``count`` parents drawn from a population with ``fitness`` (NaN is treated as ``-inf``;
+    ``prepared``: ``fitness`` is already :func:`~crawlies.optim.base.selection_fitness`'s, as when one
+    generation's parents are drawn pair by pair).
 
     Methods:
         ``tournament``: the best of ``tournament_size`` uniform draws (with replacement).
@@ -68,7 +71,7 @@ def select(
         ``rank``: Baker's linear ranking, p_i = ((2 − s) + 2 (s − 1) r_i / (n − 1)) / n for rank r_i
             (0 = worst) and selection pressure s = ``rank_pressure`` in [1, 2].
     """
-    f = selection_fitness(fitness)
+    f = fitness if prepared else selection_fitness(fitness)
     n = f.size
     if n == 0:
         raise ValueError("select: expected a non-empty population, got none")

@@ -337,3 +337,16 @@ def test_tree_node_caches_agree_with_a_fresh_walk_through_breeding(seed, config)
             children.append(ops.with_tree(c1, k, ops.subtree_mutation(c1.trees[k], rng, config)))
             children.append(ops.with_tree(c2, k, ops.point_mutation(c2.trees[k], rng, sigma=0.3)))
         population = children[::2]
+
+
+@pytest.mark.parametrize("method", ["tournament", "roulette", "rank"])
+def test_select_on_prepared_fitness_draws_the_same_parents(method):
+    """The GA prepares a generation's selection fitness once (NaN → -inf) and draws pairs from it: the same
+    draws as selecting from the raw fitness."""
+    from crawlies.optim.base import selection_fitness
+
+    fitness = np.random.default_rng(1).normal(size=40)
+    fitness[[3, 17]] = np.nan
+    raw = ops.select(fitness, 50, np.random.default_rng(5), method)
+    prepared = ops.select(selection_fitness(fitness), 50, np.random.default_rng(5), method, prepared=True)
+    np.testing.assert_array_equal(raw, prepared)
