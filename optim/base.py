@@ -438,7 +438,7 @@ def collect_between_iterations():
 
     Breeding a large population allocates enough long-lived objects to set off the automatic collector's
     full passes over every live object again and again: holding it made a 4,096-genome GA generation's host
-    work 10–23 % faster in seven of eight A/Bs on a 2-core CPU (benchmarks/sim-cpu.md). Almost nothing a run
+    work faster in 7 of 8 A/Bs on a 2-core CPU, by 10–17 % in 6 (benchmarks/sim-cpu.md). Almost nothing a run
     allocates forms reference cycles,
     so reference counting frees it at once; the yielded ``after_iteration(i)`` collects the young
     generations (whatever cyclic garbage this iteration left) and every :data:`FULL_COLLECTION_EVERY`
