@@ -134,7 +134,12 @@ class OpcodeProgram:
 
     @property
     def period(self) -> float:
-        return float(sum(op.duration for op in self.ops))
+        # Left to right, as np.cumsum adds the slot starts and the device compiler the period. Not sum(): from
+        # Python 3.12 it adds floats with compensation, which can differ in the last bit (and did).
+        t = 0.0
+        for op in self.ops:
+            t += op.duration
+        return float(t)
 
     def slot_starts(self) -> NDArray[np.float64]:
         d = np.array([op.duration for op in self.ops])

@@ -34,7 +34,7 @@ def text_mask(text: str, size_px: int, bold: bool = False) -> NDArray[np.float32
     font.set_size(size_px, 72)
     font.set_text(text, 0.0)
     font.draw_glyphs_to_bitmap(antialiased=True)
-    mask = np.asarray(font.get_image(), dtype=np.float32) / 255.0
+    mask = (np.asarray(font.get_image(), dtype=np.float32) / 255.0).astype(np.float32, copy=False)  # stays float32
     return mask if mask.size else np.zeros((size_px, 1), np.float32)
 
 

@@ -243,3 +243,14 @@ def test_tree_sensors_match_the_trajectory(device):
     expected = np.clip(20.0 * height + 0.5 * np.cos(5.0 * times), -1, 1)
     np.testing.assert_allclose(traj.muscle_command[1:, 2], expected, atol=1e-4)
     assert np.ptp(length_ratio) > 0.01 and np.ptp(height) > 1e-3  # the sensors actually moved
+
+
+def test_period_adds_the_slots_left_to_right_as_the_device_compiler_does():
+    """period is the last slot end of np.cumsum (what the device tables use), on every Python: 0.1 + 0.2 + 0.3
+    is 0.6000000000000001 left to right, while Python 3.12's compensated sum() gives 0.6."""
+    program = OpcodeProgram(tuple(Op(OP_NOTHING, 0, 0.0, d) for d in (0.1, 0.2, 0.3)))
+    assert program.period == float(np.cumsum([0.1, 0.2, 0.3])[-1]) == 0.6000000000000001
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        p = OpcodeProgram.random(rng, 7, 2)
+        assert p.period == float(np.cumsum([op.duration for op in p.ops])[-1])
