@@ -25,9 +25,9 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null
   .venv/bin/python -m pip install -q -e ".$extras"
   # pyrender 0.1.45 pins PyOpenGL 3.1.0, which cannot pass ctypes pointers on Python >= 3.12 (CArgObject moved
-  # to _ctypes; fixed in PyOpenGL 3.1.7): every frame fails there. Replace it (pip notes the pin as a conflict).
+  # to _ctypes; fixed in PyOpenGL 3.1.7): every frame fails there. Replace it.
   if .venv/bin/python -c 'import sys; sys.exit(sys.version_info < (3, 12))'; then
-    .venv/bin/python -m pip install -q --no-deps "PyOpenGL==3.1.10" 2>&1 | grep -v "dependency resolver\|pyrender 0.1.45 requires" >&2 || true
+    log=$(.venv/bin/python -m pip install -q --no-deps "PyOpenGL==3.1.10" 2>&1) || { echo "$log" >&2; exit 1; }
   fi
   touch "$stamp"
 fi
