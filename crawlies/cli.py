@@ -12,6 +12,8 @@ import logging
 import os
 import sys
 
+from crawlies.render.context import RenderError
+
 #: Subcommand modules, in --help order.
 COMMANDS = ("demo", "evolve", "replay", "render", "show", "creatures", "simulate", "compare", "export")
 
@@ -70,6 +72,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"crawlies: error: {exc}", file=sys.stderr)
         return 2
+    except RenderError as exc:  # the machine cannot render: its message names what to install
+        if os.environ.get("CRAWLIES_DEBUG"):
+            raise
+        print(f"crawlies: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("crawlies: interrupted", file=sys.stderr)
         return 130

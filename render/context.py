@@ -11,6 +11,7 @@ EGL is the default platform (headless, works on Mesa llvmpipe without a display)
 from __future__ import annotations
 
 import os
+import sys
 from types import ModuleType
 
 #: Debian/Ubuntu packages providing headless EGL on Mesa (llvmpipe on a CPU-only machine).
@@ -40,6 +41,27 @@ def _failure(stage: str, exc: BaseException) -> RenderError:
     )
 
 
+#: PyOpenGL releases before this cannot pass ctypes pointers on Python >= 3.12 (CArgObject moved to _ctypes):
+#: every frame fails there. pyrender 0.1.45 pins 3.1.0; scripts/setup.sh replaces it on those Pythons.
+PYOPENGL_FOR_PY312 = (3, 1, 7)
+
+
+def check_pyopengl(version: str, python: tuple[int, ...]) -> None:
+    """Raise :class:`RenderError` naming the fix when PyOpenGL ``version`` cannot render on ``python``."""
+    if tuple(python[:2]) < (3, 12):
+        return
+    try:
+        have = tuple(int(part) for part in version.split(".")[:3])
+    except ValueError:
+        return  # a development build: let it try
+    if have < PYOPENGL_FOR_PY312:
+        need = ".".join(map(str, PYOPENGL_FOR_PY312))
+        raise RenderError(
+            f"crawlies.render: PyOpenGL {version} cannot render on Python {python[0]}.{python[1]} (pyrender pins "
+            f"3.1.0; {need} fixed it). Run scripts/setup.sh, or: pip install --no-deps 'PyOpenGL>={need}'"
+        )
+
+
 def load_backend() -> ModuleType:
     """Import pyrender (with the EGL default and the NumPy 2 shim) and return crawlies' backend module.
 
@@ -53,7 +75,12 @@ def load_backend() -> ModuleType:
         # pyrender 0.1.45 uses ``np.infty`` (removed in NumPy 2) when it computes mesh bounds.
         setattr(np, "infty", np.inf)  # noqa: B010 - the name NumPy 2 removed
     try:
+        import OpenGL
+
+        check_pyopengl(getattr(OpenGL, "__version__", ""), (sys.version_info.major, sys.version_info.minor))
         from crawlies.render import _backend
+    except RenderError:
+        raise
     except (ImportError, OSError, AttributeError, RuntimeError) as exc:
         raise _failure("load OpenGL", exc) from exc
     return _backend

@@ -98,3 +98,20 @@ def test_render_plays_back_an_exported_clip(capsys, tmp_path):
     assert _run(capsys, "render", str(clip), "--out", str(video), "--size", "160x120", "--no-shadows")[0] == 0
     frames = iio.imread(video)
     assert frames.shape[0] >= 15 and frames.shape[1:] == (120, 160, 3)
+
+
+def test_a_machine_that_cannot_render_gets_one_line_naming_the_fix(capsys, tmp_path, monkeypatch):
+    """RenderError (no OpenGL libraries, an unusable PyOpenGL) ends a command with its one-line message and
+    exit code 1, not a traceback."""
+    import crawlies.render.frame as frame
+    from crawlies.render import RenderError
+
+    def cannot():
+        raise RenderError("crawlies.render: cannot load OpenGL (test). on Debian/Ubuntu: apt-get install -y libegl1")
+
+    monkeypatch.setattr(frame, "load_backend", cannot)
+    code, _, err = _run(capsys, "show", "worm-2d", "--out", str(tmp_path / "pose.png"))
+    assert code == 1
+    assert err.strip() == "crawlies: error: crawlies.render: cannot load OpenGL (test). on Debian/Ubuntu: " \
+                          "apt-get install -y libegl1"
+    assert not (tmp_path / "pose.png").exists()

@@ -367,3 +367,19 @@ def test_install_system_deps_is_idempotent():
                          timeout=60)
     assert out.returncode == 0
     assert out.stderr == ""
+
+
+def test_an_old_pyopengl_on_python_312_is_a_clear_error_not_a_ctypes_traceback():
+    """PyOpenGL < 3.1.7 cannot render on Python >= 3.12: the check names the version and the fix; newer
+    PyOpenGL, or Python 3.11, passes."""
+    from crawlies.render import RenderError
+    from crawlies.render.context import check_pyopengl
+
+    with pytest.raises(RenderError, match=r"PyOpenGL 3\.1\.0 cannot render on Python 3\.12 .*PyOpenGL>=3\.1\.7"):
+        check_pyopengl("3.1.0", (3, 12, 1))
+    with pytest.raises(RenderError, match=r"Python 3\.13 "):
+        check_pyopengl("3.1.6", (3, 13, 0))
+    check_pyopengl("3.1.0", (3, 11, 7))
+    check_pyopengl("3.1.7", (3, 12, 1))
+    check_pyopengl("3.1.10", (3, 13, 0))
+    check_pyopengl("4.0.0", (3, 12, 1))
