@@ -277,3 +277,51 @@ def test_cli_evolve_shows_progress_and_names_the_files(tmp_path, capsys):
     assert len(progress) == 3 and "best" in progress[-1] and "median" in progress[-1] and "evals/s" in progress[-1]
     for name in ("config.toml", "log.csv", "best.json", "gen_0002.json"):
         assert name in captured.out
+
+
+def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes_to_the_uninterrupted_result(tmp_path, capsys,
+                                                                                         monkeypatch):
+    """The disk fills up while generation 3's checkpoint is written: one line naming the error and the resume
+    command, exit code 1; --resume then ends exactly like an uninterrupted run (best.json, log.csv)."""
+    import errno
+
+    from crawlies.runs import RunDirectory
+
+    flags = ["--creature", "worm-2d", "--population", "10", "--generations", "5", "--seconds", "0.5", "--seed",
+             "2", "--device", "cpu", "--quiet"]
+    save = RunDirectory.save_checkpoint
+
+    def full_at_3(self, generation, payload, *, keep):
+        if generation == 3:
+            raise OSError(errno.ENOSPC, "No space left on device", str(self.checkpoint_path(generation)))
+        return save(self, generation, payload, keep=keep)
+
+    broken = tmp_path / "broken"
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", full_at_3)
+    assert main(["evolve", *flags, "--out", str(broken)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left on device" in err[0], err
+    assert err[0].endswith(f"continue with: crawlies evolve --resume --out {broken}")
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", save)
+
+    assert main(["evolve", "--resume", "--out", str(broken), "--quiet"]) == 0
+    whole = tmp_path / "whole"
+    assert main(["evolve", *flags, "--out", str(whole)]) == 0
+    assert _best(broken) == _best(whole)
+    assert _log_without_wall(broken / "log.csv") == _log_without_wall(whole / "log.csv")
+
+
+def test_a_disk_error_before_the_first_checkpoint_is_a_plain_one_line_error(tmp_path, capsys, monkeypatch):
+    """With no checkpoint to resume from, a disk error is reported as it is (exit code 1), with no resume hint."""
+    import errno
+
+    from crawlies.runs import RunDirectory
+
+    def full(self, generation, payload, *, keep):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(RunDirectory, "save_checkpoint", full)
+    code = main(["evolve", "--creature", "worm-2d", "--population", "4", "--generations", "2", "--seconds", "0.1",
+                 "--device", "cpu", "--quiet", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and err == "crawlies: error: [Errno 30] Read-only file system", err

@@ -117,6 +117,17 @@ def _run(args) -> int:
         progress.close()
         print(f"crawlies: interrupted; continue with: crawlies evolve --resume --out {out}", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # A disk that fills up or goes read-only mid-run: checkpoints are written atomically, so the newest
+        # complete one is intact and the run continues from it. Before the first one, it is a plain error.
+        progress.close()
+        from crawlies.runs import RunDirectory
+
+        if isinstance(exc, (FileNotFoundError, IsADirectoryError)) or not RunDirectory(out).checkpoints():
+            raise
+        print(f"crawlies: error: {exc}; the run's checkpoints are intact: once that is fixed, continue with: "
+              f"crawlies evolve --resume --out {out}", file=sys.stderr)
+        return 1
     progress.close()
     cfg = result.config
     if result.resumed_from is not None:
