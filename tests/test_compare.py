@@ -173,3 +173,18 @@ def test_worker_processes_give_the_serial_results(tmp_path):
     assert parallel.ran == 4
     assert [(d["trace"][-1][0], d["best_fitness"]) for d in parallel.runs] == [
         (d["trace"][-1][0], d["best_fitness"]) for d in serial.runs]
+
+
+def test_a_full_disk_during_compare_is_one_line_saying_how_to_continue(tmp_path, capsys, monkeypatch):
+    """An OS error mid-compare (disk full) ends with one line naming it and the way on, exit code 1."""
+    import errno
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(cmp, "compare", full)
+    code = cli.main(["compare", "--out", str(tmp_path / "out"), "--creatures", "quadruped-2d", "--budget", "24"])
+    err = capsys.readouterr().err.strip()
+    assert code == 1
+    assert err == ("crawlies: error: [Errno 28] No space left on device; finished runs are saved: once that is "
+                   "fixed, rerun the same command to continue")

@@ -149,6 +149,12 @@ def _run(args) -> int:
     except KeyboardInterrupt:
         print("crawlies: interrupted; finished runs are saved: rerun the same command to continue", file=sys.stderr)
         return 130
+    except OSError as exc:
+        if isinstance(exc, (FileNotFoundError, IsADirectoryError)):
+            raise  # a path the user gave: the usual one-line input error
+        print(f"crawlies: error: {exc}; finished runs are saved: once that is fixed, rerun the same command to "
+              "continue", file=sys.stderr)
+        return 1
     _print_table(result)
     return 0
 
