@@ -393,6 +393,8 @@ class ReplayResult:
         trajectory: The recorded trajectory (when ``out`` or ``record`` asked for it), else ``None``.
         trajectory_path: Where the trajectory was saved, if anywhere.
         device: The device it was re-simulated on.
+        perturbed: With ``perturb``: the score of the nudged copies, else ``None``.
+        sigma: The nudge's relative size.
     """
 
     path: Path
@@ -404,6 +406,8 @@ class ReplayResult:
     trajectory: Trajectory | None = None
     trajectory_path: Path | None = None
     device: str = "cpu"
+    perturbed: Score | None = None
+    sigma: float = 0.0
 
     @property
     def matches(self) -> bool:
@@ -424,6 +428,8 @@ def replay(
     device: str | None = None,
     record: bool = False,
     fps: float = 100.0,
+    perturb: int = 0,
+    sigma: float = 1e-6,
 ) -> ReplayResult:
     """Re-simulate the genome of a ``best.json`` (on its recorded device unless ``device`` is given).
 
@@ -433,6 +439,10 @@ def replay(
         device: Warp device (default: the one the run used).
         record: Return the trajectory even without ``out``.
         fps: Recorded frames per second of the trajectory.
+        perturb: Also score this many copies of the genome with every continuous parameter nudged by
+            relative noise ``sigma`` (:func:`~crawlies.kernels.controllers.perturb_program`, seeded, one
+            batch): how robust the gait is. The result's ``perturbed`` holds their score.
+        sigma: The nudge's relative size.
 
     Raises:
         ValueError: the file is malformed (the message names it and the field).
@@ -468,6 +478,10 @@ def replay(
         raise ValueError(f"{source}: missing field {exc}") from exc
     if not (isinstance(fps, (int, float)) and fps > 0):
         raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
+    if not (isinstance(perturb, int) and perturb >= 0):
+        raise ValueError(f"perturb: expected a number of copies >= 0, got {perturb!r}")
+    if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"sigma: expected a finite relative size >= 0, got {sigma!r}")
     evaluator = make_evaluator(creature, task, options=options, seconds=seconds, device=_available(device))
     trajectory, saved = None, None
     if out is not None or record:
@@ -481,7 +495,16 @@ def replay(
     fitness = float(score.fitness[0])
     if fitness != logged and not math.isnan(logged):
         log.warning("%s: replayed fitness %r differs from the logged %r", source, fitness, logged)
-    return ReplayResult(path, fitness, logged, score, program, creature, trajectory, saved, evaluator.device)
+    perturbed = None
+    if perturb:
+        import numpy as np
+
+        from crawlies.kernels.controllers import perturb_program
+
+        rng = np.random.default_rng(0)
+        perturbed = evaluator.evaluate([perturb_program(program, rng, sigma) for _ in range(perturb)])
+    return ReplayResult(path, fitness, logged, score, program, creature, trajectory, saved, evaluator.device,
+                        perturbed, sigma)
 
 
 def _available(device: str | None) -> str | None:

@@ -632,6 +632,42 @@ class CpgProgram:
 Program = OpcodeProgram | TreeProgram | CpgProgram
 
 
+def perturb_program(program: Program, rng: np.random.Generator, sigma: float) -> Program:
+    """A copy of ``program`` with every continuous parameter nudged by relative noise of ``sigma``.
+
+    The robustness probe of :func:`crawlies.replay`: a gait whose distance changes a lot under a nudge of,
+    say, 1e-6 rides on chaotic contact dynamics rather than on a pattern. Op-codes: magnitude and duration
+    × (1 + N(0, sigma²)), the magnitude clipped to [0, 1]; trees: each constant × (1 + N(0, sigma²)); CPG:
+    frequency, amplitude × (1 + N(0, sigma²)), phase and offset + N(0, sigma²). The structure (op kinds,
+    targets, tree shapes) is kept. ``sigma`` 0 returns an equal program.
+    """
+    if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"perturb_program: sigma: expected a finite number >= 0, got {sigma!r}")
+
+    def nudge(x: float) -> float:
+        return float(x * (1.0 + sigma * rng.normal()))
+
+    if isinstance(program, OpcodeProgram):
+        return OpcodeProgram(tuple(
+            replace(op, magnitude=min(1.0, max(0.0, nudge(op.magnitude))), duration=max(1e-9, nudge(op.duration)))
+            for op in program.ops
+        ))
+    if isinstance(program, TreeProgram):
+        def walk(node: TreeNode) -> TreeNode:
+            if node.op == "const":
+                return TreeNode("const", nudge(node.value))
+            return TreeNode(node.op, node.value, tuple(walk(c) for c in node.children)) if node.children else node
+
+        return TreeProgram(tuple(walk(t) for t in program.trees))
+    n = len(program.amplitude)
+    return CpgProgram(
+        tuple(max(1e-9, nudge(f)) for f in program.frequency),
+        tuple(nudge(a) for a in program.amplitude),
+        tuple(float(p + sigma * v) for p, v in zip(program.phase, rng.normal(size=n), strict=True)),
+        tuple(float(o + sigma * v) for o, v in zip(program.offset, rng.normal(size=n), strict=True)),
+    )
+
+
 def program_to_dict(program: Program) -> dict:
     """JSON-ready form with a format version."""
     return {"format_version": CONTROLLER_FORMAT_VERSION, **program.to_dict()}

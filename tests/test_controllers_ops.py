@@ -31,6 +31,7 @@ from crawlies.kernels.controllers import (
 )
 from crawlies.kernels.options import SimOptions
 from crawlies.kernels.simulate import simulate
+from crawlies.optim.operators import tree_nodes
 
 DT = SimOptions().dt
 #: Float32 device arithmetic vs the float64 reference.
@@ -254,3 +255,36 @@ def test_period_adds_the_slots_left_to_right_as_the_device_compiler_does():
     for _ in range(50):
         p = OpcodeProgram.random(rng, 7, 2)
         assert p.period == float(np.cumsum([op.duration for op in p.ops])[-1])
+
+
+def test_perturb_program_nudges_only_continuous_parameters_by_about_sigma():
+    """Every kind: sigma 0 gives an equal program; sigma 1e-3 keeps kinds, targets and tree shapes, changes the
+    continuous parameters by a relative ~1e-3 (never 1e-1), keeps magnitudes in [0, 1]; a bad sigma is an error."""
+    from crawlies.kernels.controllers import perturb_program
+
+    rng = np.random.default_rng(5)
+    programs = [OpcodeProgram.random(rng, 9, 2), TreeProgram.random(rng, 4),
+                CpgProgram.from_vector(rng.random(CpgConfig().dimension(5)), 5)]
+    for p in programs:
+        assert perturb_program(p, np.random.default_rng(0), 0.0) == p
+        q = perturb_program(p, np.random.default_rng(1), 1e-3)
+        assert q != p and type(q) is type(p)
+        if isinstance(p, OpcodeProgram):
+            assert [(a.kind, a.target, a.stride, a.count, a.shift, a.hold) for a in p.ops] == [
+                (b.kind, b.target, b.stride, b.count, b.shift, b.hold) for b in q.ops]
+            old = np.array([[a.magnitude, a.duration] for a in p.ops])
+            new = np.array([[b.magnitude, b.duration] for b in q.ops])
+            assert ((new[:, 0] >= 0) & (new[:, 0] <= 1)).all()
+        elif isinstance(p, TreeProgram):
+            assert [t.size() for t in p.trees] == [t.size() for t in q.trees]
+            assert [t.depth() for t in p.trees] == [t.depth() for t in q.trees]
+            old, new = (np.array([n.value for t in x.trees for _, n in tree_nodes(t) if n.op == "const"])
+                        for x in (p, q))
+        else:
+            old = np.array([p.frequency, p.amplitude])
+            new = np.array([q.frequency, q.amplitude])
+        rel = np.abs(new - old) / np.maximum(np.abs(old), 1e-12)
+        assert rel.max() < 1e-2 and rel.max() > 0
+    for bad in (-1e-6, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="sigma"):
+            perturb_program(programs[0], rng, bad)

@@ -325,3 +325,24 @@ def test_a_disk_error_before_the_first_checkpoint_is_a_plain_one_line_error(tmp_
                  "--device", "cpu", "--quiet", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip()
     assert code == 1 and err == "crawlies: error: [Errno 30] Read-only file system", err
+
+
+def test_replay_perturb_scores_nudged_copies_and_sigma_zero_reproduces_the_logged_fitness(tmp_path, capsys):
+    """replay(perturb=N) scores N nudged copies in one batch, seeded (the same numbers twice); with sigma 0
+    every copy reproduces the logged fitness exactly; the CLI prints the robustness line; bad values are errors."""
+    out = tmp_path / "run"
+    crawlies.evolve("worm-2d", out=out, seed=1, **SMALL)
+    logged = _best(out)["fitness"]
+    exact = crawlies.replay(out, perturb=4, sigma=0.0)
+    assert list(exact.perturbed.fitness) == [logged] * 4
+    nudged = crawlies.replay(out, perturb=6, sigma=1e-3)
+    assert nudged.fitness == logged and len(nudged.perturbed.fitness) == 6 and nudged.sigma == 1e-3
+    assert list(crawlies.replay(out, perturb=6, sigma=1e-3).perturbed.fitness) == list(nudged.perturbed.fitness)
+    assert len(set(nudged.perturbed.fitness.tolist())) > 1  # 1e-3 moves a worm
+    capsys.readouterr()
+    assert main(["replay", str(out), "--perturb", "5"]) == 0
+    printed = capsys.readouterr().out
+    assert "robustness: 5 copies nudged by 1e-06 (relative): fitness median" in printed
+    for args in (["--perturb", "-1"], ["--sigma", "-1"], ["--sigma", "nan"]):
+        assert main(["replay", str(out), *args]) == 2
+    assert "expected" in capsys.readouterr().err

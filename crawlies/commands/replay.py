@@ -16,13 +16,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="save the trajectory here (.npz)")
     p.add_argument("--device", help="cpu or cuda:0 (default: the device the run used)")
     p.add_argument("--fps", type=float, default=100.0, help="recorded frames per second with --out (default 100)")
+    p.add_argument("--perturb", type=int, default=0, metavar="N",
+                   help="also score N copies with every continuous parameter nudged by relative noise --sigma: "
+                   "a robust gait barely moves, one riding on chaotic contacts scatters")
+    p.add_argument("--sigma", type=float, default=1e-6, help="relative size of the nudge (default 1e-6)")
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
     from crawlies.evolve import replay
 
-    result = replay(args.best, out=args.out, device=args.device, fps=args.fps)
+    result = replay(args.best, out=args.out, device=args.device, fps=args.fps, perturb=args.perturb,
+                    sigma=args.sigma)
     if result.matches:
         verdict = "matches the logged fitness"
     else:
@@ -31,5 +36,23 @@ def _run(args) -> int:
     print(f"{result.creature.name}: fitness {result.fitness!r} ({verdict})")
     if result.trajectory_path is not None:
         print(f"  trajectory {result.trajectory_path}")
+    if result.perturbed is not None:
+        print(robustness_line(result))
     # On the CPU a mismatch means the run is not reproducible; on CUDA float reordering is expected.
     return 0 if result.matches or result.device != "cpu" else 1
+
+
+def robustness_line(result) -> str:
+    """One line summing up the nudged copies' fitness (and body lengths where the task is a distance)."""
+    import numpy as np
+
+    p = result.perturbed
+    f = np.asarray(p.fitness, dtype=np.float64)
+    lo, mid, hi = np.percentile(f, [10, 50, 90])
+    line = (f"  robustness: {len(f)} copies nudged by {result.sigma:g} (relative): fitness median {mid:.4g}, "
+            f"10-90 % {lo:.4g} to {hi:.4g}, min {f.min():.4g}, max {f.max():.4g}")
+    bl = np.asarray(p.body_lengths, dtype=np.float64)
+    if np.isfinite(bl).any():
+        line += f"; body lengths median {np.nanmedian(bl):.3g}"
+    failed = int(np.sum(p.failed))
+    return line + (f"; {failed} failed" if failed else "")
