@@ -11,15 +11,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py"])
+@pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py", "bench_robustness.py"])
 def test_smoke_mode(script, tmp_path):
     """`python scripts/<script> --smoke` exits 0 and prints a result line."""
     args = [sys.executable, str(ROOT / "scripts" / script), "--smoke"]
-    if script == "bench_evolve.py":
+    if script in ("bench_evolve.py", "bench_robustness.py"):
         args += ["--out", str(tmp_path)]
     res = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip()
+    if script == "bench_robustness.py":  # both walk tasks tabulated for the first creature
+        summary = (tmp_path / "summary.md").read_text()
+        assert "| worm-2d | walk |" in summary and "| worm-2d | walk, loop weight 40 |" in summary, summary
 
 
 @pytest.mark.parametrize("controller", ["opcodes", "trees"])

@@ -1,0 +1,94 @@
+"""How robust are evolved gaits? Evolve each built-in walker with the default budget, then score copies of
+its best genome nudged by a tiny relative noise (``crawlies replay --perturb``) and tabulate the spread.
+
+A gait that rides on a pattern keeps its distance under a nudge of 1e-6; one that rides on chaotic contact
+dynamics (a lucky tumble) scatters. Run directories are kept under ``--out`` and reused on a rerun, so the
+table can be rebuilt without evolving again.
+
+    python scripts/bench_robustness.py --out benchmarks/robustness
+    python scripts/bench_robustness.py --creatures hexapod-3d,crab-3d --loop-weights 0,40 --out DIR
+    python scripts/bench_robustness.py --smoke --out DIR     # seconds: tiny budget, one creature
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_CREATURES = ("worm-2d", "inchworm-2d", "quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d",
+                     "hexapod-3d", "crab-3d", "snake-3d", "starfish-3d")
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    return tuple(float(x) for x in text.split(",") if x)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", required=True, help="folder for the run directories and summary.md")
+    parser.add_argument("--creatures", default=",".join(DEFAULT_CREATURES), help="comma-separated names")
+    parser.add_argument("--controller", default="opcodes", help="opcodes, trees or cpg (default opcodes)")
+    parser.add_argument("--loop-weights", type=_floats, default=(0.0, 40.0),
+                        help="walk tasks to evolve: 0 is plain walk, > 0 the loop-aware walk (default 0,40)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--copies", type=int, default=31, help="nudged copies per best genome (default 31)")
+    parser.add_argument("--sigma", type=float, default=1e-6, help="relative nudge (default 1e-6)")
+    parser.add_argument("--smoke", action="store_true", help="tiny budget and one creature, for the tests")
+    args = parser.parse_args(argv)
+
+    import crawlies
+
+    creatures = [c for c in args.creatures.split(",") if c]
+    budget: dict = {}
+    if args.smoke:
+        creatures, budget = creatures[:1], {"population": 6, "generations": 2, "seconds": 0.5}
+    if args.copies < 1 or args.sigma < 0 or not creatures or any(w < 0 for w in args.loop_weights):
+        print("bench_robustness: expected --copies >= 1, --sigma >= 0, creatures and loop weights >= 0",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    rows = []
+    t0 = time.perf_counter()
+    for weight in args.loop_weights:
+        task = {"name": "walk", "loop_weight": weight} if weight else "walk"
+        label = f"walk, loop weight {weight:g}" if weight else "walk"
+        for name in creatures:
+            run = out / "runs" / f"{name}-{args.controller}-loop{weight:g}-seed{args.seed}"
+            if not (run / "best.json").exists():
+                crawlies.evolve(name, task=task, controller=args.controller, seed=args.seed, device="cpu",
+                                out=run, **budget)
+            result = crawlies.replay(run, perturb=args.copies, sigma=args.sigma, device="cpu")
+            bl = np.asarray(result.perturbed.body_lengths, dtype=np.float64)
+            lo, mid, hi = np.percentile(bl, [10, 50, 90])
+            row = (f"| {name} | {label} | {float(result.score.body_lengths[0]):.2f} | {mid:.2f} | {lo:.2f} – {hi:.2f} "
+                   f"| {bl.min():.2f} |")
+            print(row, flush=True)
+            rows.append(row)
+    head = [
+        "# Robustness of evolved gaits",
+        "",
+        f"- {args.controller}, seed {args.seed}, default GA budget{' (smoke budget)' if args.smoke else ''}, CPU; "
+        f"{args.copies} copies of each best genome with every continuous parameter × (1 + N(0, {args.sigma:g}²))",
+        f"- date {datetime.date.today()}, python {platform.python_version()}, "
+        f"command `python scripts/bench_robustness.py {' '.join(argv if argv is not None else sys.argv[1:])}`, "
+        f"{time.perf_counter() - t0:.0f} s",
+        "- cells: body lengths walked in 10 s — the evolved genome's, then the nudged copies' median, 10–90 % "
+        "range and minimum",
+        "",
+        "| creature | task | evolved | nudged: median | 10–90 % | min |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.md").write_text("\n".join(head + rows) + "\n", encoding="utf-8")
+    print(f"wrote {out / 'summary.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
