@@ -39,17 +39,22 @@ def test_diag_generation_runs_on_the_cpu(controller):
     assert len(evolve) == 1 and len(evolve[0].split(":")[-1].split()) == 3, res.stdout
 
 
-def test_probe_wave_gaits_scores_a_grid_and_rejects_non_chains():
-    """probe_wave_gaits.py scores its gait grid on snake-3d; a creature without chain rails is a one-line error."""
+def test_probe_wave_gaits_scores_chain_and_radial_grids_and_rejects_other_bodies():
+    """probe_wave_gaits.py scores its grid on snake-3d (chain) and starfish-3d (radial), best first; a legged or
+    2D creature is a one-line error."""
     script = str(ROOT / "scripts" / "probe_wave_gaits.py")
-    res = subprocess.run([sys.executable, script, "--seconds", "0.05", "--frequencies", "1,6", "--top", "3"],
-                         capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr[-2000:]
-    lines = res.stdout.splitlines()
-    assert lines[0].startswith("snake-3d: 288 hand-designed wave gaits"), res.stdout  # 2 x 6 x 4 x 2 x 3
-    rows = [line for line in lines if line.startswith("| 1 |") or line.startswith("| 6 |")]
-    assert len(rows) == 3, res.stdout
-    walked = [float(r.split("|")[6]) for r in rows]
-    assert walked == sorted(walked, reverse=True)
-    bad = subprocess.run([sys.executable, script, "--creature", "worm-2d"], capture_output=True, text=True, timeout=600)
-    assert bad.returncode == 2 and "expected a 3D chain creature" in bad.stderr and "Traceback" not in bad.stderr
+    for creature, head in (("snake-3d", "snake-3d (chain): 288 hand-designed gaits"),  # 2 x 6 x 1 x 4 x 2 x 3
+                           ("starfish-3d", "starfish-3d (radial): 480 hand-designed gaits")):  # 2 x 5 x 2 x 4 x 2 x 3
+        res = subprocess.run([sys.executable, script, "--creature", creature, "--seconds", "0.05",
+                              "--frequencies", "1,6", "--top", "3"], capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr[-2000:]
+        lines = res.stdout.splitlines()
+        assert lines[0].startswith(head), res.stdout
+        rows = [line for line in lines if line.startswith("| 1 |") or line.startswith("| 6 |")]
+        assert len(rows) == 3, res.stdout
+        walked = [float(r.split("|")[7]) for r in rows]
+        assert walked == sorted(walked, reverse=True)
+    for creature in ("worm-2d", "quadruped-3d"):
+        bad = subprocess.run([sys.executable, script, "--creature", creature], capture_output=True, text=True,
+                             timeout=600)
+        assert bad.returncode == 2 and "expected a 3D chain" in bad.stderr and "Traceback" not in bad.stderr
