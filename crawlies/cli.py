@@ -72,13 +72,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"crawlies: error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # the machine's fault, not the input's (a full disk, a read-only folder)
-        if os.environ.get("CRAWLIES_DEBUG"):
-            raise
-        print(f"crawlies: error: {exc}", file=sys.stderr)
-        return 1
-    except RenderError as exc:  # the machine cannot render: its message names what to install
-        if os.environ.get("CRAWLIES_DEBUG"):
+    except (OSError, RenderError) as exc:  # the machine's fault, not the input's: a full disk, a read-only
+        if os.environ.get("CRAWLIES_DEBUG"):  # folder, no OpenGL (RenderError names what to install)
             raise
         print(f"crawlies: error: {exc}", file=sys.stderr)
         return 1

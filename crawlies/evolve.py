@@ -448,7 +448,7 @@ def replay(
         ValueError: the file is malformed (the message names it and the field).
     """
     from crawlies.creatures.format import spec_from_dict
-    from crawlies.kernels.controllers import program_from_dict
+    from crawlies.kernels.controllers import check_sigma, perturb_program, program_from_dict
     from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.tasks import Task
@@ -480,8 +480,7 @@ def replay(
         raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
     if not (isinstance(perturb, int) and perturb >= 0):
         raise ValueError(f"perturb: expected a number of copies >= 0, got {perturb!r}")
-    if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma >= 0):
-        raise ValueError(f"sigma: expected a finite relative size >= 0, got {sigma!r}")
+    check_sigma(sigma)  # checked even without perturb: a bad --sigma is an error, not ignored
     evaluator = make_evaluator(creature, task, options=options, seconds=seconds, device=_available(device))
     trajectory, saved = None, None
     if out is not None or record:
@@ -498,8 +497,6 @@ def replay(
     perturbed = None
     if perturb:
         import numpy as np
-
-        from crawlies.kernels.controllers import perturb_program
 
         rng = np.random.default_rng(0)
         perturbed = evaluator.evaluate([perturb_program(program, rng, sigma) for _ in range(perturb)])

@@ -632,6 +632,12 @@ class CpgProgram:
 Program = OpcodeProgram | TreeProgram | CpgProgram
 
 
+def check_sigma(sigma: float) -> None:
+    """``ValueError`` unless ``sigma``, a relative nudge size, is a finite number >= 0."""
+    if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"sigma: expected a finite relative size >= 0, got {sigma!r}")
+
+
 def perturb_program(program: Program, rng: np.random.Generator, sigma: float) -> Program:
     """A copy of ``program`` with every continuous parameter nudged by relative noise of ``sigma``.
 
@@ -641,8 +647,7 @@ def perturb_program(program: Program, rng: np.random.Generator, sigma: float) ->
     frequency, amplitude × (1 + N(0, sigma²)), phase and offset + N(0, sigma²). The structure (op kinds,
     targets, tree shapes) is kept. ``sigma`` 0 returns an equal program.
     """
-    if not (isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma >= 0):
-        raise ValueError(f"perturb_program: sigma: expected a finite number >= 0, got {sigma!r}")
+    check_sigma(sigma)
 
     def nudge(x: float) -> float:
         return float(x * (1.0 + sigma * rng.normal()))
@@ -656,7 +661,7 @@ def perturb_program(program: Program, rng: np.random.Generator, sigma: float) ->
         def walk(node: TreeNode) -> TreeNode:
             if node.op == "const":
                 return TreeNode("const", nudge(node.value))
-            return TreeNode(node.op, node.value, tuple(walk(c) for c in node.children)) if node.children else node
+            return replace(node, children=tuple(walk(c) for c in node.children)) if node.children else node
 
         return TreeProgram(tuple(walk(t) for t in program.trees))
     n = len(program.amplitude)

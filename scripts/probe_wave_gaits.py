@@ -42,8 +42,8 @@ LIFT_AMPLITUDES = (0.0, 0.5, 1.0)
 
 @dataclass(frozen=True)
 class BodyPlan:
-    """The rail triples of a limbless 3D body: ``angle[j]`` of triple j (muscles 3j, 3j + 1, 3j + 2) around
-    the hub [rad] for a radial body, its cell index for a chain."""
+    """The rail triples of a limbless 3D body: ``position[j]`` of triple j (muscles 3j, 3j + 1, 3j + 2) is
+    its arm's angle around the hub [rad] for a radial body, its cell index for a chain."""
 
     kind: str  # "chain" or "radial"
     position: tuple[float, ...]
