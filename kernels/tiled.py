@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from crawlies.kernels.control import Control, channel_command, opcode_slot
+from crawlies.kernels.control import Control, channel_command, opcode_command, opcode_phase
 from crawlies.kernels.model import CompiledModel, Model
 from crawlies.kernels.physics import (
     SimParams,
@@ -74,6 +74,7 @@ class TiledModel:
     stride: int  # lanes per world
     rest_natural: wp.array  # initial value of incidence.spring_natural, restored before every rollout
     split: bool = False  # elements spread over lanes (see build_incidence)
+    angular: bool = True  # some world has angular springs (else the kernel is compiled without them)
 
 
 def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | None = None) -> TiledModel:
@@ -142,7 +143,8 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
         widest = max(widest, elements)
     stride = _lanes(widest)
     block_dim = max(stride, block_dim)
-    return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural), split)
+    angular = any(len(s.angular_springs) > 0 for s in cm.specs)
+    return TiledModel(cm, inc, block_dim, stride, wp.clone(inc.spring_natural), split, angular)
 
 
 @wp.func
@@ -155,9 +157,10 @@ def angular_add(f: wp.vec3, role: int, fa: wp.vec3, fc: wp.vec3):
     return f + fc
 
 
-def _make_rollout_tiled(split: bool):
-    """The block-per-world kernel for one layout (``split``: see :func:`build_incidence`); the other
-    layout's code is left out of it at code generation (``wp.static``), so each layout compiles alone."""
+def _make_rollout_tiled(split: bool, angular: bool):
+    """The block-per-world kernel for one layout (``split``: see :func:`build_incidence`), with or without
+    angular springs; the code not taken is left out at code generation (``wp.static``), so each variant
+    compiles alone and a population without angular springs spends no step on them."""
 
     @wp.kernel(module="unique", enable_backward=False)
     def _rollout_tiled(
@@ -216,8 +219,61 @@ def _make_rollout_tiled(split: bool):
         ai = pa0 + wp.min(local, wp.max(na - 1, 0))
         spring_state = m.world_spring_start[w] + wp.min(local, wp.max(ns - 1, 0))
         own_natural = float(0.0)
+        # The split lane's element parameters, loaded once: in the step loop they would be reloaded every
+        # step (the compiler cannot hoist loads across the tiles' barriers), on the step's critical path.
+        own_ch = int(-1)
+        own_rest = float(1.0)
+        own_min = float(1.0)
+        own_max = float(1.0)
+        own_tc = float(1.0)
+        own_k = float(0.0)
+        own_d = float(0.0)
+        own_la = int(0)
+        own_lb = int(0)
         if own_spring:
             own_natural = s.spring_natural[spring_state]
+            own_ch = m.spring_channel[si]
+            own_rest = m.spring_rest_length[si]
+            own_min = m.spring_min_ratio[si]
+            own_max = m.spring_max_ratio[si]
+            own_tc = m.spring_time_constant[si]
+            own_k = m.spring_stiffness[si]
+            own_d = m.spring_damping[si]
+            own_la = base + m.spring_a[si] - pn0
+            own_lb = base + m.spring_b[si] - pn0
+        ang_ch = int(-1)
+        ang_target = float(0.0)
+        ang_range = float(0.0)
+        ang_k = float(0.0)
+        ang_d = float(0.0)
+        ang_la = int(0)
+        ang_lb = int(0)
+        ang_lc = int(0)
+        if own_angular:
+            ang_ch = m.angular_channel[ai]
+            ang_target = m.angular_target[ai]
+            ang_range = m.angular_range[ai]
+            ang_k = m.angular_stiffness[ai]
+            ang_d = m.angular_damping[ai]
+            ang_la = base + m.angular_a[ai] - pn0
+            ang_lb = base + m.angular_b[ai] - pn0
+            ang_lc = base + m.angular_c[ai] - pn0
+        # Op-codes: the slot is advanced from the last control step's (time only grows; slot starts are
+        # sorted, so it is the slot opcode_slot's scan finds) and the command reloaded only when it changes.
+        op0 = int(0)
+        op_count = int(0)
+        if c.kind == 3:
+            op0 = c.op_world_start[w]
+            op_count = c.op_world_start[w + 1] - op0
+        op_slot = int(0)
+        op_loop = float(-1.0)
+        op_last_slot = int(-1)
+        op_last_later = bool(False)
+        # This node's gather lists (loop bounds loaded once, not every step).
+        sp_lo = inc.spring_start[pnode]
+        sp_hi = inc.spring_start[pnode + 1]
+        an_lo = inc.angular_start[pnode]
+        an_hi = inc.angular_start[pnode + 1]
         if rec_every > 0 and active:
             rec_q[0, node] = q
         for step in range(steps):
@@ -227,10 +283,6 @@ def _make_rollout_tiled(split: bool):
             # Channels: lane `local` owns channel chan0 + local.
             if step % p.control_every == 0 and c.kind != 0 and local < nch:
                 t = float(step) * p.dt
-                oslot = int(0)
-                later = False
-                if c.kind == 3:
-                    oslot, later = opcode_slot(c, w, t)
                 ratio = float(1.0)
                 contact = float(0.0)
                 tilt = float(0.0)
@@ -263,66 +315,71 @@ def _make_rollout_tiled(split: bool):
                             ratio = 0.0
                     d = tq[base + m.world_head_node[w] - n0] - tq[base + m.world_tail_node[w] - n0]
                     tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
-                command = channel_command(m, c, w, chan0 + local, t, oslot, later, ratio, contact, height, tilt)
+                if c.kind == 3:
+                    loop, phase = opcode_phase(c, w, t)
+                    if loop != op_loop:
+                        op_slot = int(0)
+                        op_loop = loop
+                    while op_slot + 1 < op_count:
+                        if c.op_slot_start[op0 + op_slot + 1] <= phase:
+                            op_slot += 1
+                        else:
+                            break
+                    later = loop >= 1.0
+                    if op_slot != op_last_slot or later != op_last_later:
+                        op_last_slot = op_slot
+                        op_last_later = later
+                        command = wp.clamp(opcode_command(c, w, int(local), nch, op_slot, later), -1.0, 1.0)
+                else:
+                    command = channel_command(m, c, w, chan0 + local, t, 0, False, ratio, contact, height, tilt)
             tcmd = wp.tile(command)
 
             f = wp.vec3(0.0)
             if wp.static(split):
                 fs = wp.vec3(0.0)
                 if own_spring:
-                    ch = m.spring_channel[si]
-                    if ch >= 0:
+                    if own_ch >= 0:
                         own_natural = muscle_natural_next(
-                            own_natural,
-                            tcmd[base + ch],
-                            m.spring_rest_length[si],
-                            m.spring_min_ratio[si],
-                            m.spring_max_ratio[si],
-                            m.spring_time_constant[si],
-                            p.dt,
+                            own_natural, tcmd[base + own_ch], own_rest, own_min, own_max, own_tc, p.dt
                         )
-                    la = base + m.spring_a[si] - pn0
-                    lb = base + m.spring_b[si] - pn0
                     fs, rel_v = spring_force(
-                        tq[la], tq[lb], tqd[la], tqd[lb], own_natural, m.spring_stiffness[si], m.spring_damping[si]
+                        tq[own_la], tq[own_lb], tqd[own_la], tqd[own_lb], own_natural, own_k, own_d
                     )
-                    if ch >= 0:
+                    if own_ch >= 0:
                         power += wp.abs(wp.length(fs) * rel_v)
-                fa = wp.vec3(0.0)
-                fc = wp.vec3(0.0)
-                if own_angular:
-                    target = m.angular_target[ai]
-                    ch = m.angular_channel[ai]
-                    if ch >= 0:
-                        target = target + tcmd[base + ch] * m.angular_range[ai]
-                    la = base + m.angular_a[ai] - pn0
-                    lb = base + m.angular_b[ai] - pn0
-                    lc = base + m.angular_c[ai] - pn0
-                    fa, fc, pw = angular_force(
-                        tq[la],
-                        tq[lb],
-                        tq[lc],
-                        tqd[la],
-                        tqd[lb],
-                        tqd[lc],
-                        target,
-                        m.angular_stiffness[ai],
-                        m.angular_damping[ai],
-                        dims,
-                    )
-                    if ch >= 0:
-                        power += wp.abs(pw)
                 tfs = wp.tile(fs, preserve_type=True)
-                tfa = wp.tile(fa, preserve_type=True)
-                tfc = wp.tile(fc, preserve_type=True)
                 if active:
-                    for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
+                    for k in range(sp_lo, sp_hi):
                         f = f + tfs[base + inc.spring_index[k] - ps0] * inc.spring_sign[k]
-                    for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
-                        la = base + inc.angular_index[k] - pa0
-                        f = angular_add(f, inc.angular_role[k], tfa[la], tfc[la])
+                if wp.static(angular):
+                    fa = wp.vec3(0.0)
+                    fc = wp.vec3(0.0)
+                    if own_angular:
+                        target = ang_target
+                        if ang_ch >= 0:
+                            target = target + tcmd[base + ang_ch] * ang_range
+                        fa, fc, pw = angular_force(
+                            tq[ang_la],
+                            tq[ang_lb],
+                            tq[ang_lc],
+                            tqd[ang_la],
+                            tqd[ang_lb],
+                            tqd[ang_lc],
+                            target,
+                            ang_k,
+                            ang_d,
+                            dims,
+                        )
+                        if ang_ch >= 0:
+                            power += wp.abs(pw)
+                    tfa = wp.tile(fa, preserve_type=True)
+                    tfc = wp.tile(fc, preserve_type=True)
+                    if active:
+                        for k in range(an_lo, an_hi):
+                            la = base + inc.angular_index[k] - pa0
+                            f = angular_add(f, inc.angular_role[k], tfa[la], tfc[la])
             elif active:
-                for k in range(inc.spring_start[pnode], inc.spring_start[pnode + 1]):
+                for k in range(sp_lo, sp_hi):
                     i = inc.spring_index[k]
                     natural = inc.spring_natural[nat0 + k]
                     ch = m.spring_channel[i]
@@ -345,31 +402,32 @@ def _make_rollout_tiled(split: bool):
                     f = f + fa * inc.spring_sign[k]
                     if ch >= 0:
                         power += 0.5 * wp.abs(wp.length(fa) * rel_v)
-                for k in range(inc.angular_start[pnode], inc.angular_start[pnode + 1]):
-                    i = inc.angular_index[k]
-                    role = inc.angular_role[k]
-                    target = m.angular_target[i]
-                    ch = m.angular_channel[i]
-                    if ch >= 0:
-                        target = target + tcmd[base + ch] * m.angular_range[i]
-                    la = base + m.angular_a[i] - pn0
-                    lb = base + m.angular_b[i] - pn0
-                    lc = base + m.angular_c[i] - pn0
-                    fa, fc, pw = angular_force(
-                        tq[la],
-                        tq[lb],
-                        tq[lc],
-                        tqd[la],
-                        tqd[lb],
-                        tqd[lc],
-                        target,
-                        m.angular_stiffness[i],
-                        m.angular_damping[i],
-                        dims,
-                    )
-                    f = angular_add(f, role, fa, fc)
-                    if ch >= 0:
-                        power += wp.abs(pw) / 3.0
+                if wp.static(angular):
+                    for k in range(an_lo, an_hi):
+                        i = inc.angular_index[k]
+                        role = inc.angular_role[k]
+                        target = m.angular_target[i]
+                        ch = m.angular_channel[i]
+                        if ch >= 0:
+                            target = target + tcmd[base + ch] * m.angular_range[i]
+                        la = base + m.angular_a[i] - pn0
+                        lb = base + m.angular_b[i] - pn0
+                        lc = base + m.angular_c[i] - pn0
+                        fa, fc, pw = angular_force(
+                            tq[la],
+                            tq[lb],
+                            tq[lc],
+                            tqd[la],
+                            tqd[lb],
+                            tqd[lc],
+                            target,
+                            m.angular_stiffness[i],
+                            m.angular_damping[i],
+                            dims,
+                        )
+                        f = angular_add(f, role, fa, fc)
+                        if ch >= 0:
+                            power += wp.abs(pw) / 3.0
             if active and claw >= 0:
                 closed = tcmd[base + m.claw_channel[claw]] > 0.0
                 fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
@@ -426,13 +484,13 @@ def _make_rollout_tiled(split: bool):
     return _rollout_tiled
 
 
-_KERNELS: dict[bool, object] = {}
+_KERNELS: dict[tuple[bool, bool], object] = {}
 
 
-def _kernel(split: bool):
-    if split not in _KERNELS:
-        _KERNELS[split] = _make_rollout_tiled(split)
-    return _KERNELS[split]
+def _kernel(split: bool, angular: bool):
+    if (split, angular) not in _KERNELS:
+        _KERNELS[split, angular] = _make_rollout_tiled(split, angular)
+    return _KERNELS[split, angular]
 
 
 def rollout_tiled(
@@ -465,7 +523,7 @@ def rollout_tiled(
     wp.copy(tm.incidence.spring_natural, tm.rest_natural)
     per_block = tm.block_dim // tm.stride
     wp.launch_tiled(
-        _kernel(tm.split),
+        _kernel(tm.split, tm.angular),
         dim=[-(-tm.cm.world_count // per_block)],
         inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride, *rec],
         block_dim=tm.block_dim,

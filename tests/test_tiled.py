@@ -97,6 +97,38 @@ def test_tiled_mixed_population_matches_fused(device):
     np.testing.assert_array_equal(tiled.claw_grip.numpy(), fused.claw_grip.numpy())
 
 
+def test_tiled_opcode_slots_across_many_loops_match_fused(device):
+    """Short programs loop ten times in 0.6 s: the tiled kernel's incremental slot tracking restarts every
+    loop and reloads commands only when the slot changes, ending in the fused kernel's state (a longer
+    rollout would drift apart by the kernels' different force summation order alone)."""
+    import dataclasses
+
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.physics import sim_params
+    from crawlies.kernels.rollout import new_state, rollout
+    from crawlies.kernels.tiled import build_incidence, rollout_tiled
+
+    spec = load_creature("quadruped-2d")
+    rng = np.random.default_rng(5)
+    progs = []
+    for _ in range(4):
+        p = OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws))
+        scale = 0.06 / p.period  # a 0.06 s loop
+        progs.append(
+            dataclasses.replace(p, ops=tuple(dataclasses.replace(o, duration=o.duration * scale) for o in p.ops))
+        )
+    cm = compile_model([spec] * 4, device)
+    params = sim_params(SimOptions())
+    fused = rollout(cm, compile_control(cm, progs, 0.6), params, 600).state
+    tiled = rollout_tiled(build_incidence(cm), compile_control(cm, progs, 0.6), params, new_state(cm), 600)
+    moved = np.abs(fused.node_q.numpy() - new_state(cm).node_q.numpy()).max()
+    assert moved > 0.02
+    np.testing.assert_allclose(tiled.node_q.numpy(), fused.node_q.numpy(), atol=1e-4)
+    np.testing.assert_array_equal(tiled.claw_grip.numpy(), fused.claw_grip.numpy())
+
+
 @pytest.mark.parametrize("dims", [2, 3])
 def test_tiled_angular_springs_match_fused(device, dims):
     """Passive and actuated angular springs (no built-in creature has any) give the fused kernel's motion."""
