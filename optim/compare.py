@@ -42,6 +42,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from crawlies.optim.compare_config import (
     LIST_KEYS,
     CompareConfig,
@@ -73,6 +75,7 @@ __all__ = [
     "plan_runs",
     "process_executor",
     "read_result",
+    "robustness",
     "serial_executor",
 ]
 
@@ -92,6 +95,8 @@ class RunSpec:
         result_path: Where the run's result file goes.
         threads: CPU shards of the evaluator (``None``: one per core).
         checkpoint_seconds: Checkpoint interval [s] (0: never).
+        robustness_copies, robustness_sigma: The best genome's nudged re-scoring (:func:`robustness`; 0 copies:
+            none). Like the thread count, not part of :meth:`key`: it does not change the run.
     """
 
     optimizer: str
@@ -106,6 +111,8 @@ class RunSpec:
     result_path: str
     threads: int | None = None
     checkpoint_seconds: float = 60.0
+    robustness_copies: int = 0
+    robustness_sigma: float = 1e-6
 
     @property
     def label(self) -> str:
@@ -136,7 +143,8 @@ def plan_runs(config: CompareConfig, out: str | os.PathLike[str]) -> list[RunSpe
                     path = out / "runs" / _slug(creature) / task / _slug(optimizer) / f"seed_{seed}.json"
                     specs.append(RunSpec(optimizer, creature, task, int(seed), config.controller_of(optimizer),
                                          config.budget, float(config.seconds), config.device, section, str(path),
-                                         threads, float(config.checkpoint_seconds)))
+                                         threads, float(config.checkpoint_seconds), config.robustness_copies,
+                                         float(config.robustness_sigma)))
     return specs
 
 
@@ -185,6 +193,11 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         doc.update(stop=result.status.value, best_fitness=_finite_or_none(result.best_fitness), best_genome=best,
                    best_metrics={k: _finite_or_none(v) for k, v in result.best_metrics.items()},
                    rollouts=result.rollouts, **extra)
+        if _needs_robustness(doc, spec.robustness_copies, spec.robustness_sigma):
+            try:
+                doc["robustness"] = robustness(spec, doc, spec.robustness_copies, spec.robustness_sigma, problem)
+            except Exception as exc:  # the run itself is done: keep it; compare() tries the re-scoring again
+                log.warning("%s: nudged re-scoring of the best failed: %s", spec.label, exc)
     from crawlies.runs import atomic_write_text
 
     path = Path(spec.result_path)
@@ -192,6 +205,32 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
     atomic_write_text(path, json.dumps(doc) + "\n")
     spec.checkpoint_path.unlink(missing_ok=True)
     return doc
+
+
+def robustness(spec: RunSpec, doc: Mapping[str, Any], copies: int, sigma: float, problem=None) -> dict[str, Any]:
+    """The ``robustness`` entry of a finished run's result: its best genome re-scored ``copies`` times with
+    every continuous parameter nudged by relative noise ``sigma``
+    (:func:`~crawlies.kernels.controllers.perturb_program`, generator seeded 0, one batch: the numbers
+    ``crawlies replay --perturb`` gives for the same genome, creature, task and device).
+
+    Returns ``{"copies", "sigma", "fitness": [...], "median"}``; non-finite fitness is written as ``None``.
+    ``problem``: the run's own (:func:`make_problem` otherwise).
+    """
+    from crawlies.kernels.controllers import perturb_program
+
+    problem = problem if problem is not None else make_problem(spec)
+    program = problem.decode(problem.genome_from_json(doc["best_genome"]))
+    rng = np.random.default_rng(0)
+    fitness = problem.evaluator.evaluate([perturb_program(program, rng, sigma) for _ in range(copies)]).fitness
+    return {"copies": copies, "sigma": sigma, "fitness": [_finite_or_none(v) for v in fitness],
+            "median": _finite_or_none(float(np.median(fitness)))}
+
+
+def _needs_robustness(doc: Mapping[str, Any], copies: int, sigma: float) -> bool:
+    if copies < 1 or doc.get("status") != "ok" or doc.get("best_genome") is None:
+        return False
+    done = doc.get("robustness")
+    return not (isinstance(done, Mapping) and done.get("copies") == copies and done.get("sigma") == sigma)
 
 
 def _document(spec: RunSpec, status: str, message: str, trace: list, *, wall_seconds: float) -> dict[str, Any]:
@@ -420,6 +459,14 @@ def compare(
         handled += 1
         if progress is not None:
             progress(CompareEvent("done", spec, doc, handled, len(specs)))
+    for spec in specs:  # runs finished earlier, or with other robustness settings, get theirs now
+        finished = docs[spec.result_path]
+        if _needs_robustness(finished, config.robustness_copies, config.robustness_sigma):
+            from crawlies.runs import atomic_write_text
+
+            entry = robustness(spec, finished, config.robustness_copies, config.robustness_sigma)
+            docs[spec.result_path] = {**finished, "robustness": entry}
+            atomic_write_text(Path(spec.result_path), json.dumps(docs[spec.result_path]) + "\n")
     runs = tuple(docs[s.result_path] for s in specs)
     call = {"started": started_at, "ran": len(todo), "skipped": len(specs) - len(todo),
             "load_average": load_at_start}

@@ -45,6 +45,10 @@ class CompareConfig:
         video: Render ``best_grid.mp4``.
         video_seconds: Seconds of each best run to show (``None``: ``seconds``).
         checkpoint_seconds: A run in progress saves a checkpoint this often [s] (0: never).
+        robustness_copies: Each finished run's best genome is re-scored this many times with every continuous
+            parameter nudged by relative noise ``robustness_sigma`` (``crawlies replay --perturb``); the
+            summary reports the median, so a best that rides on chaotic contact dynamics shows (0: skip).
+        robustness_sigma: The nudge's relative size.
         controllers: Optimizer name -> controller kind (``opcodes``, ``trees``, ``cpg``), overriding the default.
         sections: Optimizer name or family -> its config fields (the TOML sections).
     """
@@ -62,6 +66,8 @@ class CompareConfig:
     video: bool = True
     video_seconds: float | None = None
     checkpoint_seconds: float = 60.0
+    robustness_copies: int = 31
+    robustness_sigma: float = 1e-6
     controllers: Mapping[str, str] = field(default_factory=dict)
     sections: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
@@ -96,6 +102,11 @@ class CompareConfig:
             positive = name != "checkpoint_seconds"
             if not _is_number(v) or not math.isfinite(v) or v < 0 or (positive and v == 0):
                 fail(name, "a positive duration [s]" if positive else "a duration >= 0 [s]")
+        if not _is_int(self.robustness_copies) or self.robustness_copies < 0:
+            fail("robustness_copies", "an integer >= 0")
+        sigma = self.robustness_sigma
+        if not _is_number(sigma) or not math.isfinite(sigma) or sigma < 0:
+            fail("robustness_sigma", "a finite relative size >= 0")
         if self.target is not None and not (_is_number(self.target) and math.isfinite(self.target)):
             fail("target", "a finite fitness or None")
         if self.device is not None and not isinstance(self.device, str):

@@ -97,6 +97,8 @@ class SummaryRow:
         reached: Finished runs whose best reached ``target`` within the budget.
         rollouts_to_target: Median rollouts to reach it over those (NaN: none did).
         wall_seconds: Median wall time of a run [s].
+        nudged_median: Median over the finished runs of their best genome's nudged median fitness (the
+            compare's ``robustness_copies``; NaN: not computed).
     """
 
     optimizer: str
@@ -112,6 +114,13 @@ class SummaryRow:
     reached: int
     rollouts_to_target: float
     wall_seconds: float
+    nudged_median: float = math.nan
+
+
+def _nudged(doc: Mapping[str, Any]) -> float:
+    r = doc.get("robustness")
+    v = r.get("median") if isinstance(r, Mapping) else None
+    return math.nan if v is None else float(v)
 
 
 def _groups(specs: Sequence[RunSpec], runs: Sequence[Mapping[str, Any]]):
@@ -152,12 +161,14 @@ def summarize(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequence[Ma
         raw = [rollouts_to(doc, target, config.budget) for doc in ok] if math.isfinite(target) else []
         hits = np.array([h for h in raw if math.isfinite(h)])
         walls = [float(doc["wall_seconds"]) for _, doc in members]
+        nudged = [v for v in (_nudged(doc) for doc in ok) if math.isfinite(v)]
         q25, median, q75 = np.percentile(finals, [25, 50, 75]) if finals.size else (math.nan,) * 3
         rows.append(SummaryRow(
             optimizer=optimizer, creature=creature, task=task, controller=members[0][0].controller,
             runs=len(members), failed=len(members) - len(ok), median=float(median), q25=float(q25), q75=float(q75),
             target=target, reached=int(hits.size), rollouts_to_target=float(np.median(hits)) if hits.size else math.nan,
             wall_seconds=float(np.median(walls)) if walls else math.nan,
+            nudged_median=float(np.median(nudged)) if nudged else math.nan,
         ))
     return rows
 
@@ -242,6 +253,11 @@ def summary_markdown(config: CompareConfig, rows: Sequence[SummaryRow], specs: S
     for creature in config.creatures:
         for task in config.tasks:
             lines += _detail_table(config, [r for r in rows if r.creature == creature and r.task == task])
+    if config.robustness_copies > 0:
+        lines += [f"Best nudged: each finished run's best genome re-scored {config.robustness_copies} times with every "
+                  f"continuous parameter nudged by a relative {config.robustness_sigma:g} (`crawlies replay "
+                  f"--perturb`), the median of those, then the median over the runs. A median best far above it "
+                  "rides on chaotic contact dynamics rather than on a gait; quote both.", ""]
     failed = [(s, d) for s, d in zip(specs, runs, strict=True) if d["status"] == "failed"]
     if failed:
         lines += ["## Failed runs", ""]
@@ -251,7 +267,7 @@ def summary_markdown(config: CompareConfig, rows: Sequence[SummaryRow], specs: S
               "- `convergence.png`: best fitness vs rollouts and vs wall time (median, band: interquartile range)"]
     lines.append("- `best_grid.mp4`: each optimizer's best run (rows: creature × task)" if video else
                  "- `best_grid.mp4`: not rendered (see the log)")
-    lines.append("- `runs/`: one result file per run (trace, best genome, status)")
+    lines.append("- `runs/`: one result file per run (trace, best genome, status, the nudged copies' fitness)")
     lines.append("- `compare.toml`: the resolved configuration (`crawlies compare --config compare.toml --out DIR`)")
     lines.append("- `calls.json`: the calls above (when, runs done, wall time, load average)")
     if notes:
@@ -284,12 +300,13 @@ def _detail_table(config: CompareConfig, rows: Sequence[SummaryRow]) -> list[str
     source = "given" if config.target is not None else "the GA's median best at the budget"
     out = [f"### {r0.creature} / {r0.task}", "",
            f"Target {target} ({source}).", "",
-           "| optimizer | median best | IQR [q25, q75] | reached target | rollouts to target (median) "
-           "| wall per run [s] (median) | failed |",
-           "|---|---|---|---|---|---|---|"]
+           "| optimizer | median best | IQR [q25, q75] | best nudged (median) | reached target "
+           "| rollouts to target (median) | wall per run [s] (median) | failed |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: -r.median if math.isfinite(r.median) else math.inf):
         ok = r.runs - r.failed
-        out.append(f"| {r.optimizer} | {_fmt(r.median)} | [{_fmt(r.q25)}, {_fmt(r.q75)}] | {r.reached}/{ok} | "
+        out.append(f"| {r.optimizer} | {_fmt(r.median)} | [{_fmt(r.q25)}, {_fmt(r.q75)}] | {_fmt(r.nudged_median)} "
+                   f"| {r.reached}/{ok} | "
                    f"{_fmt(r.rollouts_to_target, 0)} | {_fmt(r.wall_seconds, 1)} | {r.failed}/{r.runs} |")
     return [*out, ""]
 

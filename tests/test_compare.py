@@ -188,3 +188,50 @@ def test_a_full_disk_during_compare_is_one_line_saying_how_to_continue(tmp_path,
     assert code == 1
     assert err == ("crawlies: error: [Errno 28] No space left on device; finished runs are saved: once that is "
                    "fixed, rerun the same command to continue")
+
+
+def test_each_best_is_rescored_nudged_and_summarized(tmp_path):
+    """Every finished run's best genome is re-scored with nudged copies: with a nudge of 0 they reproduce the
+    logged best fitness exactly (deterministic rollouts); the summary's column is the median of the runs'
+    medians; a rerun with other settings re-scores without redoing any run, and 0 copies leaves it out."""
+    import math
+
+    import numpy as np
+
+    from crawlies.optim.compare_report import summarize
+
+    exact = compare(replace(TINY, robustness_copies=3, robustness_sigma=0.0), out=tmp_path / "exact")
+    for doc in exact.runs:
+        r = doc["robustness"]
+        assert r["copies"] == 3 and r["sigma"] == 0.0 and r["fitness"] == [doc["best_fitness"]] * 3
+
+    out = tmp_path / "nudged"
+    config = replace(TINY, robustness_copies=5, robustness_sigma=0.05)
+    result = compare(config, out=out)
+    medians = {}
+    for doc in result.runs:
+        fitness = doc["robustness"]["fitness"]
+        assert len(fitness) == 5 and doc["robustness"]["median"] == float(np.median(fitness))
+        assert fitness != [doc["best_fitness"]] * 5  # a 5 % nudge moves a 0.2 s walk
+        medians.setdefault(doc["spec"]["optimizer"], []).append(doc["robustness"]["median"])
+    for row in result.summary:
+        assert row.nudged_median == float(np.median(medians[row.optimizer]))
+    summary = (out / "summary.md").read_text()
+    assert "| best nudged (median) |" in summary and "re-scored 5 times" in summary
+
+    again = compare(replace(config, robustness_copies=2), out=out)
+    assert again.ran == 0 and [len(d["robustness"]["fitness"]) for d in again.runs] == [2] * 4
+    off = compare(replace(config, robustness_copies=0), out=tmp_path / "off")
+    assert all("robustness" not in d for d in off.runs)
+    assert all(math.isnan(r.nudged_median) for r in summarize(off.config, plan_runs(off.config, off.out), off.runs))
+    assert "re-scored" not in (tmp_path / "off" / "summary.md").read_text()
+
+
+def test_bad_robustness_settings_are_one_line_errors(tmp_path, capsys):
+    with pytest.raises(ValueError, match="robustness_copies: expected an integer >= 0"):
+        replace(TINY, robustness_copies=-1)
+    with pytest.raises(ValueError, match="robustness_sigma: expected a finite relative size >= 0"):
+        replace(TINY, robustness_sigma=float("nan"))
+    code = cli.main(["compare", "--out", str(tmp_path / "x"), "--robustness-sigma", "-1"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "robustness_sigma" in err

@@ -9,7 +9,8 @@ import sys
 
 #: Flags that take a value, in the order the reconstructed command line lists them.
 _VALUE_FLAGS = ("config", "optimizers", "creatures", "tasks", "seeds", "budget", "seconds", "checkpoints", "target",
-                "device", "workers", "video_seconds", "checkpoint_seconds", "out")
+                "device", "workers", "video_seconds", "checkpoint_seconds", "robustness_copies",
+                "robustness_sigma", "out")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,6 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-video", dest="video", action="store_false", default=None, help="skip best_grid.mp4")
     p.add_argument("--video-seconds", type=float, help="seconds of each best run in the video (default --seconds)")
     p.add_argument("--checkpoint-seconds", type=float, help="a run checkpoints itself this often [s] (default 60)")
+    p.add_argument("--robustness-copies", type=int, metavar="N",
+                   help="re-score each run's best genome N times nudged by --robustness-sigma; summary.md reports "
+                   "the median (default 31; 0: skip)")
+    p.add_argument("--robustness-sigma", type=float, metavar="S", help="relative size of that nudge (default 1e-6)")
     p.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
     p.add_argument("--ray", nargs="?", const=True, metavar="ADDRESS|auto|local",
                    help="every run a Ray task (bare: RAY_ADDRESS, else this machine's cluster, else a new one)")
@@ -141,6 +146,8 @@ def _run(args) -> int:
         "video": args.video,
         "video_seconds": args.video_seconds,
         "checkpoint_seconds": args.checkpoint_seconds,
+        "robustness_copies": args.robustness_copies,
+        "robustness_sigma": args.robustness_sigma,
     }
     try:
         result = compare(args.config, out=args.out, retry_failed=args.retry_failed, command=command_line(args),
@@ -167,11 +174,14 @@ def _print_table(result) -> None:
     width = max(len(r.optimizer) for r in rows)
     for creature in result.config.creatures:
         for task in result.config.tasks:
-            print(f"\n{creature} / {task} (median best fitness at {result.config.budget} rollouts, [IQR], failed)")
+            print(f"\n{creature} / {task} (median best fitness at {result.config.budget} rollouts, [IQR], failed, "
+                  "best nudged)")
             cell = sorted((r for r in rows if r.creature == creature and r.task == task),
                           key=lambda r: -r.median if math.isfinite(r.median) else math.inf)
             for r in cell:
-                print(f"  {r.optimizer:<{width}}  {r.median:+.4f}  [{r.q25:+.4f}, {r.q75:+.4f}]  {r.failed}/{r.runs}")
+                nudged = "" if math.isnan(r.nudged_median) else f"  nudged {r.nudged_median:+.4f}"
+                print(f"  {r.optimizer:<{width}}  {r.median:+.4f}  [{r.q25:+.4f}, {r.q75:+.4f}]  {r.failed}/{r.runs}"
+                      f"{nudged}")
     print("\n" + verdict(result.config, rows).replace("**", ""))
     for name, path in result.files.items():
         print(f"  {name:<12} {path}")
