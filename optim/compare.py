@@ -464,7 +464,11 @@ def compare(
         if _needs_robustness(finished, config.robustness_copies, config.robustness_sigma):
             from crawlies.runs import atomic_write_text
 
-            entry = robustness(spec, finished, config.robustness_copies, config.robustness_sigma)
+            try:
+                entry = robustness(spec, finished, config.robustness_copies, config.robustness_sigma)
+            except Exception as exc:  # the run stays as it is; its summary cell says "—"
+                log.warning("%s: nudged re-scoring of the best failed: %s", spec.label, exc)
+                continue
             docs[spec.result_path] = {**finished, "robustness": entry}
             atomic_write_text(Path(spec.result_path), json.dumps(docs[spec.result_path]) + "\n")
     runs = tuple(docs[s.result_path] for s in specs)

@@ -235,3 +235,22 @@ def test_bad_robustness_settings_are_one_line_errors(tmp_path, capsys):
     code = cli.main(["compare", "--out", str(tmp_path / "x"), "--robustness-sigma", "-1"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "robustness_sigma" in err
+
+
+def test_a_failing_rescoring_keeps_the_runs_and_the_report(tmp_path, monkeypatch, caplog):
+    """If the nudged re-scoring raises, the runs are still written and the report still comes out, its
+    column empty; the next compare re-scores them."""
+    import math
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("device lost")
+
+    config = replace(TINY, seeds=(0,), robustness_copies=2)
+    monkeypatch.setattr(cmp, "robustness", broken)
+    result = compare(config, out=tmp_path)
+    assert result.ran == 2 and all(d["status"] == "ok" and "robustness" not in d for d in result.runs)
+    assert all(math.isnan(r.nudged_median) for r in result.summary) and (tmp_path / "summary.md").exists()
+    assert "device lost" in caplog.text
+    monkeypatch.undo()
+    again = compare(config, out=tmp_path)
+    assert again.ran == 0 and all(len(d["robustness"]["fitness"]) == 2 for d in again.runs)
