@@ -96,6 +96,24 @@ def opcode_slot(c: Control, w: int, t: float):
 
 
 @wp.func
+def opcode_advance(c: Control, w: int, op0: int, op_count: int, t: float, slot: int, last_loop: float):
+    """(slot, loop index) of world w's op-code program at time t, found by advancing from ``slot``, the slot
+    of the previous control step (in loop ``last_loop``), instead of scanning the whole program as
+    :func:`opcode_slot` does: time only grows and slot starts are sorted, so it is the same slot. A new
+    loop starts again from slot 0. ``op0``, ``op_count``: the program's first slot and slot count."""
+    loop, phase = opcode_phase(c, w, t)
+    k = slot
+    if loop != last_loop:
+        k = int(0)
+    while k + 1 < op_count:
+        if c.op_slot_start[op0 + k + 1] <= phase:
+            k += 1
+        else:
+            break
+    return k, loop
+
+
+@wp.func
 def body_sensors(m: Model, s: State, w: int):
     """Centre-of-mass height above its rest height [m] and body tilt relative to rest [rad]."""
     com_y = float(0.0)

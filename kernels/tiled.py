@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from crawlies.kernels.control import Control, channel_command, opcode_command, opcode_phase
+from crawlies.kernels.control import Control, channel_command, opcode_advance, opcode_command
 from crawlies.kernels.model import CompiledModel, Model
 from crawlies.kernels.physics import (
     SimParams,
@@ -258,8 +258,8 @@ def _make_rollout_tiled(split: bool, angular: bool):
             ang_la = base + m.angular_a[ai] - pn0
             ang_lb = base + m.angular_b[ai] - pn0
             ang_lc = base + m.angular_c[ai] - pn0
-        # Op-codes: the slot is advanced from the last control step's (time only grows; slot starts are
-        # sorted, so it is the slot opcode_slot's scan finds) and the command reloaded only when it changes.
+        # Op-codes: the slot is advanced from the last control step's (opcode_advance) and the command
+        # reloaded only when it changes.
         op0 = int(0)
         op_count = int(0)
         if c.kind == 3:
@@ -316,16 +316,8 @@ def _make_rollout_tiled(split: bool, angular: bool):
                     d = tq[base + m.world_head_node[w] - n0] - tq[base + m.world_tail_node[w] - n0]
                     tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
                 if c.kind == 3:
-                    loop, phase = opcode_phase(c, w, t)
-                    if loop != op_loop:
-                        op_slot = int(0)
-                        op_loop = loop
-                    while op_slot + 1 < op_count:
-                        if c.op_slot_start[op0 + op_slot + 1] <= phase:
-                            op_slot += 1
-                        else:
-                            break
-                    later = loop >= 1.0
+                    op_slot, op_loop = opcode_advance(c, w, op0, op_count, t, op_slot, op_loop)
+                    later = op_loop >= 1.0
                     if op_slot != op_last_slot or later != op_last_later:
                         op_last_slot = op_slot
                         op_last_later = later
