@@ -1,0 +1,106 @@
+"""Every CUDA kernel compiles for a Hopper GPU (sm_90) on a machine without one.
+
+The CUDA paths run only where a GPU is present (the tests of test_tiled.py and test_unrolled.py then run
+them on it), but Warp ships NVRTC, so their CUDA code generation and compilation can be checked on any
+machine: a kernel edited and tested on the CPU's cooperative blocks alone (as the tiled kernel has been)
+cannot reach a GPU with a CUDA-only compile error. This checks compilation only, not results.
+"""
+
+from __future__ import annotations
+
+import pytest
+import warp as wp
+
+ARCH = 90  # the H100 / H200 the GPU benchmarks run on
+
+
+def _nvrtc() -> bool:
+    wp.init()
+    runtime = wp._src.context.runtime
+    return ARCH in (getattr(runtime, "nvrtc_supported_archs", None) or ())
+
+
+pytestmark = pytest.mark.skipif(not _nvrtc(), reason="this Warp build has no NVRTC for sm_90")
+
+
+def _compile(kernel, tmp_path, block_dim: int | None = None) -> str:
+    """PTX of ``kernel``'s module compiled for :data:`ARCH` (``block_dim``: the tile kernels' launch block)."""
+    module = kernel.module
+    saved = dict(module.options)
+    if block_dim is not None:
+        module.options["block_dim"] = block_dim
+    try:
+        (path,) = wp.compile_aot_module(module, arch=ARCH, use_ptx=True, module_dir=tmp_path)
+    finally:
+        module.options.clear()
+        module.options.update(saved)
+    ptx = path.read_text()
+    assert f".target sm_{ARCH}" in ptx and ".entry" in ptx
+    return ptx
+
+
+def _arm():
+    """A small 3D creature with every element kind: bones, muscles, angular springs (passive and actuated)
+    and a claw — none of the built-in creatures has angular springs."""
+    from crawlies.creatures.builder import CreatureBuilder
+
+    b = CreatureBuilder(3, "arm")
+    p = [b.node((0.1 * i, 0.2 + 0.04 * (i % 2), 0.05 * (i % 3 - 1)), mass=0.1 + 0.02 * i) for i in range(5)]
+    for i in range(4):
+        b.bone(p[i], p[i + 1])
+    b.muscle(p[0], p[2])
+    b.muscle(p[2], p[4])
+    b.angular_spring(p[0], p[1], p[2], stiffness=0.5)
+    b.angular_spring(p[1], p[2], p[3], stiffness=0.5, actuated=True)
+    b.claw(p[4], strength=5.0)
+    return b.build()
+
+
+@pytest.mark.parametrize("split", [False, True], ids=["gather", "split"])
+@pytest.mark.parametrize("angular", [False, True], ids=["no-angular", "angular"])
+def test_tiled_kernel_compiles_for_cuda(tmp_path, split, angular):
+    """Each variant of the block-per-world kernel (both layouts, with and without angular springs)."""
+    from crawlies.kernels.tiled import _kernel
+
+    ptx = _compile(_kernel(split, angular), tmp_path, block_dim=64)
+    assert "bar.sync" in ptx  # the tiles' block-wide barriers are there, so this is the tiled code
+
+
+def test_unrolled_kernels_compile_for_cuda(tmp_path):
+    """The specialised kernel generated for a creature: for every controller kind on a small creature with
+    every element kind, and for op-codes (the GA's default) on quadruped-3d."""
+    from crawlies.creatures.format import load_creature
+    from crawlies.kernels.unrolled import CONTROL_KINDS, CONTROL_OPCODES, unrolled_kernel
+
+    for kind in CONTROL_KINDS:
+        _compile(unrolled_kernel(_arm(), kind), tmp_path / f"arm-{kind}")
+    _compile(unrolled_kernel(load_creature("quadruped-3d"), CONTROL_OPCODES), tmp_path / "quadruped-3d")
+
+
+@pytest.mark.parametrize("module", ["rollout", "diff_kernels", "diff_adjoints"])
+def test_module_kernels_compile_for_cuda(tmp_path, module):
+    """The fused and per-step rollouts and the differentiable path's kernels (forward and adjoint)."""
+    import importlib
+
+    mod = importlib.import_module(f"crawlies.kernels.{module}")
+    kernels = [v for v in vars(mod).values() if isinstance(v, wp.Kernel)]
+    assert kernels, f"no kernels found in crawlies.kernels.{module}"
+    ptx = _compile(kernels[0], tmp_path)
+    assert ptx.count(".entry") >= len(kernels)  # the module's every kernel (and its adjoint, if generated)
+
+
+@wp.func_native("#if defined(__CUDA_ARCH__)\nnot_declared_in_cuda_code = a[0];\n#endif\n")
+def _cuda_only_error(a: wp.array(dtype=float)): ...
+
+
+@wp.kernel(module="unique")
+def _cpu_only(a: wp.array(dtype=float)):
+    _cuda_only_error(a)
+
+
+def test_a_cuda_only_compile_error_is_caught(tmp_path):
+    """The check can fail: a kernel that builds and runs on the CPU but whose CUDA code does not compile."""
+    a = wp.zeros(1, dtype=float, device="cpu")
+    wp.launch(_cpu_only, dim=1, inputs=[a], device="cpu")
+    with pytest.raises(Exception, match="CUDA kernel build failed"):
+        _compile(_cpu_only, tmp_path)
