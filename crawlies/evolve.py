@@ -11,6 +11,7 @@ import json
 import logging
 import math
 import os
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -329,6 +330,7 @@ class _RunWriter:
     def __init__(self, rundir: RunDirectory, cfg: EvolveConfig, spec, problem, files: dict[str, Path]) -> None:
         self.rundir, self.cfg, self.spec, self.problem, self.files = rundir, cfg, spec, problem, files
         self.digests = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec)}
+        self.last_checkpoint: float | None = None  # time.monotonic() when the last checkpoint was written
 
     def __call__(self, progress: Progress) -> None:
         record, opt = progress.record, progress.optimizer
@@ -338,10 +340,21 @@ class _RunWriter:
                 self.cfg, self.spec, self.problem, opt.best_genome, opt.best_fitness, progress.best_metrics
             )
             self.rundir.write_best(doc)
-        if record.iteration % self.cfg.run.checkpoint_every == 0 or opt.done:
+        if self._checkpoint_due(record.iteration, opt.done):
             payload = {**self.digests, "run": progress.checkpoint().to_dict()}
             path = self.rundir.save_checkpoint(record.iteration, payload, keep=self.cfg.run.keep_checkpoints)
             self.files["checkpoint"] = path
+            self.last_checkpoint = time.monotonic()
+
+    def _checkpoint_due(self, iteration: int, done: bool) -> bool:
+        run = self.cfg.run
+        if done:
+            return True
+        if iteration % run.checkpoint_every != 0:
+            return False
+        if run.checkpoint_seconds is None or self.last_checkpoint is None:  # the first due in this process
+            return True
+        return time.monotonic() - self.last_checkpoint >= run.checkpoint_seconds
 
 
 def best_document(

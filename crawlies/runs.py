@@ -72,16 +72,24 @@ class RunOptions:
     Attributes:
         checkpoint_every: Write a checkpoint every this many generations (and after the last).
         keep_checkpoints: Checkpoints kept on disk (older ones are deleted).
+        checkpoint_seconds: Also let at least this much wall time [s] pass between two checkpoints (the
+            first generation's and the last's are always written): for generations that take milliseconds,
+            as on a GPU, where writing every one costs a good part of each. A kill then loses at most this
+            long; ``--resume`` still ends exactly as the uninterrupted run. ``None``: no time limit.
     """
 
     checkpoint_every: int = 1
     keep_checkpoints: int = 3
+    checkpoint_seconds: float | None = None  # None is left out of config.toml, so older runs' digests stand
 
     def __post_init__(self) -> None:
         for name in ("checkpoint_every", "keep_checkpoints"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"RunOptions.{name}: expected an integer >= 1, got {v!r}")
+        v = self.checkpoint_seconds
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf):
+            raise ValueError(f"RunOptions.checkpoint_seconds: expected a number of seconds >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -108,9 +108,11 @@ def evaluator(spec, n: int, device: str, path: str, repeats: int, seconds: float
 
 
 def run_generations(creature: str, n: int, device: str, generations: int, seconds: float,
-                    controller: str = "opcodes", automatic_gc: bool = False) -> list[float]:
+                    controller: str = "opcodes", automatic_gc: bool = False,
+                    checkpoint_seconds: float | None = None) -> list[float]:
     """Per-generation wall seconds of a real GA run (log.csv is cumulative); ``automatic_gc``: leave Python's
-    cyclic collector running through the loop instead of the run's collection between generations."""
+    cyclic collector running through the loop instead of the run's collection between generations;
+    ``checkpoint_seconds``: the run's ``[run] checkpoint_seconds`` (``None``: a checkpoint every generation)."""
     import contextlib
     from unittest import mock
 
@@ -124,8 +126,12 @@ def run_generations(creature: str, n: int, device: str, generations: int, second
     held = contextlib.nullcontext()
     policy = mock.patch.object(base, "collect_between_iterations", automatic) if automatic_gc else held
     with tempfile.TemporaryDirectory() as tmp, policy:
+        config = None
+        if checkpoint_seconds is not None:
+            config = Path(tmp) / "config.toml"
+            config.write_text(f"[run]\ncheckpoint_seconds = {float(checkpoint_seconds)!r}\n")
         evolve(creature, controller=controller, population=n, generations=generations, device=device,
-               out=Path(tmp) / "run", seed=0, seconds=seconds)
+               out=Path(tmp) / "run", seed=0, seconds=seconds, config=config)
         with open(Path(tmp) / "run" / "log.csv") as f:
             wall = [float(r["wall_seconds"]) for r in csv.DictReader(f)]
     return list(np.diff([0.0, *wall]))
@@ -144,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--generations", type=int, default=5, help="length of the real GA run (0: skip)")
     parser.add_argument("--controller", default="opcodes",
                         help="controller of the real GA run: opcodes, trees or cpg (the phases time op-codes)")
+    parser.add_argument("--checkpoint-seconds", type=float, metavar="S",
+                        help="also time the real GA run with [run] checkpoint_seconds = S (checkpoints at most every "
+                             "S seconds instead of every generation)")
     parser.add_argument("--automatic-gc", action="store_true",
                         help="real GA run: leave Python's cyclic collector automatic (as before it was held)")
     parser.add_argument("--gc-ab", type=int, default=0, metavar="ROUNDS",
@@ -185,11 +194,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
         for split in layouts if args.generations else ():
             tiled.SPLIT = split
-            per = run_generations(args.creature, n, args.device, args.generations, args.seconds, args.controller,
-                                  args.automatic_gc)
-            layout = f" tiled split={split!s:5s}" if gpu else ""
-            print(f"evolve n={n:6d} {args.controller}{layout} per-generation wall [ms]: "
-                  + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
+            for every in (None, args.checkpoint_seconds) if args.checkpoint_seconds is not None else (None,):
+                per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
+                                      args.controller, args.automatic_gc, every)
+                layout = f" tiled split={split!s:5s}" if gpu else ""
+                policy = f" checkpoint_seconds={every:g}" if every is not None else ""
+                print(f"evolve n={n:6d} {args.controller}{layout}{policy} per-generation wall [ms]: "
+                      + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
         tiled.SPLIT = default_split
         if args.gc_ab:
             walls: dict[bool, list[float]] = {False: [], True: []}

@@ -123,6 +123,52 @@ def test_resume_with_more_generations_continues_the_same_run(tmp_path):
     assert _best(a) == _best(b) and _log_without_wall(a / "log.csv") == _log_without_wall(b / "log.csv")
 
 
+def _run_config(tmp_path: Path, run_section: str, generations: int = 5) -> Path:
+    path = tmp_path / "config.toml"
+    path.write_text(f'creature = "worm-2d"\npopulation = 10\ngenerations = {generations}\nseconds = 1.0\n'
+                    f'device = "cpu"\n[run]\n{run_section}\n')
+    return path
+
+
+def _checkpoint_names(out: Path) -> list[str]:
+    return sorted(p.name for p in (out / "checkpoints").iterdir())
+
+
+def test_checkpoint_every_writes_every_kth_generation_and_the_last(tmp_path):
+    """[run] checkpoint_every = 2 over 5 generations: 0, 2, 4 and the last, 5; the newest 3 are kept."""
+    out = tmp_path / "run"
+    crawlies.evolve(config=_run_config(tmp_path, "checkpoint_every = 2"), out=out)
+    assert _checkpoint_names(out) == ["gen_0002.json", "gen_0004.json", "gen_0005.json"]
+
+
+def test_checkpoint_seconds_skips_checkpoints_and_resume_still_ends_exactly(tmp_path):
+    """[run] checkpoint_seconds far longer than the run: only the first generation's checkpoint and the last's
+    are written (not in config.toml when unset, so older runs' digests stand). A run killed after the first
+    resumes from generation 0 and ends as the uninterrupted run does."""
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    config = _run_config(tmp_path, "checkpoint_seconds = 1e6")
+    crawlies.evolve(config=config, out=whole)
+    assert _checkpoint_names(whole) == ["gen_0000.json", "gen_0005.json"]
+    assert "checkpoint_seconds = 1000000.0" in (whole / "config.toml").read_text()
+    crawlies.evolve(config=config, out=killed)
+    (killed / "checkpoints" / "gen_0005.json").unlink()  # as if killed before the last checkpoint
+    result = crawlies.evolve(out=killed, resume=True)
+    assert result.resumed_from.name == "gen_0000.json"
+    assert _best(killed) == _best(whole) and _log_without_wall(killed / "log.csv") == _log_without_wall(
+        whole / "log.csv")
+    plain = tmp_path / "plain"
+    crawlies.evolve(config=_run_config(tmp_path, "checkpoint_seconds = 0"), out=plain)
+    assert _checkpoint_names(plain) == ["gen_0003.json", "gen_0004.json", "gen_0005.json"]
+    crawlies.evolve("worm-2d", out=tmp_path / "default", **SMALL)
+    assert "checkpoint_seconds" not in (tmp_path / "default" / "config.toml").read_text()
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "true", '"10"'])
+def test_bad_checkpoint_seconds_is_a_one_line_error(tmp_path, value):
+    with pytest.raises(ValueError, match=r"\[run\]: RunOptions.checkpoint_seconds: expected a number of seconds"):
+        crawlies.evolve(config=_run_config(tmp_path, f"checkpoint_seconds = {value}"), out=tmp_path / "run")
+
+
 def test_creature_spec_argument_is_stored_in_the_run(tmp_path):
     """A creature given as a spec is saved as creature.toml so the run resumes and replays from its files."""
     from crawlies.creatures.format import load_creature
