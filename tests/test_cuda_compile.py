@@ -104,3 +104,23 @@ def test_a_cuda_only_compile_error_is_caught(tmp_path):
     wp.launch(_cpu_only, dim=1, inputs=[a], device="cpu")
     with pytest.raises(Exception, match="CUDA kernel build failed"):
         _compile(_cpu_only, tmp_path)
+
+
+def test_cuda_resources_reads_register_counts_from_a_cubin(tmp_path):
+    """scripts/cuda_resources.py's reader: a compiled kernel's registers per thread (1–255, sm_90's range) and
+    stack; a file that is not a cubin is an error."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    try:
+        import cuda_resources
+    finally:
+        sys.path.pop(0)
+    from crawlies.kernels.tiled import _kernel
+
+    r = cuda_resources.resources(cuda_resources.compile_cubin(_kernel(True, False), ARCH, tmp_path, 64))
+    assert 1 <= r["registers"] <= 255 and r["stack_bytes"] >= 0
+    (tmp_path / "x.cubin").write_bytes(b"not an ELF file")
+    with pytest.raises(ValueError, match="not a 64-bit ELF"):
+        cuda_resources.resources(tmp_path / "x.cubin")
