@@ -12,68 +12,9 @@ EIATTR_MIN_STACK_SIZE), as ``cuobjdump --dump-resource-usage`` reports them.
 from __future__ import annotations
 
 import argparse
-import struct
 import sys
 import tempfile
 from pathlib import Path
-
-EIATTR_REGCOUNT = 0x2F
-EIATTR_MIN_STACK_SIZE = 0x12
-
-
-def _sections(blob: bytes) -> dict[str, bytes]:
-    """Name -> contents of every section of a 64-bit little-endian ELF file."""
-    if blob[:5] != b"\x7fELF\x02":
-        raise ValueError("not a 64-bit ELF file")
-    (shoff,) = struct.unpack_from("<Q", blob, 0x28)
-    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", blob, 0x3A)
-    headers = [struct.unpack_from("<IIQQQQIIQQ", blob, shoff + i * shentsize) for i in range(shnum)]
-    names = headers[shstrndx][4]
-
-    def name(offset: int) -> str:
-        start = names + offset
-        return blob[start : blob.index(b"\0", start)].decode()
-
-    return {name(h[0]): blob[h[4] : h[4] + h[5]] for h in headers}
-
-
-def resources(cubin: Path) -> dict[str, int]:
-    """{"registers": n, "stack_bytes": n} of the single kernel in ``cubin`` (the largest when several)."""
-    info = _sections(cubin.read_bytes()).get(".nv.info", b"")
-    found: dict[int, int] = {}
-    i = 0
-    while i + 2 <= len(info):
-        fmt, attr = info[i], info[i + 1]
-        if fmt == 0x04:  # EIFMT_SVAL: a 2-byte size, then the payload (symbol index, value)
-            (size,) = struct.unpack_from("<H", info, i + 2)
-            payload = info[i + 4 : i + 4 + size]
-            i += 4 + size
-            if attr in (EIATTR_REGCOUNT, EIATTR_MIN_STACK_SIZE) and len(payload) >= 8:
-                _, value = struct.unpack_from("<II", payload)
-                found[attr] = max(found.get(attr, 0), value)
-        elif fmt == 0x03:  # EIFMT_HVAL: a 2-byte value
-            i += 4
-        else:  # EIFMT_NVAL: no value
-            i += 2
-    if EIATTR_REGCOUNT not in found:
-        raise ValueError(f"{cubin}: no register count in its .nv.info section")
-    return {"registers": found[EIATTR_REGCOUNT], "stack_bytes": found.get(EIATTR_MIN_STACK_SIZE, 0)}
-
-
-def compile_cubin(kernel, arch: int, out: Path, block_dim: int | None = None) -> Path:
-    """``kernel``'s module compiled to a cubin for ``arch`` under ``out`` (its options restored after)."""
-    import warp as wp
-
-    module = kernel.module
-    saved = dict(module.options)
-    if block_dim is not None:
-        module.options["block_dim"] = block_dim
-    try:
-        (path,) = wp.compile_aot_module(module, arch=arch, use_ptx=False, module_dir=out)
-    finally:
-        module.options.clear()
-        module.options.update(saved)
-    return Path(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,7 +27,9 @@ def main(argv: list[str] | None = None) -> int:
 
     wp.config.quiet = True
     wp.init()
-    if args.arch not in (getattr(wp._src.context.runtime, "nvrtc_supported_archs", None) or ()):
+    from crawlies.kernels.aot import compile_for_arch, cubin_resources, nvrtc_archs
+
+    if args.arch not in nvrtc_archs():
         print(f"cuda_resources: error: this Warp build cannot compile for sm_{args.arch}", file=sys.stderr)
         return 2
     from crawlies.creatures.format import load_creature
@@ -104,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# CUDA kernels compiled for sm_{args.arch} (NVRTC, warp {wp.__version__}): per thread")
     with tempfile.TemporaryDirectory() as tmp:
         for k, (label, kernel, block_dim) in enumerate(variants):
-            r = resources(compile_cubin(kernel, args.arch, Path(tmp) / str(k), block_dim))
+            r = cubin_resources(compile_for_arch(kernel, args.arch, Path(tmp) / str(k), block_dim=block_dim))
             print(f"{label:34s} registers {r['registers']:3d}  stack {r['stack_bytes']:4d} B", flush=True)
     return 0
 

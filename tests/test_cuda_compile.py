@@ -11,30 +11,17 @@ from __future__ import annotations
 import pytest
 import warp as wp
 
+from crawlies.kernels.aot import compile_for_arch, cubin_resources, nvrtc_archs
+
 ARCH = 90  # the H100 / H200 the GPU benchmarks run on
 
 
-def _nvrtc() -> bool:
-    wp.init()
-    runtime = wp._src.context.runtime
-    return ARCH in (getattr(runtime, "nvrtc_supported_archs", None) or ())
-
-
-pytestmark = pytest.mark.skipif(not _nvrtc(), reason="this Warp build has no NVRTC for sm_90")
+pytestmark = pytest.mark.skipif(ARCH not in nvrtc_archs(), reason="this Warp build has no NVRTC for sm_90")
 
 
 def _compile(kernel, tmp_path, block_dim: int | None = None) -> str:
     """PTX of ``kernel``'s module compiled for :data:`ARCH` (``block_dim``: the tile kernels' launch block)."""
-    module = kernel.module
-    saved = dict(module.options)
-    if block_dim is not None:
-        module.options["block_dim"] = block_dim
-    try:
-        (path,) = wp.compile_aot_module(module, arch=ARCH, use_ptx=True, module_dir=tmp_path)
-    finally:
-        module.options.clear()
-        module.options.update(saved)
-    ptx = path.read_text()
+    ptx = compile_for_arch(kernel, ARCH, tmp_path, block_dim=block_dim, ptx=True).read_text()
     assert f".target sm_{ARCH}" in ptx and ".entry" in ptx
     return ptx
 
@@ -106,21 +93,13 @@ def test_a_cuda_only_compile_error_is_caught(tmp_path):
         _compile(_cpu_only, tmp_path)
 
 
-def test_cuda_resources_reads_register_counts_from_a_cubin(tmp_path):
-    """scripts/cuda_resources.py's reader: a compiled kernel's registers per thread (1–255, sm_90's range) and
-    stack; a file that is not a cubin is an error."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    try:
-        import cuda_resources
-    finally:
-        sys.path.pop(0)
+def test_cubin_resources_reads_register_counts(tmp_path):
+    """A compiled kernel's registers per thread (1–255, sm_90's range) and stack, as scripts/cuda_resources.py
+    prints them; a file that is not a cubin is an error."""
     from crawlies.kernels.tiled import _kernel
 
-    r = cuda_resources.resources(cuda_resources.compile_cubin(_kernel(True, False), ARCH, tmp_path, 64))
+    r = cubin_resources(compile_for_arch(_kernel(True, False), ARCH, tmp_path, block_dim=64))
     assert 1 <= r["registers"] <= 255 and r["stack_bytes"] >= 0
     (tmp_path / "x.cubin").write_bytes(b"not an ELF file")
     with pytest.raises(ValueError, match="not a 64-bit ELF"):
-        cuda_resources.resources(tmp_path / "x.cubin")
+        cubin_resources(tmp_path / "x.cubin")
