@@ -74,8 +74,9 @@ class RunOptions:
         keep_checkpoints: Checkpoints kept on disk (older ones are deleted).
         checkpoint_seconds: Also let at least this much wall time [s] pass between two checkpoints (the
             first generation's and the last's are always written): for generations that take milliseconds,
-            as on a GPU, where writing every one costs a good part of each. A kill then loses at most this
-            long; ``--resume`` still ends exactly as the uninterrupted run. ``None``: no time limit.
+            as on a GPU, where writing every one costs a good part of each. A kill then loses about this
+            long at most (and the generation in progress); ``--resume`` still ends exactly as the uninterrupted
+            run. ``None``: no time limit.
     """
 
     checkpoint_every: int = 1
