@@ -453,7 +453,7 @@ def replay(
         record: Return the trajectory even without ``out``.
         fps: Recorded frames per second of the trajectory.
         perturb: Also score this many copies of the genome with every continuous parameter nudged by
-            relative noise ``sigma`` (:func:`~crawlies.kernels.controllers.perturb_program`, seeded, one
+            relative noise ``sigma`` (:func:`~crawlies.kernels.controllers.perturbed_copies`, seeded, one
             batch): how robust the gait is. The result's ``perturbed`` holds their score.
         sigma: The nudge's relative size.
 
@@ -461,7 +461,7 @@ def replay(
         ValueError: the file is malformed (the message names it and the field).
     """
     from crawlies.creatures.format import spec_from_dict
-    from crawlies.kernels.controllers import check_sigma, perturb_program, program_from_dict
+    from crawlies.kernels.controllers import check_sigma, perturbed_copies, program_from_dict
     from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.tasks import Task
@@ -509,10 +509,7 @@ def replay(
         log.warning("%s: replayed fitness %r differs from the logged %r", source, fitness, logged)
     perturbed = None
     if perturb:
-        import numpy as np
-
-        rng = np.random.default_rng(0)
-        perturbed = evaluator.evaluate([perturb_program(program, rng, sigma) for _ in range(perturb)])
+        perturbed = evaluator.evaluate(perturbed_copies(program, perturb, sigma))
     return ReplayResult(path, fitness, logged, score, program, creature, trajectory, saved, evaluator.device,
                         perturbed, sigma)
 

@@ -673,6 +673,18 @@ def perturb_program(program: Program, rng: np.random.Generator, sigma: float) ->
     )
 
 
+#: Seed of :func:`perturbed_copies`: ``crawlies replay --perturb`` and ``crawlies compare``'s re-scoring of a
+#: best genome draw the same copies, so their numbers agree.
+PERTURB_SEED = 0
+
+
+def perturbed_copies(program: Program, copies: int, sigma: float) -> list[Program]:
+    """``copies`` nudged copies of ``program`` (:func:`perturb_program`, one generator seeded
+    :data:`PERTURB_SEED`): the robustness probe's batch."""
+    rng = np.random.default_rng(PERTURB_SEED)
+    return [perturb_program(program, rng, sigma) for _ in range(copies)]
+
+
 def program_to_dict(program: Program) -> dict:
     """JSON-ready form with a format version."""
     return {"format_version": CONTROLLER_FORMAT_VERSION, **program.to_dict()}

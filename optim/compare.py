@@ -198,30 +198,34 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
                 doc["robustness"] = robustness(spec, doc, spec.robustness_copies, spec.robustness_sigma, problem)
             except Exception as exc:  # the run itself is done: keep it; compare() tries the re-scoring again
                 log.warning("%s: nudged re-scoring of the best failed: %s", spec.label, exc)
+    _write_result(spec, doc)
+    spec.checkpoint_path.unlink(missing_ok=True)
+    return doc
+
+
+def _write_result(spec: RunSpec, doc: Mapping[str, Any]) -> None:
+    """Write (or rewrite) a run's result file atomically."""
     from crawlies.runs import atomic_write_text
 
     path = Path(spec.result_path)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(doc) + "\n")
-    spec.checkpoint_path.unlink(missing_ok=True)
-    return doc
 
 
 def robustness(spec: RunSpec, doc: Mapping[str, Any], copies: int, sigma: float, problem=None) -> dict[str, Any]:
     """The ``robustness`` entry of a finished run's result: its best genome re-scored ``copies`` times with
     every continuous parameter nudged by relative noise ``sigma``
-    (:func:`~crawlies.kernels.controllers.perturb_program`, generator seeded 0, one batch: the numbers
-    ``crawlies replay --perturb`` gives for the same genome, creature, task and device).
+    (:func:`~crawlies.kernels.controllers.perturbed_copies`, one batch: the numbers ``crawlies replay
+    --perturb`` gives for the same genome, creature, task and device).
 
     Returns ``{"copies", "sigma", "fitness": [...], "median"}``; non-finite fitness is written as ``None``.
     ``problem``: the run's own (:func:`make_problem` otherwise).
     """
-    from crawlies.kernels.controllers import perturb_program
+    from crawlies.kernels.controllers import perturbed_copies
 
     problem = problem if problem is not None else make_problem(spec)
     program = problem.decode(problem.genome_from_json(doc["best_genome"]))
-    rng = np.random.default_rng(0)
-    fitness = problem.evaluator.evaluate([perturb_program(program, rng, sigma) for _ in range(copies)]).fitness
+    fitness = problem.evaluator.evaluate(perturbed_copies(program, copies, sigma)).fitness
     return {"copies": copies, "sigma": sigma, "fitness": [_finite_or_none(v) for v in fitness],
             "median": _finite_or_none(float(np.median(fitness)))}
 
@@ -462,15 +466,13 @@ def compare(
     for spec in specs:  # runs finished earlier, or with other robustness settings, get theirs now
         finished = docs[spec.result_path]
         if _needs_robustness(finished, config.robustness_copies, config.robustness_sigma):
-            from crawlies.runs import atomic_write_text
-
             try:
                 entry = robustness(spec, finished, config.robustness_copies, config.robustness_sigma)
             except Exception as exc:  # the run stays as it is; its summary cell says "—"
                 log.warning("%s: nudged re-scoring of the best failed: %s", spec.label, exc)
                 continue
             docs[spec.result_path] = {**finished, "robustness": entry}
-            atomic_write_text(Path(spec.result_path), json.dumps(docs[spec.result_path]) + "\n")
+            _write_result(spec, docs[spec.result_path])
     runs = tuple(docs[s.result_path] for s in specs)
     call = {"started": started_at, "ran": len(todo), "skipped": len(specs) - len(todo),
             "load_average": load_at_start}

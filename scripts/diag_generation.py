@@ -192,9 +192,10 @@ def main(argv: list[str] | None = None) -> int:
                 t = evaluator(spec, n, args.device, path, args.repeats, args.seconds)
                 label = path + (" (tiled split)" if split else "")
                 print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
+        checkpoint_policies = [None] if args.checkpoint_seconds is None else [None, args.checkpoint_seconds]
         for split in layouts if args.generations else ():
             tiled.SPLIT = split
-            for every in (None, args.checkpoint_seconds) if args.checkpoint_seconds is not None else (None,):
+            for every in checkpoint_policies:
                 per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
                                       args.controller, args.automatic_gc, every)
                 layout = f" tiled split={split!s:5s}" if gpu else ""
