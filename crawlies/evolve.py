@@ -22,6 +22,7 @@ from crawlies.runs import (
     CheckpointError,
     EvolveConfig,
     RunDirectory,
+    WriteBehind,
     build_config,
     read_config_file,
     resume_config,
@@ -286,21 +287,26 @@ def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks
     from crawlies.optim import make_optimizer, run
 
     files: dict[str, Path] = {}
+    from crawlies import runs
+
+    behind = runs.WRITE_BEHIND if runs.WRITE_BEHIND is not None else problem.evaluator.device.startswith("cuda")
+    writes = WriteBehind(background=behind)
     writers = []
     if rundir is not None:
         files = {"config": rundir.config_path, "log": rundir.log_path, "best": rundir.best_path}
-        writers.append(_RunWriter(rundir, cfg, spec, problem, files))
+        writers.append(_RunWriter(rundir, cfg, spec, problem, files, writes))
     callbacks = [*writers, *callbacks]
-    if cfg.islands is None:
-        optimizer = make_optimizer(cfg.optimizer, cfg.optimizer_config)
-        result = run(problem, optimizer, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
-    else:
-        from crawlies.distributed import island_pool
-        from crawlies.optim.islands import IslandModel, run_islands
+    with writes:  # every queued write is on disk when the run returns or raises
+        if cfg.islands is None:
+            optimizer = make_optimizer(cfg.optimizer, cfg.optimizer_config)
+            result = run(problem, optimizer, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
+        else:
+            from crawlies.distributed import island_pool
+            from crawlies.optim.islands import IslandModel, run_islands
 
-        with island_pool(cfg, spec, problem, ray=ray) as pool:
-            model = IslandModel(cfg.islands, pool, problem)
-            result = run_islands(problem, model, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
+            with island_pool(cfg, spec, problem, ray=ray) as pool:
+                model = IslandModel(cfg.islands, pool, problem)
+                result = run_islands(problem, model, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
     if result.best_genome is None:
         raise RuntimeError("evolve: every fitness was NaN; no best genome")  # the evaluator never returns NaN
     if rundir is not None:
@@ -325,25 +331,31 @@ def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks
 
 
 class _RunWriter:
-    """The run-loop callback that keeps the run directory current: log row, checkpoint, best.json."""
+    """The run-loop callback that keeps the run directory current: log row, checkpoint, best.json.
 
-    def __init__(self, rundir: RunDirectory, cfg: EvolveConfig, spec, problem, files: dict[str, Path]) -> None:
+    What is written is taken from the run here, in the run's thread; encoding and writing it is left to
+    ``writes`` (a :class:`~crawlies.runs.WriteBehind`), in order, overlapping the next generation."""
+
+    def __init__(self, rundir: RunDirectory, cfg: EvolveConfig, spec, problem, files: dict[str, Path],
+                 writes: WriteBehind) -> None:
         self.rundir, self.cfg, self.spec, self.problem, self.files = rundir, cfg, spec, problem, files
+        self.writes = writes
         self.digests = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec)}
-        self.last_checkpoint: float | None = None  # time.monotonic() when the last checkpoint was written
+        self.last_checkpoint: float | None = None  # time.monotonic() when the last checkpoint was due
 
     def __call__(self, progress: Progress) -> None:
         record, opt = progress.record, progress.optimizer
-        self.rundir.append_log(record)
+        self.writes.submit(self.rundir.append_log, record)
         if opt.last_improved_index is not None:
             doc = best_document(
                 self.cfg, self.spec, self.problem, opt.best_genome, opt.best_fitness, progress.best_metrics
             )
-            self.rundir.write_best(doc)
+            self.writes.submit(self.rundir.write_best, doc)
         if self._checkpoint_due(record.iteration, opt.done):
             payload = {**self.digests, "run": progress.checkpoint().to_dict()}
-            path = self.rundir.save_checkpoint(record.iteration, payload, keep=self.cfg.run.keep_checkpoints)
-            self.files["checkpoint"] = path
+            keep = self.cfg.run.keep_checkpoints
+            self.writes.submit(self.rundir.save_checkpoint, record.iteration, payload, keep=keep)
+            self.files["checkpoint"] = self.rundir.checkpoint_path(record.iteration)
             self.last_checkpoint = time.monotonic()
 
     def _checkpoint_due(self, iteration: int, done: bool) -> bool:

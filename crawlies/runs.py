@@ -23,9 +23,11 @@ import json
 import logging
 import math
 import os
+import queue
 import re
+import threading
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -517,6 +519,94 @@ class RunDirectory:
     # -- best.json ------------------------------------------------------------------------------------
     def write_best(self, best: Mapping[str, Any]) -> Path:
         return atomic_write_text(self.best_path, json.dumps(best, indent=2) + "\n")
+
+
+_Write = tuple[Callable[..., Any], tuple[Any, ...], dict[str, Any]]
+#: Whether a run's :class:`WriteBehind` writes on its thread (``False``: each write is done when submitted).
+#: ``None``: only when the rollouts run on a GPU. There the host waits for each generation's kernel, so the
+#: writes take no time from the run; on the CPU the rollouts keep every core busy and a writer thread only
+#: contends with them (on a 2-core machine a 256-genome generation took 3–8 % longer with it).
+WRITE_BEHIND: bool | None = None
+
+
+class WriteBehind:
+    """A run directory's writes done in order on one background thread, so that encoding a checkpoint's JSON
+    and the fsyncs overlap the next generation's rollouts instead of adding to each generation.
+
+    :meth:`submit` queues a write (a callable and its arguments, which must not be changed afterwards) and
+    returns at once; at most ``depth`` writes wait, so a slow disk slows the run rather than piling up
+    memory. The first failing write is raised by the next :meth:`submit`, :meth:`flush` or :meth:`close`,
+    and every write after it is dropped, so the directory keeps what was on disk before the failure, as
+    when the writes were synchronous (the newest complete checkpoint is still the one to resume from). A
+    process killed outright loses at most the writes still queued: at most ``depth`` generations more than
+    with synchronous writes. :meth:`close` (also on error: use it as a context manager) waits for every
+    queued write.
+    """
+
+    def __init__(self, *, depth: int = 2, background: bool = True) -> None:
+        self._background = bool(background)
+        self._queue: queue.Queue[_Write | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._raised = False
+        self._thread: threading.Thread | None = None
+        if self._background:
+            self._thread = threading.Thread(target=self._work, name="crawlies-run-writer", daemon=True)
+            self._thread.start()
+
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    return
+                if self._error is None:
+                    fn, args, kwargs = item
+                    fn(*args, **kwargs)
+            except BaseException as exc:  # handed to the run's thread, which raises it
+                self._error = exc
+            finally:
+                self._queue.task_done()
+
+    def _raise_pending(self) -> None:
+        if self._error is not None and not self._raised:
+            self._raised = True
+            raise self._error
+
+    def submit(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+        """Queue ``fn(*args, **kwargs)`` (run now when not in the background); raises an earlier write's error."""
+        self._raise_pending()
+        if self._error is not None:
+            return  # already raised once: the run is stopping, later writes are dropped
+        if self._thread is None:
+            fn(*args, **kwargs)
+        else:
+            self._queue.put((fn, args, kwargs))
+
+    def flush(self) -> None:
+        """Wait until every queued write is done; raises the first failed write's error."""
+        if self._thread is not None:
+            self._queue.join()
+        self._raise_pending()
+
+    def close(self) -> None:
+        """Finish the queued writes and stop the thread; raises the first failed write's error (once)."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        self._raise_pending()
+
+    def __enter__(self) -> WriteBehind:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        try:  # the run already failed: finish the writes, but report the first error (the run's)
+            self.close()
+        except BaseException:
+            log.debug("a queued run-directory write failed after the run's own error", exc_info=True)
 
 
 def _log_row(r: IterationRecord, columns: Sequence[str] = LOG_COLUMNS) -> list[str]:

@@ -153,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint-seconds", type=float, metavar="S",
                         help="also time the real GA run with [run] checkpoint_seconds = S (checkpoints at most every "
                              "S seconds instead of every generation)")
+    parser.add_argument("--writes-ab", action="store_true",
+                        help="time the real GA run with its run-directory writes done behind it, on a thread, and "
+                             "done synchronously (crawlies.runs.WRITE_BEHIND; by default behind on a GPU only)")
     parser.add_argument("--automatic-gc", action="store_true",
                         help="real GA run: leave Python's cyclic collector automatic (as before it was held)")
     parser.add_argument("--gc-ab", type=int, default=0, metavar="ROUNDS",
@@ -163,9 +166,10 @@ def main(argv: list[str] | None = None) -> int:
     import warp as wp
 
     import crawlies.kernels.tiled as tiled
+    import crawlies.runs as runs
     from crawlies.creatures.format import load_creature
 
-    default_split = tiled.SPLIT
+    default_split, default_writes = tiled.SPLIT, runs.WRITE_BEHIND
     if args.device.startswith("cuda") and not wp.is_cuda_available():
         print("diag_generation: no CUDA device", file=sys.stderr)
         return 2
@@ -193,16 +197,20 @@ def main(argv: list[str] | None = None) -> int:
                 label = path + (" (tiled split)" if split else "")
                 print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
         checkpoint_policies = [None] if args.checkpoint_seconds is None else [None, args.checkpoint_seconds]
+        write_modes: tuple[bool | None, ...] = (True, False) if args.writes_ab else (None,)
         for split in layouts if args.generations else ():
             tiled.SPLIT = split
             for every in checkpoint_policies:
-                per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
-                                      args.controller, args.automatic_gc, every)
-                layout = f" tiled split={split!s:5s}" if gpu else ""
-                policy = f" checkpoint_seconds={every:g}" if every is not None else ""
-                print(f"evolve n={n:6d} {args.controller}{layout}{policy} per-generation wall [ms]: "
-                      + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
-        tiled.SPLIT = default_split
+                for behind in write_modes:
+                    runs.WRITE_BEHIND = behind
+                    per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
+                                          args.controller, args.automatic_gc, every)
+                    layout = f" tiled split={split!s:5s}" if gpu else ""
+                    policy = f" checkpoint_seconds={every:g}" if every is not None else ""
+                    writes = {None: "", True: " writes-behind", False: " sync-writes"}[behind]
+                    print(f"evolve n={n:6d} {args.controller}{layout}{policy}{writes} per-generation wall [ms]: "
+                          + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
+        tiled.SPLIT, runs.WRITE_BEHIND = default_split, default_writes
         if args.gc_ab:
             walls: dict[bool, list[float]] = {False: [], True: []}
             for r in range(args.gc_ab):

@@ -163,6 +163,93 @@ def test_checkpoint_seconds_skips_checkpoints_and_resume_still_ends_exactly(tmp_
     assert "checkpoint_seconds" not in (tmp_path / "default" / "config.toml").read_text()
 
 
+def test_write_behind_writes_in_order_and_close_waits_for_every_write(tmp_path):
+    """Queued writes run in submission order on the writer's thread; close() returns once all are done."""
+    import threading
+
+    from crawlies.runs import WriteBehind
+
+    done, threads = [], set()
+
+    def write(i):
+        time.sleep(0.002)
+        done.append(i)
+        threads.add(threading.current_thread().name)
+
+    with WriteBehind(depth=2, background=True) as writes:
+        for i in range(10):
+            writes.submit(write, i)
+    assert done == list(range(10)) and threads == {"crawlies-run-writer"}
+    with WriteBehind(background=False) as writes:  # synchronous: each write done when submitted
+        writes.submit(write, 10)
+        assert done[-1] == 10 and threading.current_thread().name in threads
+
+
+def test_write_behind_raises_a_failed_write_once_and_drops_the_writes_after_it(tmp_path):
+    """The first failing write is raised in the run's thread (by a later submit, flush or close) and nothing
+    queued after it is written, so the directory keeps what it had before the failure."""
+    import errno
+
+    from crawlies.runs import WriteBehind
+
+    done = []
+
+    def write(i):
+        if i == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        done.append(i)
+
+    writes = WriteBehind(background=True)
+    for i in range(3):
+        writes.submit(write, i)
+    with pytest.raises(OSError, match="No space left"):
+        writes.flush()
+    writes.submit(write, 3)  # raised once already: dropped, not raised again
+    writes.close()
+    assert done == [0, 1]
+    with pytest.raises(OSError, match="No space left"), WriteBehind(background=True) as failing:
+        failing.submit(write, 2)
+        failing.flush()
+    late = WriteBehind(background=True)  # a failure seen only at close is raised there
+    late.submit(write, 2)
+    with pytest.raises(OSError, match="No space left"):
+        late.close()
+
+
+def test_a_run_error_is_the_one_raised_even_when_a_queued_write_fails_after_it(tmp_path, monkeypatch):
+    """Writes behind (as on a GPU): a callback fails while generation 0's log row is still being written, and
+    that write then fails too: the callback's error is raised (after the writer has finished), not the
+    write's."""
+    import threading
+
+    from crawlies import runs
+    from crawlies.runs import RunDirectory
+
+    monkeypatch.setattr(runs, "WRITE_BEHIND", True)
+
+    failed = threading.Event()
+
+    def slow_full(self, record):
+        failed.wait(10)
+        raise OSError("disk full")
+
+    def boom(progress):
+        failed.set()
+        raise RuntimeError("callback failed")
+
+    monkeypatch.setattr(RunDirectory, "append_log", slow_full)
+    with pytest.raises(RuntimeError, match="callback failed"):
+        crawlies.evolve("worm-2d", out=tmp_path / "run", callbacks=[boom], **SMALL)
+    assert not (tmp_path / "run" / "best.json").exists()  # queued after the failed write: dropped
+    monkeypatch.undo()
+    monkeypatch.setattr(runs, "WRITE_BEHIND", True)
+    stop = crawlies.evolve("worm-2d", out=tmp_path / "ok", callbacks=[lambda p: p.record.iteration == 1], **SMALL)
+    # Every write queued before the run stopped is on disk when evolve returns.
+    assert stop.status.value == "stopped_by_callback"
+    assert [r["generation"] for r in read_log(tmp_path / "ok" / "log.csv")] == ["0", "1"]
+    assert _checkpoint_names(tmp_path / "ok") == ["gen_0000.json", "gen_0001.json"]
+
+
 @pytest.mark.parametrize("value", ["-1", "nan", "inf", "true", '"10"'])
 def test_bad_checkpoint_seconds_is_a_one_line_error(tmp_path, value):
     with pytest.raises(ValueError, match=r"\[run\]: RunOptions.checkpoint_seconds: expected a number of seconds"):
@@ -325,13 +412,18 @@ def test_cli_evolve_shows_progress_and_names_the_files(tmp_path, capsys):
         assert name in captured.out
 
 
+@pytest.mark.parametrize("behind", [False, True], ids=["sync-writes", "writes-behind"])
 def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes_to_the_uninterrupted_result(tmp_path, capsys,
-                                                                                         monkeypatch):
+                                                                                         monkeypatch, behind):
     """The disk fills up while generation 3's checkpoint is written: one line naming the error and the resume
-    command, exit code 1; --resume then ends exactly like an uninterrupted run (best.json, log.csv)."""
+    command, exit code 1; --resume then ends exactly like an uninterrupted run (best.json, log.csv). The same
+    when the writes are done behind the run, on a thread (as on a GPU)."""
     import errno
 
+    from crawlies import runs
     from crawlies.runs import RunDirectory
+
+    monkeypatch.setattr(runs, "WRITE_BEHIND", behind)
 
     flags = ["--creature", "worm-2d", "--population", "10", "--generations", "5", "--seconds", "0.5", "--seed",
              "2", "--device", "cpu", "--quiet"]

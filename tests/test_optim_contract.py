@@ -212,6 +212,21 @@ def test_checkpoint_through_json_resumes_exactly(pair):
     assert resumed.best_fitness == full.best_fitness
 
 
+def test_a_checkpoint_is_a_snapshot_the_run_does_not_change_afterwards(pair):
+    """A checkpoint's dict shares no container with the optimizer: the run writes it on another thread while
+    the next iterations go on, so what it holds must stay what it was when it was taken."""
+    make, make_problem = pair
+    kept = {}
+
+    def keep_first(progress):
+        if progress.record.iteration == 1:
+            kept["dict"] = progress.checkpoint().to_dict()
+            kept["json"] = json.dumps(kept["dict"], sort_keys=True)
+
+    run(make_problem(), make(), seed=3, callbacks=[keep_first])
+    assert json.dumps(kept["dict"], sort_keys=True) == kept["json"]
+
+
 def test_budget_stops_before_exceeding(pair):
     """With a rollout budget, the run stops before a batch that would exceed it."""
     make, make_problem = pair
