@@ -6,6 +6,7 @@ Heavy modules (Warp, the optimizers) load inside the functions, so ``import craw
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -284,19 +285,22 @@ def _check_island_state(cfg: EvolveConfig, spec: CreatureSpec, problem: Controll
 
 
 def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks, resumed_from, skipped, *, ray=None):
+    from crawlies import runs
     from crawlies.optim import make_optimizer, run
 
     files: dict[str, Path] = {}
-    from crawlies import runs
-
-    behind = runs.WRITE_BEHIND if runs.WRITE_BEHIND is not None else problem.evaluator.device.startswith("cuda")
-    writes = WriteBehind(background=behind)
+    evaluator = problem.evaluator
+    deferred = runs.WRITE_BEHIND if runs.WRITE_BEHIND is not None else evaluator.device.startswith("cuda")
+    writes = WriteBehind(deferred=deferred)
+    evaluator.on_wait = writes.drain if deferred else None
     writers = []
     if rundir is not None:
         files = {"config": rundir.config_path, "log": rundir.log_path, "best": rundir.best_path}
         writers.append(_RunWriter(rundir, cfg, spec, problem, files, writes))
     callbacks = [*writers, *callbacks]
-    with writes:  # every queued write is on disk when the run returns or raises
+    # Every queued write is on disk when the run returns or raises.
+    with writes, contextlib.ExitStack() as stack:
+        stack.callback(setattr, evaluator, "on_wait", None)
         if cfg.islands is None:
             optimizer = make_optimizer(cfg.optimizer, cfg.optimizer_config)
             result = run(problem, optimizer, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
@@ -333,8 +337,8 @@ def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks
 class _RunWriter:
     """The run-loop callback that keeps the run directory current: log row, checkpoint, best.json.
 
-    What is written is taken from the run here, in the run's thread; encoding and writing it is left to
-    ``writes`` (a :class:`~crawlies.runs.WriteBehind`), in order, overlapping the next generation."""
+    What is written is taken from the run here; encoding and writing it is left to ``writes`` (a
+    :class:`~crawlies.runs.WriteBehind`), which on a GPU does it during the next generation's kernel."""
 
     def __init__(self, rundir: RunDirectory, cfg: EvolveConfig, spec, problem, files: dict[str, Path],
                  writes: WriteBehind) -> None:
@@ -345,6 +349,7 @@ class _RunWriter:
 
     def __call__(self, progress: Progress) -> None:
         record, opt = progress.record, progress.optimizer
+        self.writes.flush()  # the last generation's writes, if the evaluator's hook has not done them
         self.writes.submit(self.rundir.append_log, record)
         if opt.last_improved_index is not None:
             doc = best_document(

@@ -23,9 +23,7 @@ import json
 import logging
 import math
 import os
-import queue
 import re
-import threading
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
@@ -522,79 +520,68 @@ class RunDirectory:
 
 
 _Write = tuple[Callable[..., Any], tuple[Any, ...], dict[str, Any]]
-#: Whether a run's :class:`WriteBehind` writes on its thread (``False``: each write is done when submitted).
-#: ``None``: only when the rollouts run on a GPU. There the host waits for each generation's kernel, so the
-#: writes take no time from the run; on the CPU the rollouts keep every core busy and a writer thread only
-#: contends with them (on a 2-core machine a 256-genome generation took 3–8 % longer with it).
+#: Whether a run's :class:`WriteBehind` defers its writes into the next generation's kernel (``False``: each
+#: write is done when submitted). ``None``: only when the rollouts run on a GPU, where a launch returns at once
+#: and the host then waits for the kernel; on the CPU the launch itself runs the rollouts, so there is no wait
+#: to fill.
 WRITE_BEHIND: bool | None = None
 
 
 class WriteBehind:
-    """A run directory's writes done in order on one background thread, so that encoding a checkpoint's JSON
-    and the fsyncs overlap the next generation's rollouts instead of adding to each generation.
+    """A run directory's writes, deferred from the end of one generation into the next one's kernel.
 
-    :meth:`submit` queues a write (a callable and its arguments, which must not be changed afterwards) and
-    returns at once; at most ``depth`` writes wait, so a slow disk slows the run rather than piling up
-    memory. The first failing write is raised by the next :meth:`submit`, :meth:`flush` or :meth:`close`,
-    and every write after it is dropped, so the directory keeps what was on disk before the failure, as
-    when the writes were synchronous (the newest complete checkpoint is still the one to resume from). A
-    process killed outright loses at most the writes still queued: at most ``depth`` generations more than
-    with synchronous writes. :meth:`close` (also on error: use it as a context manager) waits for every
-    queued write.
+    :meth:`submit` queues a write (a callable and its arguments, which must not be changed afterwards). The
+    evaluator calls :meth:`drain` between launching a batch's rollouts and waiting for them (its ``on_wait``
+    hook), so on a GPU encoding a checkpoint's JSON and the fsyncs take no time from the run. Writes run in
+    the run's own thread and in submission order: there is no thread to contend with the run for the GIL
+    (a writer thread did, and made generations slower even where the host only waits for the GPU). The run
+    calls :meth:`flush` before it queues a generation's writes, so whatever the hook has not drained is
+    written then and the files lag the run by at most one generation (a process killed outright loses at
+    most that generation's writes more than without deferral). A failed write is kept and raised, once, by
+    the next :meth:`submit`, :meth:`flush` or :meth:`close` (never inside the evaluator), and every write
+    after it is dropped, so the directory keeps what was on disk before the failure and its newest complete
+    checkpoint is the one to resume from. Use it as a context manager: the queued writes are done when the
+    run returns or raises.
     """
 
-    def __init__(self, *, depth: int = 2, background: bool = True) -> None:
-        self._background = bool(background)
-        self._queue: queue.Queue[_Write | None] = queue.Queue(maxsize=depth)
+    def __init__(self, *, deferred: bool = True) -> None:
+        self.deferred = bool(deferred)
+        self._queue: list[_Write] = []
         self._error: BaseException | None = None
         self._raised = False
-        self._thread: threading.Thread | None = None
-        if self._background:
-            self._thread = threading.Thread(target=self._work, name="crawlies-run-writer", daemon=True)
-            self._thread.start()
 
-    def _work(self) -> None:
-        while True:
-            item = self._queue.get()
+    def submit(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+        """Queue ``fn(*args, **kwargs)`` (run it now when not deferred); raises an earlier write's error."""
+        self._raise_pending()
+        if self._error is not None:
+            return  # raised once already: the run is stopping, later writes are dropped
+        self._queue.append((fn, args, kwargs))
+        if not self.deferred:
+            self.drain()
+            self._raise_pending()
+
+    def drain(self) -> None:
+        """Do the queued writes in order; a failure is kept for :meth:`submit`/:meth:`flush`, not raised."""
+        queued, self._queue = self._queue, []
+        for fn, args, kwargs in queued:
+            if self._error is not None:
+                return
             try:
-                if item is None:
-                    return
-                if self._error is None:
-                    fn, args, kwargs = item
-                    fn(*args, **kwargs)
-            except BaseException as exc:  # handed to the run's thread, which raises it
+                fn(*args, **kwargs)
+            except Exception as exc:  # raised in the run's loop, not in the evaluator that drains
                 self._error = exc
-            finally:
-                self._queue.task_done()
 
     def _raise_pending(self) -> None:
         if self._error is not None and not self._raised:
             self._raised = True
             raise self._error
 
-    def submit(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-        """Queue ``fn(*args, **kwargs)`` (run now when not in the background); raises an earlier write's error."""
-        self._raise_pending()
-        if self._error is not None:
-            return  # already raised once: the run is stopping, later writes are dropped
-        if self._thread is None:
-            fn(*args, **kwargs)
-        else:
-            self._queue.put((fn, args, kwargs))
-
     def flush(self) -> None:
-        """Wait until every queued write is done; raises the first failed write's error."""
-        if self._thread is not None:
-            self._queue.join()
+        """Do every queued write now; raises the first failed write's error."""
+        self.drain()
         self._raise_pending()
 
-    def close(self) -> None:
-        """Finish the queued writes and stop the thread; raises the first failed write's error (once)."""
-        if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join()
-            self._thread = None
-        self._raise_pending()
+    close = flush
 
     def __enter__(self) -> WriteBehind:
         return self
@@ -605,7 +592,7 @@ class WriteBehind:
             return
         try:  # the run already failed: finish the writes, but report the first error (the run's)
             self.close()
-        except BaseException:
+        except Exception:
             log.debug("a queued run-directory write failed after the run's own error", exc_info=True)
 
 

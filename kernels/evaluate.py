@@ -10,7 +10,7 @@ import itertools
 import logging
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -103,6 +103,11 @@ class Evaluator:
         self.tiled_failure: str | None = None
         self.rollouts = 0
         self.last = EvaluationStats(0, 0.0)
+        #: Called once per :meth:`evaluate` while the rollouts run: on a GPU between their launch and the wait
+        #: for them (the run directory's deferred writes use it, :class:`~crawlies.runs.WriteBehind`); on the
+        #: CPU, where a launch runs the rollouts, after them. It must not raise.
+        self.on_wait: Callable[[], None] | None = None
+        self._wait_hook: Callable[[], None] | None = None
         if threads is None:
             threads = os.cpu_count() or 1
         if not isinstance(threads, int) or threads < 1:
@@ -141,9 +146,12 @@ class Evaluator:
         for p in parts:
             self._model(len(p))  # compile serially; the threads only read the cache
         if self._pool is None or shards == 1:
+            self._wait_hook = self.on_wait  # called by the first _run between its launch and its wait
             results = [self._run(p) for p in parts]
         else:
             results = list(self._pool.map(self._run, parts))
+            if self.on_wait is not None:
+                self.on_wait()
         final_com, com_max_y, work, failed = (np.concatenate(x) for x in zip(*results, strict=True))
         out = score(self.task, self.creature, final_com, com_max_y, work, failed)
         self.rollouts += len(programs)
@@ -161,8 +169,15 @@ class Evaluator:
             state = rollout_unrolled(self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps)
         elif state is None:
             state = rollout(cm, control, self.params, self.steps, fused=path != "per-step").state
-        wp.synchronize_device(self.device)
+        self._wait()
         return self._accumulators(state, len(programs))
+
+    def _wait(self) -> None:
+        """Wait for the launched rollouts, running the :attr:`on_wait` hook first (once per evaluate)."""
+        hook, self._wait_hook = self._wait_hook, None
+        if hook is not None:
+            hook()
+        wp.synchronize_device(self.device)
 
     def _rollout_tiled(self, cm: CompiledModel, control, **kwargs):
         """The tiled kernel's rollout of ``cm`` (``kwargs`` go to ``rollout_tiled``); ``None`` when "auto"'s

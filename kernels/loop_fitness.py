@@ -74,7 +74,7 @@ class LoopScoringEvaluator(Evaluator):
         if state is None:
             result = rollout(cm, control, self.params, self.steps, record_every=self.record_every, fused=True)
             state, recorded = result.state, result.recorder.node_q
-        wp.synchronize_device(self.device)
+        self._wait()
         n = self.creature.node_count
         frames = recorded.numpy().astype(np.float64)
         frames = frames.reshape(frames.shape[0], len(programs), n, 3)

@@ -137,6 +137,35 @@ def run_generations(creature: str, n: int, device: str, generations: int, second
     return list(np.diff([0.0, *wall]))
 
 
+def modelled_kernel(seconds: float):
+    """A model of a GPU host for the CPU: one evaluator thread, and each evaluation's wait for its rollouts
+    (after the evaluator's ``on_wait`` hook) lasts until ``seconds`` after the wait began, sleeping (the GIL
+    released) — as if a kernel of that length had just been launched. 0: no change."""
+    import contextlib
+    from unittest import mock
+
+    from crawlies.kernels.evaluate import Evaluator
+
+    if seconds <= 0:
+        return contextlib.nullcontext()
+    init = Evaluator.__init__
+
+    def one_thread(self, *a, **k):
+        init(self, *a, **{**k, "threads": 1})
+
+    def wait(self):
+        launched = time.perf_counter()
+        hook, self._wait_hook = self._wait_hook, None
+        if hook is not None:
+            hook()
+        time.sleep(max(0.0, launched + seconds - time.perf_counter()))
+
+    stack = contextlib.ExitStack()
+    stack.enter_context(mock.patch.object(Evaluator, "__init__", one_thread))
+    stack.enter_context(mock.patch.object(Evaluator, "_wait", wait))
+    return stack
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cuda")
@@ -153,9 +182,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint-seconds", type=float, metavar="S",
                         help="also time the real GA run with [run] checkpoint_seconds = S (checkpoints at most every "
                              "S seconds instead of every generation)")
-    parser.add_argument("--writes-ab", action="store_true",
-                        help="time the real GA run with its run-directory writes done behind it, on a thread, and "
-                             "done synchronously (crawlies.runs.WRITE_BEHIND; by default behind on a GPU only)")
+    parser.add_argument("--writes-ab", type=int, default=0, metavar="ROUNDS",
+                        help="also compare the real GA run with its run-directory writes done behind it, on a "
+                             "thread, and done synchronously (crawlies.runs.WRITE_BEHIND; by default behind on a GPU "
+                             "only), alternating in this process for ROUNDS rounds (median per-generation wall, "
+                             "generations 2 on)")
+    parser.add_argument("--model-kernel-ms", type=float, default=0.0, metavar="MS",
+                        help="CPU: model a GPU host in --writes-ab: one evaluator thread, and each evaluation's "
+                             "wait for its rollouts lasts until MS ms after their launch, the GIL released (as a "
+                             "GPU kernel of MS ms; use with --seconds 0.001)")
     parser.add_argument("--automatic-gc", action="store_true",
                         help="real GA run: leave Python's cyclic collector automatic (as before it was held)")
     parser.add_argument("--gc-ab", type=int, default=0, metavar="ROUNDS",
@@ -197,20 +232,29 @@ def main(argv: list[str] | None = None) -> int:
                 label = path + (" (tiled split)" if split else "")
                 print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
         checkpoint_policies = [None] if args.checkpoint_seconds is None else [None, args.checkpoint_seconds]
-        write_modes: tuple[bool | None, ...] = (True, False) if args.writes_ab else (None,)
         for split in layouts if args.generations else ():
             tiled.SPLIT = split
             for every in checkpoint_policies:
-                for behind in write_modes:
-                    runs.WRITE_BEHIND = behind
-                    per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
-                                          args.controller, args.automatic_gc, every)
-                    layout = f" tiled split={split!s:5s}" if gpu else ""
-                    policy = f" checkpoint_seconds={every:g}" if every is not None else ""
-                    writes = {None: "", True: " writes-behind", False: " sync-writes"}[behind]
-                    print(f"evolve n={n:6d} {args.controller}{layout}{policy}{writes} per-generation wall [ms]: "
-                          + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
-        tiled.SPLIT, runs.WRITE_BEHIND = default_split, default_writes
+                per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
+                                      args.controller, args.automatic_gc, every)
+                layout = f" tiled split={split!s:5s}" if gpu else ""
+                policy = f" checkpoint_seconds={every:g}" if every is not None else ""
+                print(f"evolve n={n:6d} {args.controller}{layout}{policy} per-generation wall [ms]: "
+                      + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
+        tiled.SPLIT = default_split
+        if args.writes_ab:
+            by_mode: dict[bool, list[float]] = {True: [], False: []}
+            with modelled_kernel(args.model_kernel_ms / 1e3):
+                for r in range(args.writes_ab):
+                    for behind in (True, False) if r % 2 == 0 else (False, True):
+                        runs.WRITE_BEHIND = behind
+                        by_mode[behind] += run_generations(args.creature, n, args.device, args.generations,
+                                                           args.seconds, args.controller)[2:]
+            runs.WRITE_BEHIND = default_writes
+            model = f" (modelled {args.model_kernel_ms:g} ms kernel)" if args.model_kernel_ms else ""
+            print(f"writes n={n:6d} {args.controller}{model} median per-generation wall over {len(by_mode[True])} "
+                  f"generations: deferred {np.median(by_mode[True]) * 1e3:.1f} ms, "
+                  f"synchronous {np.median(by_mode[False]) * 1e3:.1f} ms", flush=True)
         if args.gc_ab:
             walls: dict[bool, list[float]] = {False: [], True: []}
             for r in range(args.gc_ab):

@@ -163,31 +163,31 @@ def test_checkpoint_seconds_skips_checkpoints_and_resume_still_ends_exactly(tmp_
     assert "checkpoint_seconds" not in (tmp_path / "default" / "config.toml").read_text()
 
 
-def test_write_behind_writes_in_order_and_close_waits_for_every_write(tmp_path):
-    """Queued writes run in submission order on the writer's thread; close() returns once all are done."""
-    import threading
-
+def test_write_behind_defers_writes_to_the_next_drain_and_keeps_their_order():
+    """Deferred writes wait for drain() (the evaluator's hook), flush() or close(), and run in submission
+    order; not deferred, each is done when submitted."""
     from crawlies.runs import WriteBehind
 
-    done, threads = [], set()
+    done = []
+    with WriteBehind(deferred=True) as writes:
+        writes.submit(done.append, 0)
+        writes.submit(done.append, 1)
+        assert done == []
+        writes.drain()
+        assert done == [0, 1]
+        writes.submit(done.append, 2)
+        writes.flush()
+        writes.submit(done.append, 3)
+        writes.submit(done.append, 4)
+    assert done == [0, 1, 2, 3, 4]  # closing writes the rest
+    with WriteBehind(deferred=False) as writes:
+        writes.submit(done.append, 4)
+        assert done[-1] == 4
 
-    def write(i):
-        time.sleep(0.002)
-        done.append(i)
-        threads.add(threading.current_thread().name)
 
-    with WriteBehind(depth=2, background=True) as writes:
-        for i in range(10):
-            writes.submit(write, i)
-    assert done == list(range(10)) and threads == {"crawlies-run-writer"}
-    with WriteBehind(background=False) as writes:  # synchronous: each write done when submitted
-        writes.submit(write, 10)
-        assert done[-1] == 10 and threading.current_thread().name in threads
-
-
-def test_write_behind_raises_a_failed_write_once_and_drops_the_writes_after_it(tmp_path):
-    """The first failing write is raised in the run's thread (by a later submit, flush or close) and nothing
-    queued after it is written, so the directory keeps what it had before the failure."""
+def test_write_behind_raises_a_failed_write_once_outside_drain_and_drops_the_writes_after_it():
+    """A write failing in drain() is not raised there (drain runs inside the evaluator) but by the next submit,
+    flush or close, once; nothing queued after it is written, so the directory keeps what it had."""
     import errno
 
     from crawlies.runs import WriteBehind
@@ -199,45 +199,88 @@ def test_write_behind_raises_a_failed_write_once_and_drops_the_writes_after_it(t
             raise OSError(errno.ENOSPC, "No space left on device")
         done.append(i)
 
-    writes = WriteBehind(background=True)
-    for i in range(3):
-        writes.submit(write, i)
+    writes = WriteBehind(deferred=True)
+    writes.submit(write, 0)
+    writes.submit(write, 1)
+    writes.submit(write, 2)
+    writes.drain()  # 2 fails here, and is not raised
+    assert done == [0, 1]
     with pytest.raises(OSError, match="No space left"):
-        writes.flush()
-    writes.submit(write, 3)  # raised once already: dropped, not raised again
+        writes.submit(write, 3)
+    writes.submit(write, 4)  # raised once already: dropped, not raised again
     writes.close()
     assert done == [0, 1]
-    with pytest.raises(OSError, match="No space left"), WriteBehind(background=True) as failing:
-        failing.submit(write, 2)
-        failing.flush()
-    late = WriteBehind(background=True)  # a failure seen only at close is raised there
+    late = WriteBehind(deferred=True)  # a failure seen only at close is raised there
     late.submit(write, 2)
     with pytest.raises(OSError, match="No space left"):
         late.close()
+    with pytest.raises(OSError, match="No space left"), WriteBehind(deferred=False) as now:
+        now.submit(write, 2)  # not deferred: raised by the submit itself
+    assert done == [0, 1]
+
+
+def test_deferred_run_writes_lag_one_generation_and_end_as_synchronous_ones(tmp_path, monkeypatch):
+    """With the writes deferred (as on a GPU; forced here on the CPU), generation g's log row is on disk once
+    generation g + 1 has been evaluated, and the finished run directory equals a synchronous run's."""
+    from crawlies import runs
+
+    rows_seen = {}
+
+    def seen(out):
+        def callback(progress):
+            rows_seen.setdefault(out.name, []).append(len(read_log(out / "log.csv")))
+        return callback
+
+    for behind in (True, False):
+        monkeypatch.setattr(runs, "WRITE_BEHIND", behind)
+        out = tmp_path / ("behind" if behind else "sync")
+        crawlies.evolve("worm-2d", out=out, seed=4, callbacks=[seen(out)], **SMALL)
+    assert rows_seen == {"behind": [0, 1, 2, 3], "sync": [1, 2, 3, 4]}
+    assert _best(tmp_path / "behind") == _best(tmp_path / "sync")
+    assert _log_without_wall(tmp_path / "behind" / "log.csv") == _log_without_wall(tmp_path / "sync" / "log.csv")
+    assert _checkpoint_names(tmp_path / "behind") == _checkpoint_names(tmp_path / "sync")
+
+
+def test_the_evaluator_runs_its_wait_hook_once_between_launch_and_wait(monkeypatch):
+    """Evaluator.on_wait runs once per evaluate: before the wait for the rollouts when one thread evaluates,
+    after them when the batch is sharded over threads (CPU)."""
+    from crawlies.kernels import evaluate as ev
+    from crawlies.kernels.controllers import OpcodeProgram
+    from crawlies.kernels.tasks import Task
+
+    spec = crawlies.load_creature("worm-2d")
+    rng = __import__("numpy").random.default_rng(0)
+    programs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(16)]
+    events = []
+    sync = ev.wp.synchronize_device
+    monkeypatch.setattr(ev.wp, "synchronize_device", lambda *a: (events.append("wait"), sync(*a)))
+    for threads, expected in ((1, ["hook", "wait"]), (2, ["wait", "wait", "hook"])):
+        evaluator = ev.Evaluator(spec, Task("walk"), seconds=0.01, device="cpu", threads=threads)
+        evaluator.on_wait = lambda: events.append("hook")
+        evaluator.evaluate(programs)
+        assert events == expected, threads
+        events.clear()
+        evaluator.on_wait = None
+        evaluator.evaluate(programs)
+        assert "hook" not in events
+        events.clear()
 
 
 def test_a_run_error_is_the_one_raised_even_when_a_queued_write_fails_after_it(tmp_path, monkeypatch):
-    """Writes behind (as on a GPU): a callback fails while generation 0's log row is still being written, and
-    that write then fails too: the callback's error is raised (after the writer has finished), not the
-    write's."""
-    import threading
-
+    """Writes deferred (as on a GPU): a callback fails while generation 0's log row is still queued, and that
+    write then fails too: the callback's error is raised (after the queued writes are done), not the write's."""
     from crawlies import runs
     from crawlies.runs import RunDirectory
 
     monkeypatch.setattr(runs, "WRITE_BEHIND", True)
 
-    failed = threading.Event()
-
-    def slow_full(self, record):
-        failed.wait(10)
+    def full(self, record):
         raise OSError("disk full")
 
     def boom(progress):
-        failed.set()
         raise RuntimeError("callback failed")
 
-    monkeypatch.setattr(RunDirectory, "append_log", slow_full)
+    monkeypatch.setattr(RunDirectory, "append_log", full)
     with pytest.raises(RuntimeError, match="callback failed"):
         crawlies.evolve("worm-2d", out=tmp_path / "run", callbacks=[boom], **SMALL)
     assert not (tmp_path / "run" / "best.json").exists()  # queued after the failed write: dropped

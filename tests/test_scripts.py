@@ -29,21 +29,22 @@ def test_smoke_mode(script, tmp_path):
 def test_diag_generation_runs_on_the_cpu(controller):
     """scripts/diag_generation.py times a generation's phases and a real GA run; a tiny CPU run prints them."""
     args = [sys.executable, str(ROOT / "scripts" / "diag_generation.py"), "--device", "cpu", "--populations", "8",
-            "--seconds", "0.002", "--repeats", "1", "--generations", "2", "--controller", controller]
-    # op-codes: the real run also timed with time-limited checkpoints; trees: with writes behind and synchronous
+            "--seconds", "0.002", "--repeats", "1", "--generations", "3", "--controller", controller]
+    # op-codes: the real run also timed with time-limited checkpoints; trees: with writes deferred and synchronous
     limited = controller == "opcodes"
-    extra = ["--checkpoint-seconds", "5"] if limited else ["--writes-ab"]
+    extra = ["--checkpoint-seconds", "5"] if limited else ["--writes-ab", "1", "--model-kernel-ms", "5"]
     res = subprocess.run(args + extra, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     lines = res.stdout.splitlines()
     assert any(line.startswith("phases n=     8 unrolled") for line in lines), res.stdout
     evolve = [line for line in lines if line.startswith(f"evolve n=     8 {controller} ")]
-    # one time per generation: the random start and the 2 after it
-    assert len(evolve) == 2 and all(len(e.split(":")[-1].split()) == 3 for e in evolve), res.stdout
-    second = "checkpoint_seconds=5" if limited else "sync-writes"
-    assert evolve[1].startswith(f"evolve n=     8 {controller} {second} per-generation"), res.stdout
-    if not limited:
-        assert evolve[0].startswith("evolve n=     8 trees writes-behind per-generation"), res.stdout
+    # one time per generation: the random start and the generations after it
+    assert len(evolve) == 1 + limited and all(len(e.split(":")[-1].split()) == 4 for e in evolve), res.stdout
+    if limited:
+        assert evolve[1].startswith("evolve n=     8 opcodes checkpoint_seconds=5 per-generation"), res.stdout
+    else:  # generations 2 and 3 of one run each way
+        head = "writes n=     8 trees (modelled 5 ms kernel) median per-generation wall over 2 generations: deferred "
+        assert any(line.startswith(head) and " ms, synchronous " in line for line in lines), res.stdout
 
 
 def test_probe_wave_gaits_scores_chain_and_radial_grids_and_rejects_other_bodies():
