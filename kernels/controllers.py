@@ -293,21 +293,29 @@ def weighted_index(rng: np.random.Generator, weights) -> int:
     p=weights / Σ weights)`` (one ``rng.random()`` against the same cumulative table, so the random
     stream and every evolved result are unchanged) at a fraction of its cost (~1 µs instead of ~15 µs).
     """
-    return bisect.bisect_right(_cumulative(tuple(float(x) for x in weights)), rng.random())
+    key = weights if type(weights) is tuple else tuple(float(x) for x in weights)
+    return bisect.bisect_right(_cumulative(key), rng.random())
 
 
-def random_op(rng: np.random.Generator, actuator_count: int, claw_count: int, config: OpcodeConfig) -> Op:
-    """A random op valid for the given channel counts."""
+@functools.lru_cache(maxsize=256)
+def _op_kinds(actuator_count: int, claw_count: int, wave_weight: float) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """(kinds, relative odds) :func:`random_op` draws from for these channel counts."""
     kinds, weights = [OP_NOTHING], [1.0]
     if actuator_count:
         kinds += [OP_CONTRACT, OP_EXTEND]  # actuator ops dominate, as in the seed's alphabet
         weights += [2.0, 2.0]
-        if config.wave_weight > 0 and actuator_count > 1:
+        if wave_weight > 0 and actuator_count > 1:
             kinds += list(WAVE_KINDS)
-            weights += [float(config.wave_weight)] * 2
+            weights += [float(wave_weight)] * 2
     if claw_count:
         kinds += [OP_CLOSE, OP_OPEN]
         weights += [1.0, 1.0]
+    return tuple(kinds), tuple(weights)
+
+
+def random_op(rng: np.random.Generator, actuator_count: int, claw_count: int, config: OpcodeConfig) -> Op:
+    """A random op valid for the given channel counts."""
+    kinds, weights = _op_kinds(actuator_count, claw_count, float(config.wave_weight))
     kind = int(kinds[weighted_index(rng, weights)])
     limit = 1 if kind == OP_NOTHING else actuator_count if kind in ACTUATOR_KINDS else claw_count
     group = random_group(rng, actuator_count, config) if kind in WAVE_KINDS else (1, 1, 0, 0)

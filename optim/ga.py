@@ -190,21 +190,21 @@ class GeneticAlgorithm(Optimizer):
         return order[: self.config.elite_count]
 
     def _offspring(self, count: int) -> list[Any]:
-        c = self.config
+        c, rng, population = self.config, self.rng, self.population
         out: list[Any] = []
         f = selection_fitness(self.fitness)  # once, not per pair
+        rate = c.opcode_mutation_rate if self.problem.genome_kind == "opcodes" else c.mutation_rate
         while len(out) < count:
             i, j = ops.select(
-                f, 2, self.rng, c.selection, tournament_size=c.tournament_size, rank_pressure=c.rank_pressure,
+                f, 2, rng, c.selection, tournament_size=c.tournament_size, rank_pressure=c.rank_pressure,
                 prepared=True,
-            )
-            a, b = self.population[int(i)], self.population[int(j)]
-            if self.rng.random() < c.crossover_rate:
+            ).tolist()
+            a, b = population[i], population[j]
+            if rng.random() < c.crossover_rate:
                 a, b = self._crossover(a, b)
-            rate = c.opcode_mutation_rate if self.problem.genome_kind == "opcodes" else c.mutation_rate
             for child in (a, b):
                 if len(out) < count:
-                    out.append(self._mutate(child) if self.rng.random() < rate else child)
+                    out.append(self._mutate(child) if rng.random() < rate else child)
         return out
 
     def _crossover(self, a, b):

@@ -12,8 +12,6 @@ Eshelman & Schaffer (1993) for blend crossover BLX-α.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -76,8 +74,11 @@ def select(
     if n == 0:
         raise ValueError("select: expected a non-empty population, got none")
     if method == "tournament":
-        draws = rng.integers(n, size=(count, tournament_size))
-        return draws[np.arange(count), np.argmax(f[draws], axis=1)]
+        # One flat draw (the same stream as size=(count, tournament_size)); each row's first best in Python,
+        # as np.argmax picks it: for a pair of parents NumPy's per-call overhead was most of the cost.
+        draws = rng.integers(n, size=count * tournament_size).tolist()
+        rows = (draws[r : r + tournament_size] for r in range(0, len(draws), tournament_size))
+        return np.array([max(row, key=f.item) for row in rows], dtype=np.int64)
     if method == "roulette":
         finite = np.isfinite(f)
         if not finite.any():
@@ -107,18 +108,30 @@ def one_point_crossover(
     """
     la, lb = len(a.ops), len(b.ops)
     lo, hi = config.min_ops, config.max_ops
-    options = []
-    for i in range(la + 1):
-        # child 1 = a[:i] + b[j:] has i + lb - j ops; child 2 = b[:j] + a[i:] has j + la - i.
-        j_lo = max(0, i + lb - hi, lo - la + i)
-        j_hi = min(lb, i + lb - lo, hi - la + i)
-        if j_lo <= j_hi:
-            options.append((i, j_lo, j_hi))
-    if not options:
+    cuts = crossover_cuts(la, lb, lo, hi)
+    if cuts is None:
         return a, b
-    i, j_lo, j_hi = options[int(rng.integers(len(options)))]
+    i = cuts[0] + int(rng.integers(cuts[1] - cuts[0] + 1))
+    j_lo, j_hi = crossover_partner_cuts(i, la, lb, lo, hi)
     j = int(rng.integers(j_lo, j_hi + 1))
     return OpcodeProgram(a.ops[:i] + b.ops[j:]), OpcodeProgram(b.ops[:j] + a.ops[i:])
+
+
+def crossover_partner_cuts(i: int, la: int, lb: int, lo: int, hi: int) -> tuple[int, int]:
+    """[j_lo, j_hi]: the cuts j of a length-``lb`` parent that, with cut ``i`` of a length-``la`` one, keep
+    both children in [``lo``, ``hi``] ops (child 1 = a[:i] + b[j:] has i + lb − j, child 2 = b[:j] + a[i:]
+    has j + la − i); empty when j_lo > j_hi."""
+    return max(0, i + lb - hi, lo - la + i), min(lb, i + lb - lo, hi - la + i)
+
+
+def crossover_cuts(la: int, lb: int, lo: int, hi: int) -> tuple[int, int] | None:
+    """[i_lo, i_hi]: the cuts i of the first parent that some cut of the second admits
+    (:func:`crossover_partner_cuts` non-empty), in closed form — each pair of its bounds compared; ``None``
+    when there is none."""
+    i_lo, i_hi = max(0, lo - lb, la - hi), min(la, hi, la + lb - lo)
+    if not (2 * lo <= la + lb <= 2 * hi and lo <= hi and i_lo <= i_hi):
+        return None
+    return i_lo, i_hi
 
 
 def replace_op(
@@ -136,17 +149,28 @@ def replace_op(
     return OpcodeProgram(tuple(ops))
 
 
+def _with(op: Op, *, target: int | None = None, magnitude: float | None = None, duration: float | None = None,
+          stride: int | None = None, count: int | None = None, shift: int | None = None,
+          hold: int | None = None) -> Op:
+    """``dataclasses.replace(op, ...)`` for the fields given, built directly (replace costs twice as much, and
+    breeding calls it for every slot a tempo change touches)."""
+    return Op(op.kind, op.target if target is None else target, op.magnitude if magnitude is None else magnitude,
+              op.duration if duration is None else duration, op.stride if stride is None else stride,
+              op.count if count is None else count, op.shift if shift is None else shift,
+              op.hold if hold is None else hold)
+
+
 def regroup_op(op: Op, rng: np.random.Generator, actuator_count: int, config: OpcodeConfig) -> Op:
     """A wave op with one group gene redrawn: its first member, its stride and size, its shift or its hold."""
     stride, count, shift, hold = random_group(rng, actuator_count, config)
     which = int(rng.integers(4))
     if which == 0:
-        return replace(op, target=int(rng.integers(actuator_count)))
+        return _with(op, target=int(rng.integers(actuator_count)))
     if which == 1:
-        return replace(op, stride=stride, count=count)
+        return _with(op, stride=stride, count=count)
     if which == 2:
-        return replace(op, shift=shift)
-    return replace(op, hold=hold)
+        return _with(op, shift=shift)
+    return _with(op, hold=hold)
 
 
 def perturb_op(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig, sigma: float) -> OpcodeProgram:
@@ -162,7 +186,7 @@ def perturb_op(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig,
     magnitude = _clip(float(op.magnitude + noise[0]), 0.0, 1.0)
     duration = _clip(float(op.duration + noise[1] * span), config.min_duration, config.max_duration)
     ops = list(p.ops)
-    ops[k] = replace(op, magnitude=magnitude, duration=duration)
+    ops[k] = _with(op, magnitude=magnitude, duration=duration)
     return OpcodeProgram(tuple(ops))
 
 
@@ -177,7 +201,7 @@ def retime(p: OpcodeProgram, rng: np.random.Generator, config: OpcodeConfig, sig
     factor = float(np.exp(rng.normal(0.0, TEMPO_SCALE * sigma)))
     return OpcodeProgram(
         tuple(
-            replace(op, duration=_clip(op.duration * factor, config.min_duration, config.max_duration))
+            _with(op, duration=_clip(op.duration * factor, config.min_duration, config.max_duration))
             for op in p.ops
         )
     )

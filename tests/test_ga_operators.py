@@ -54,6 +54,23 @@ def test_one_point_crossover_keeps_lengths_and_material(seed, config, channels):
     assert Counter(c1.ops + c2.ops) == Counter(a.ops + b.ops)
 
 
+def test_crossover_cuts_are_the_cuts_that_admit_a_partner_cut():
+    """The closed-form range of first-parent cuts equals, for every small case, the cuts i for which some cut
+    j of the second parent keeps both children within bounds (found by trying every pair)."""
+    for lo in range(1, 7):
+        for hi in range(lo, 9):
+            for la in range(0, 11):
+                for lb in range(0, 11):
+                    fits = [i for i in range(la + 1)
+                            if any(lo <= i + lb - j <= hi and lo <= j + la - i <= hi for j in range(lb + 1))]
+                    cuts = ops.crossover_cuts(la, lb, lo, hi)
+                    assert (list(range(cuts[0], cuts[1] + 1)) if cuts else []) == fits, (la, lb, lo, hi)
+                    for i in fits:
+                        j_lo, j_hi = ops.crossover_partner_cuts(i, la, lb, lo, hi)
+                        assert list(range(j_lo, j_hi + 1)) == [
+                            j for j in range(lb + 1) if lo <= i + lb - j <= hi and lo <= j + la - i <= hi]
+
+
 @FAST
 @given(seeds, opcode_configs, channel_counts)
 def test_opcode_mutations_keep_programs_valid(seed, config, channels):
@@ -174,6 +191,18 @@ def test_selection_prefers_fitter_and_skips_nan(method):
         assert counts[2] == 0
     else:
         assert counts[2] <= counts[0]
+
+
+def test_tournament_picks_each_rows_first_best_as_numpy_argmax_does():
+    """Tournament selection equals the NumPy formulation over the same draws (ties and -inf included): each
+    row of a (count, size) draw keeps its first best contestant."""
+    fitness = np.array([3.0, 1.0, 3.0, -np.inf, np.nan, 2.0, 3.0, 0.0])
+    for seed in range(20):
+        for count, size in ((2, 3), (5, 2), (1, 7)):
+            got = ops.select(fitness, count, np.random.default_rng(seed), "tournament", tournament_size=size)
+            draws = np.random.default_rng(seed).integers(len(fitness), size=(count, size))
+            f = np.where(np.isnan(fitness), -np.inf, fitness)
+            assert got.tolist() == draws[np.arange(count), np.argmax(f[draws], axis=1)].tolist()
 
 
 def test_rank_selection_probabilities_follow_linear_ranking():
