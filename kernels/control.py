@@ -7,6 +7,7 @@ tables into flat arrays; :func:`eval_controller` writes ``State.channel_command`
 from __future__ import annotations
 
 import functools
+import itertools
 import operator
 from collections.abc import Sequence
 from typing import Any, cast
@@ -472,7 +473,8 @@ def _opcode_batch(programs: Sequence[OpcodeProgram], actuators: np.ndarray, claw
     if (w_count == 0 or counts.min() < config.min_ops or slots > config.max_ops
             or w_count * slots * max(width, 1) > _DENSE_LIMIT):
         return None  # the loop reports bad lengths
-    ops = np.array([_OP_FIELDS(op) for p in programs for op in p.ops], dtype=np.float64).reshape(-1, 8)
+    fields = itertools.chain.from_iterable(map(_OP_FIELDS, itertools.chain.from_iterable(p.ops for p in programs)))
+    ops = np.fromiter(fields, dtype=np.float64, count=8 * int(counts.sum())).reshape(-1, 8)
     kind, target, magnitude, duration = (ops[:, j] for j in range(4))
     stride, count, shift, hold = (ops[:, j].astype(np.int64) for j in range(4, 8))
     world = np.repeat(np.arange(w_count), counts)
