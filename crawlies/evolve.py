@@ -25,6 +25,7 @@ from crawlies.runs import (
     RunDirectory,
     WriteBehind,
     build_config,
+    canonical_json,
     read_config_file,
     resume_config,
 )
@@ -346,6 +347,7 @@ class _RunWriter:
         self.writes = writes
         self.digests = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec)}
         self.last_checkpoint: float | None = None  # time.monotonic() when the last checkpoint was due
+        self.trace_json: list[str] = []  # canonical JSON of the trace's entries so far
 
     def __call__(self, progress: Progress) -> None:
         record, opt = progress.record, progress.optimizer
@@ -357,9 +359,15 @@ class _RunWriter:
             )
             self.writes.submit(self.rundir.write_best, doc)
         if self._checkpoint_due(record.iteration, opt.done):
-            payload = {**self.digests, "run": progress.checkpoint().to_dict()}
+            # Each trace entry is encoded once, when it first goes into a checkpoint (records never change).
+            trace = progress.trace
+            if len(self.trace_json) > len(trace):
+                self.trace_json = []
+            self.trace_json += [canonical_json(r.to_dict()) for r in trace[len(self.trace_json):]]
+            payload = {**self.digests, "run": progress.checkpoint().to_dict(trace=False)}
             keep = self.cfg.run.keep_checkpoints
-            self.writes.submit(self.rundir.save_checkpoint, record.iteration, payload, keep=keep)
+            self.writes.submit(self.rundir.save_checkpoint, record.iteration, payload, keep=keep,
+                               trace_json=tuple(self.trace_json))
             self.files["checkpoint"] = self.rundir.checkpoint_path(record.iteration)
             self.last_checkpoint = time.monotonic()
 

@@ -25,6 +25,7 @@ import math
 import os
 import re
 import tomllib
+import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -169,7 +170,7 @@ class EvolveConfig:
     def digest(self) -> str:
         """SHA-256 of everything that shapes the run's results (not ``generations`` or ``device``)."""
         table = {k: v for k, v in self.to_table().items() if k not in RESUMABLE_CHANGES}
-        return hashlib.sha256(_canonical_json(table).encode()).hexdigest()
+        return hashlib.sha256(canonical_json(table).encode()).hexdigest()
 
 
 def _toml_ready(value: Any) -> Any:
@@ -180,8 +181,30 @@ def _toml_ready(value: Any) -> Any:
     return value
 
 
-def _canonical_json(value: Any) -> str:
+def canonical_json(value: Any) -> str:
+    """The canonical JSON a checkpoint's digest is taken over: sorted keys, no spaces."""
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def checkpoint_text(payload: Mapping[str, Any], trace_json: Sequence[str] | None = None) -> str:
+    """A checkpoint file's text for ``payload`` (see :meth:`RunDirectory.save_checkpoint` for ``trace_json``).
+
+    The payload is written in the canonical form its digest is taken over: encoded once, not twice (a
+    256-genome checkpoint is ~100 kB of JSON, a noticeable part of a GPU generation)."""
+    if trace_json is None:
+        canonical = canonical_json(payload)
+    else:
+        if "trace" in payload["run"]:
+            raise ValueError("save_checkpoint: trace_json replaces payload['run']['trace']; got both")
+        token = json.dumps(f"crawlies-trace-{uuid.uuid4().hex}")  # occurs nowhere else in the payload
+        canonical = canonical_json({**payload, "run": {**payload["run"], "trace": json.loads(token)}})
+        canonical = canonical.replace(token, "[" + ",".join(trace_json) + "]", 1)
+    head = json.dumps({
+        "format_version": CHECKPOINT_FORMAT_VERSION,
+        "kind": "crawlies-checkpoint",
+        "sha256": hashlib.sha256(canonical.encode()).hexdigest(),
+    })
+    return f'{head[:-1]}, "payload": {canonical}}}\n'
 
 
 # -- configuration -----------------------------------------------------------------------------------------
@@ -473,18 +496,16 @@ class RunDirectory:
                 found.append((int(m.group(1)), p))
         return sorted(found)
 
-    def save_checkpoint(self, generation: int, payload: Mapping[str, Any], *, keep: int) -> Path:
-        """Write ``checkpoints/gen_XXXX.json`` atomically, then delete all but the newest ``keep``."""
-        payload = {**payload, "generation": generation}
-        # The payload is written in the canonical form its digest is taken over: encoded once, not twice
-        # (a 256-genome checkpoint is ~100 kB of JSON, a noticeable part of a GPU generation).
-        canonical = _canonical_json(payload)
-        head = json.dumps({
-            "format_version": CHECKPOINT_FORMAT_VERSION,
-            "kind": "crawlies-checkpoint",
-            "sha256": hashlib.sha256(canonical.encode()).hexdigest(),
-        })
-        path = atomic_write_text(self.checkpoint_path(generation), f'{head[:-1]}, "payload": {canonical}}}\n')
+    def save_checkpoint(self, generation: int, payload: Mapping[str, Any], *, keep: int,
+                        trace_json: Sequence[str] | None = None) -> Path:
+        """Write ``checkpoints/gen_XXXX.json`` atomically, then delete all but the newest ``keep``.
+
+        ``trace_json``: the :func:`canonical_json` of each entry of the run's trace, which ``payload["run"]``
+        then leaves out. They are spliced into the file as they are, so a long run does not re-encode its
+        whole trace at every checkpoint (by generation 200 of 256 genomes it was 40 % of the file); the
+        file is byte for byte the one the trace itself in ``payload`` would give."""
+        text = checkpoint_text({**payload, "generation": generation}, trace_json)
+        path = atomic_write_text(self.checkpoint_path(generation), text)
         for _, old in self.checkpoints()[:-keep]:
             old.unlink(missing_ok=True)
         return path
@@ -503,7 +524,7 @@ class RunDirectory:
                 f"got {body.get('format_version')!r}"
             )
         payload = body.get("payload")
-        if not isinstance(payload, dict) or hashlib.sha256(_canonical_json(payload).encode()).hexdigest() != body.get(
+        if not isinstance(payload, dict) or hashlib.sha256(canonical_json(payload).encode()).hexdigest() != body.get(
             "sha256"
         ):
             raise CheckpointError(f"checkpoint {path} is corrupt (its SHA-256 does not match its content)")

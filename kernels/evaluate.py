@@ -149,6 +149,7 @@ class Evaluator:
             self._wait_hook = self.on_wait  # called by the first _run between its launch and its wait
             results = [self._run(p) for p in parts]
         else:
+            self._wait_hook = None  # the shards' threads never run it (nor one left by a batch that raised)
             results = list(self._pool.map(self._run, parts))
             if self.on_wait is not None:
                 self.on_wait()

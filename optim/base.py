@@ -337,9 +337,10 @@ class RunCheckpoint:
         """Index of the last completed iteration (-1 if none)."""
         return len(self.trace) - 1
 
-    def to_dict(self) -> dict:
-        return {
-            "trace": [r.to_dict() for r in self.trace],
+    def to_dict(self, *, trace: bool = True) -> dict:
+        """JSON-ready; ``trace=False`` leaves the trace out (for a writer that encodes it entry by entry)."""
+        out: dict[str, Any] = {"trace": [r.to_dict() for r in self.trace]} if trace else {}
+        return out | {
             "rollouts": self.rollouts,
             "wall_seconds": self.wall_seconds,
             "best_metrics": dict(self.best_metrics),

@@ -264,6 +264,16 @@ def test_the_evaluator_runs_its_wait_hook_once_between_launch_and_wait(monkeypat
         evaluator.evaluate(programs)
         assert "hook" not in events
         events.clear()
+    # A small batch (one shard) that fails before its wait leaves no hook behind for the threads of the next.
+    from crawlies.kernels.controllers import Op
+
+    evaluator = ev.Evaluator(spec, Task("walk"), seconds=0.01, device="cpu", threads=2)
+    evaluator.on_wait = lambda: events.append("hook")
+    with pytest.raises(ValueError, match="target"):
+        evaluator.evaluate([OpcodeProgram((Op(1, 999, 0.5, 0.1), Op(0, 0, 0.5, 0.1)))])
+    events.clear()
+    evaluator.evaluate(programs)
+    assert events == ["wait", "wait", "hook"]
 
 
 def test_a_run_error_is_the_one_raised_even_when_a_queued_write_fails_after_it(tmp_path, monkeypatch):
@@ -291,6 +301,51 @@ def test_a_run_error_is_the_one_raised_even_when_a_queued_write_fails_after_it(t
     assert stop.status.value == "stopped_by_callback"
     assert [r["generation"] for r in read_log(tmp_path / "ok" / "log.csv")] == ["0", "1"]
     assert _checkpoint_names(tmp_path / "ok") == ["gen_0000.json", "gen_0001.json"]
+
+
+def test_a_spliced_trace_writes_the_checkpoint_the_inline_trace_would(tmp_path):
+    """save_checkpoint(trace_json=...) splices pre-encoded trace entries into the file: byte for byte the file
+    the trace inside the payload gives (NaN, extra columns and non-ASCII keys included), and it reads back."""
+    import math
+
+    from crawlies.optim.base import IterationRecord
+    from crawlies.runs import RunDirectory, canonical_json
+
+    trace = [IterationRecord(0, -math.inf, math.nan, 1.5, 0.0, 10, 0.25, {"body_lengths": 0.1}),
+             IterationRecord(1, 2.0, 1.0, 1.5, 0.5, 20, 0.5, {"body_lengths": 0.2, "débit": 3.0}, {"island_0": 1.0})]
+    run = {"rollouts": 20, "wall_seconds": 0.5, "best_metrics": {"x": 1.0}, "optimizer": {"a": [1, 2.5, None]}}
+    inline, spliced = RunDirectory(tmp_path / "inline"), RunDirectory(tmp_path / "spliced")
+    for d in (inline, spliced):
+        d.create()
+    a = inline.save_checkpoint(1, {"config_digest": "c", "run": {**run, "trace": [r.to_dict() for r in trace]}},
+                               keep=3)
+    b = spliced.save_checkpoint(1, {"config_digest": "c", "run": run}, keep=3,
+                                trace_json=[canonical_json(r.to_dict()) for r in trace])
+    assert a.read_bytes() == b.read_bytes()
+    assert spliced.read_checkpoint(b)["run"]["trace"][1]["extra"] == {"island_0": 1.0}
+    with pytest.raises(ValueError, match="got both"):
+        spliced.save_checkpoint(2, {"run": {**run, "trace": []}}, keep=3, trace_json=[])
+
+
+@pytest.mark.parametrize("islands", [False, True], ids=["ga", "islands"])
+def test_run_checkpoints_are_the_canonical_encoding_of_their_payload(tmp_path, islands):
+    """Every checkpoint a run writes (its trace spliced in entry by entry) is the canonical encoding of what
+    it holds, with the whole trace up to its generation."""
+    import hashlib
+
+    from crawlies.runs import RunDirectory, canonical_json
+
+    extra = {"islands": 2, "migration_interval": 2, "migrants": 1} if islands else {}
+    out = tmp_path / "run"
+    crawlies.evolve("worm-2d", out=out, seed=5, **{**SMALL, "generations": 4}, **extra)
+    rundir = RunDirectory(out)
+    for generation, path in rundir.checkpoints():
+        payload = rundir.read_checkpoint(path)
+        canonical = canonical_json(payload)
+        head = json.dumps({"format_version": 1, "kind": "crawlies-checkpoint",
+                           "sha256": hashlib.sha256(canonical.encode()).hexdigest()})
+        assert path.read_text() == f'{head[:-1]}, "payload": {canonical}}}\n'
+        assert [r["iteration"] for r in payload["run"]["trace"]] == list(range(generation + 1))
 
 
 @pytest.mark.parametrize("value", ["-1", "nan", "inf", "true", '"10"'])
@@ -472,10 +527,10 @@ def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes_to_the_uninterrupte
              "2", "--device", "cpu", "--quiet"]
     save = RunDirectory.save_checkpoint
 
-    def full_at_3(self, generation, payload, *, keep):
+    def full_at_3(self, generation, payload, *, keep, **kwargs):
         if generation == 3:
             raise OSError(errno.ENOSPC, "No space left on device", str(self.checkpoint_path(generation)))
-        return save(self, generation, payload, keep=keep)
+        return save(self, generation, payload, keep=keep, **kwargs)
 
     broken = tmp_path / "broken"
     monkeypatch.setattr(RunDirectory, "save_checkpoint", full_at_3)
@@ -498,7 +553,7 @@ def test_a_disk_error_before_the_first_checkpoint_is_a_plain_one_line_error(tmp_
 
     from crawlies.runs import RunDirectory
 
-    def full(self, generation, payload, *, keep):
+    def full(self, generation, payload, *, keep, **kwargs):
         raise OSError(errno.EROFS, "Read-only file system")
 
     monkeypatch.setattr(RunDirectory, "save_checkpoint", full)

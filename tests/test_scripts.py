@@ -47,6 +47,15 @@ def test_diag_generation_runs_on_the_cpu(controller):
         assert any(line.startswith(head) and " ms, synchronous " in line for line in lines), res.stdout
 
 
+def test_bench_checkpoint_times_both_encodings_of_the_same_text():
+    """scripts/bench_checkpoint.py checks that the spliced trace gives the whole encoding's text, and times both."""
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_checkpoint.py"), "--generations", "3,30",
+                          "--population", "8", "--repeats", "1"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    lines = [line for line in res.stdout.splitlines() if "generations, 8 genomes: checkpoint" in line]
+    assert len(lines) == 2 and all("ms whole" in line and "ms with the trace spliced" in line for line in lines)
+
+
 def test_probe_wave_gaits_scores_chain_and_radial_grids_and_rejects_other_bodies():
     """probe_wave_gaits.py scores its grid on snake-3d (chain) and starfish-3d (radial), best first; a legged or
     2D creature is a one-line error."""
