@@ -360,10 +360,7 @@ class _RunWriter:
             self.writes.submit(self.rundir.write_best, doc)
         if self._checkpoint_due(record.iteration, opt.done):
             # Each trace entry is encoded once, when it first goes into a checkpoint (records never change).
-            trace = progress.trace
-            if len(self.trace_json) > len(trace):
-                self.trace_json = []
-            self.trace_json += [canonical_json(r.to_dict()) for r in trace[len(self.trace_json):]]
+            self.trace_json += [canonical_json(r.to_dict()) for r in progress.trace[len(self.trace_json):]]
             payload = {**self.digests, "run": progress.checkpoint().to_dict(trace=False)}
             keep = self.cfg.run.keep_checkpoints
             self.writes.submit(self.rundir.save_checkpoint, record.iteration, payload, keep=keep,

@@ -137,9 +137,19 @@ def run_generations(creature: str, n: int, device: str, generations: int, second
     return list(np.diff([0.0, *wall]))
 
 
+def alternate(rounds: int, modes: tuple[bool, bool], run) -> dict[bool, list[float]]:
+    """Per mode, the per-generation walls (generations 2 on) of ``run(mode)`` over ``rounds`` rounds in this
+    process, the two modes' order swapped every round."""
+    walls: dict[bool, list[float]] = {m: [] for m in modes}
+    for r in range(rounds):
+        for mode in modes if r % 2 == 0 else modes[::-1]:
+            walls[mode] += run(mode)[2:]
+    return walls
+
+
 def modelled_kernel(seconds: float):
     """A model of a GPU host for the CPU: one evaluator thread, and each evaluation's wait for its rollouts
-    (after the evaluator's ``on_wait`` hook) lasts until ``seconds`` after the wait began, sleeping (the GIL
+    (the evaluator's ``on_wait`` hook included) lasts until ``seconds`` after the wait began, sleeping (the GIL
     released) — as if a kernel of that length had just been launched. 0: no change."""
     import contextlib
     from unittest import mock
@@ -153,16 +163,16 @@ def modelled_kernel(seconds: float):
     def one_thread(self, *a, **k):
         init(self, *a, **{**k, "threads": 1})
 
-    def wait(self):
+    wait = Evaluator._wait
+
+    def modelled_wait(self):
         launched = time.perf_counter()
-        hook, self._wait_hook = self._wait_hook, None
-        if hook is not None:
-            hook()
+        wait(self)  # the hook, then the (CPU: already finished) rollouts
         time.sleep(max(0.0, launched + seconds - time.perf_counter()))
 
     stack = contextlib.ExitStack()
     stack.enter_context(mock.patch.object(Evaluator, "__init__", one_thread))
-    stack.enter_context(mock.patch.object(Evaluator, "_wait", wait))
+    stack.enter_context(mock.patch.object(Evaluator, "_wait", modelled_wait))
     return stack
 
 
@@ -183,10 +193,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="also time the real GA run with [run] checkpoint_seconds = S (checkpoints at most every "
                              "S seconds instead of every generation)")
     parser.add_argument("--writes-ab", type=int, default=0, metavar="ROUNDS",
-                        help="also compare the real GA run with its run-directory writes done behind it, on a "
-                             "thread, and done synchronously (crawlies.runs.WRITE_BEHIND; by default behind on a GPU "
-                             "only), alternating in this process for ROUNDS rounds (median per-generation wall, "
-                             "generations 2 on)")
+                        help="also compare the real GA run with its run-directory writes deferred into the next "
+                             "generation's kernel and done synchronously (crawlies.runs.WRITE_BEHIND; by default "
+                             "deferred on a GPU only), alternating in this process for ROUNDS rounds (median "
+                             "per-generation wall, generations 2 on)")
     parser.add_argument("--model-kernel-ms", type=float, default=0.0, metavar="MS",
                         help="CPU: model a GPU host in --writes-ab: one evaluator thread, and each evaluation's "
                              "wait for its rollouts lasts until MS ms after their launch, the GIL released (as a "
@@ -243,24 +253,22 @@ def main(argv: list[str] | None = None) -> int:
                       + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
         tiled.SPLIT = default_split
         if args.writes_ab:
-            by_mode: dict[bool, list[float]] = {True: [], False: []}
+
+            def writes(deferred: bool, n: int = n) -> list[float]:
+                runs.WRITE_BEHIND = deferred
+                return run_generations(args.creature, n, args.device, args.generations, args.seconds,
+                                       args.controller)
+
             with modelled_kernel(args.model_kernel_ms / 1e3):
-                for r in range(args.writes_ab):
-                    for behind in (True, False) if r % 2 == 0 else (False, True):
-                        runs.WRITE_BEHIND = behind
-                        by_mode[behind] += run_generations(args.creature, n, args.device, args.generations,
-                                                           args.seconds, args.controller)[2:]
+                by_mode = alternate(args.writes_ab, (True, False), writes)
             runs.WRITE_BEHIND = default_writes
             model = f" (modelled {args.model_kernel_ms:g} ms kernel)" if args.model_kernel_ms else ""
             print(f"writes n={n:6d} {args.controller}{model} median per-generation wall over {len(by_mode[True])} "
                   f"generations: deferred {np.median(by_mode[True]) * 1e3:.1f} ms, "
                   f"synchronous {np.median(by_mode[False]) * 1e3:.1f} ms", flush=True)
         if args.gc_ab:
-            walls: dict[bool, list[float]] = {False: [], True: []}
-            for r in range(args.gc_ab):
-                for automatic_gc in (False, True) if r % 2 == 0 else (True, False):
-                    walls[automatic_gc] += run_generations(args.creature, n, args.device, args.generations,
-                                                           args.seconds, args.controller, automatic_gc)[2:]
+            walls = alternate(args.gc_ab, (False, True), lambda automatic_gc, n=n: run_generations(
+                args.creature, n, args.device, args.generations, args.seconds, args.controller, automatic_gc))
             print(f"gc n={n:6d} {args.controller} median per-generation wall over {len(walls[False])} generations: "
                   f"held {np.median(walls[False]) * 1e3:.1f} ms, automatic {np.median(walls[True]) * 1e3:.1f} ms",
                   flush=True)

@@ -244,12 +244,14 @@ def test_deferred_run_writes_lag_one_generation_and_end_as_synchronous_ones(tmp_
 def test_the_evaluator_runs_its_wait_hook_once_between_launch_and_wait(monkeypatch):
     """Evaluator.on_wait runs once per evaluate: before the wait for the rollouts when one thread evaluates,
     after them when the batch is sharded over threads (CPU)."""
+    import numpy as np
+
     from crawlies.kernels import evaluate as ev
     from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.tasks import Task
 
     spec = crawlies.load_creature("worm-2d")
-    rng = __import__("numpy").random.default_rng(0)
+    rng = np.random.default_rng(0)
     programs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(16)]
     events = []
     sync = ev.wp.synchronize_device
