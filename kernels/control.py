@@ -455,9 +455,14 @@ def _validate_world(w: int, prog: OpcodeProgram, actuator_count: int, claw_count
         raise ValueError(f"world {w}: {exc}") from exc
 
 
-_OP_FIELDS = operator.attrgetter("kind", "target", "magnitude", "duration", "stride", "count", "shift", "hold")
+#: Getters of the Op fields _opcode_batch reads.
+_OP_FIELDS = tuple(
+    map(operator.attrgetter, ("kind", "target", "magnitude", "duration", "stride", "count", "shift", "hold"))
+)
 #: Largest dense (world, slot, channel) table :func:`_opcode_batch` builds before leaving it to the loop.
 _DENSE_LIMIT = 2**25
+#: Most slots :func:`_opcode_batch` forward-fills one at a time (beyond, a fixed number of NumPy calls).
+_FILL_LOOP_SLOTS = 64
 
 
 def _opcode_batch(programs: Sequence[OpcodeProgram], actuators: np.ndarray, claws: np.ndarray):
@@ -473,12 +478,13 @@ def _opcode_batch(programs: Sequence[OpcodeProgram], actuators: np.ndarray, claw
     if (w_count == 0 or counts.min() < config.min_ops or slots > config.max_ops
             or w_count * slots * max(width, 1) > _DENSE_LIMIT):
         return None  # the loop reports bad lengths
-    fields = itertools.chain.from_iterable(map(_OP_FIELDS, itertools.chain.from_iterable(p.ops for p in programs)))
-    ops = np.fromiter(fields, dtype=np.float64, count=8 * int(counts.sum())).reshape(-1, 8)
-    kind, target, magnitude, duration = (ops[:, j] for j in range(4))
-    stride, count, shift, hold = (ops[:, j].astype(np.int64) for j in range(4, 8))
+    flat = list(itertools.chain.from_iterable(p.ops for p in programs))
+    # One array per field (faster than one tuple per op through a single np.fromiter).
+    kind, target, magnitude, duration, *group = (
+        np.fromiter(map(get, flat), dtype=np.float64, count=len(flat)) for get in _OP_FIELDS)
+    stride, count, shift, hold = (x.astype(np.int64) for x in group)
     world = np.repeat(np.arange(w_count), counts)
-    slot = np.arange(len(ops)) - np.repeat(np.cumsum(counts) - counts, counts)
+    slot = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)
     n, a, k = counts[world], actuators[world], claws[world]
 
     # Validation: any doubt goes to the program's own validate(), which names the first bad op.
@@ -491,41 +497,50 @@ def _opcode_batch(programs: Sequence[OpcodeProgram], actuators: np.ndarray, claw
     ok &= np.where(wave, (stride >= 1) & (count >= 1) & (count <= a) & (np.abs(shift) <= config.max_shift)
                    & (hold >= 0) & (hold <= config.max_hold),
                    (stride == 1) & (count == 1) & (shift == 0) & (hold == 0))
-    for w in np.unique(world[~ok]):
-        _validate_world(int(w), programs[w], int(actuators[w]), int(claws[w]))
     if not ok.all():
+        for w in np.unique(world[~ok]):
+            _validate_world(int(w), programs[w], int(actuators[w]), int(claws[w]))
         raise AssertionError("opcodes: the batch validation and OpcodeProgram.validate disagree")
 
     # Writes, in the order OpcodeProgram.slot_writes applies them: by op, then member (and its antagonist).
     members = np.where(wave, count * np.where(hold > 0, 2, 1), np.where(kind == OP_NOTHING, 0, 1))
-    e = np.repeat(np.arange(len(ops)), members)
+    e = np.repeat(np.arange(len(flat)), members)
     j = np.arange(len(e)) - np.repeat(np.cumsum(members) - members, members)
-    held = wave[e] & (hold[e] > 0)
+    ke, me, ne, we = kind[e], magnitude[e], n[e], wave[e]
+    held = we & (hold[e] > 0)
     member, antagonist = np.where(held, j // 2, j), held & (j % 2 == 1)
-    u = np.select([kind[e] == OP_CONTRACT, kind[e] == OP_EXTEND, kind[e] == OP_CLOSE, kind[e] == OP_OPEN,
-                   kind[e] == OP_WAVE_CONTRACT], [-magnitude[e], magnitude[e], 1.0, -1.0, -magnitude[e]],
-                  magnitude[e])
+    claw_op = (ke == OP_CLOSE) | (ke == OP_OPEN)
+    # contract: -magnitude, extend: +magnitude (waves alike), close: +1, open: -1; antagonists the opposite.
+    u = np.where((ke == OP_CONTRACT) | (ke == OP_WAVE_CONTRACT), -me, me)
+    u = np.where(claw_op, np.where(ke == OP_CLOSE, 1.0, -1.0), u)
     u = np.where(antagonist, -u, u)
-    at = (slot[e] + member * shift[e]) % n[e]
-    at = np.where(antagonist, (at + hold[e]) % n[e], at)
+    at = (slot[e] + member * shift[e]) % ne
+    at = np.where(antagonist, (at + hold[e]) % ne, at)
     t = target[e].astype(np.int64)
-    channel = np.where(wave[e], (t + member * stride[e]) % np.maximum(a[e], 1),
-                       np.where((kind[e] == OP_CLOSE) | (kind[e] == OP_OPEN), a[e] + t, t))
+    channel = np.where(we, (t + member * stride[e]) % np.maximum(a[e], 1), np.where(claw_op, a[e] + t, t))
     # The last write of each (world, slot, channel) wins: stable sort by that key keeps write order.
     key = (world[e] * slots + at) * width + channel
     order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
     last = np.ones(len(order), dtype=bool)
-    last[:-1] = key[order][1:] != key[order][:-1]
-    table = np.full((w_count, slots, width), np.nan)
-    table.reshape(-1)[key[order][last]] = u[order][last]
+    last[:-1] = sorted_key[1:] != sorted_key[:-1]
+    first = np.full((w_count, slots, width), np.nan)  # NaN: not written in this slot (a write is never NaN)
+    first.reshape(-1)[sorted_key[last]] = u[order][last]
     # Commands persist: each slot's row is the latest write at or before it (first loop from zeros; later
     # loops from the end of the previous loop, the end state of the first).
-    written = np.where(np.isnan(table), -1, np.arange(slots)[None, :, None])
-    source = np.maximum.accumulate(written, axis=1)
-    first = np.take_along_axis(table, np.maximum(source, 0), axis=1)
-    first = np.where(source >= 0, first, 0.0)
-    end = np.take_along_axis(first, (counts - 1)[:, None, None], axis=1)
-    steady = np.where(source >= 0, first, end)
+    if slots <= _FILL_LOOP_SLOTS:  # a forward fill, slot by slot
+        for s in range(1, slots):
+            row = first[:, s]
+            np.copyto(row, first[:, s - 1], where=np.isnan(row))
+        unwritten = np.isnan(first)  # not written at or before this slot
+    else:  # the same in a fixed number of NumPy calls
+        written = np.where(np.isnan(first), -1, np.arange(slots)[None, :, None])
+        source = np.maximum.accumulate(written, axis=1)
+        first = np.take_along_axis(first, np.maximum(source, 0), axis=1)
+        unwritten = source < 0
+    first[unwritten] = 0.0
+    end = first[np.arange(w_count), counts - 1][:, None, :]
+    steady = np.where(unwritten, end, first)
 
     rows = np.arange(slots)[None, :] < counts[:, None]
     keep = rows[:, :, None] & (np.arange(width)[None, None, :] < channels[:, None, None])

@@ -223,11 +223,15 @@ def _mixed_batch(seed: int, count: int):
     return worlds, programs
 
 
+@pytest.mark.parametrize("fill_loop_slots", [64, 0], ids=["slot-by-slot fill", "accumulate fill"])
 @pytest.mark.parametrize("seed", range(4))
-def test_batched_opcode_compiler_equals_the_program_loop(seed):
-    """The NumPy batch compiler gives the per-program loop's arrays bit for bit (mixed morphologies)."""
+def test_batched_opcode_compiler_equals_the_program_loop(seed, fill_loop_slots, monkeypatch):
+    """The NumPy batch compiler gives the per-program loop's arrays bit for bit (mixed morphologies), with
+    either way of carrying commands forward from slot to slot."""
+    import crawlies.kernels.control as control
     from crawlies.kernels.control import _opcode_batch, _opcode_loop
 
+    monkeypatch.setattr(control, "_FILL_LOOP_SLOTS", fill_loop_slots)
     worlds, programs = _mixed_batch(seed, 64)
     actuators = np.array([s.actuator_count for s in worlds])
     claws = np.array([len(s.claws) for s in worlds])
