@@ -25,9 +25,9 @@ from crawlies.runs import (
     RunDirectory,
     WriteBehind,
     build_config,
-    canonical_json,
     read_config_file,
     resume_config,
+    trace_line,
 )
 
 if TYPE_CHECKING:
@@ -168,6 +168,7 @@ def evolve(
             cfg = _store_creature(rundir, cfg, spec, given=spec_given is not None)
         rundir.write_config(cfg)
         rundir.write_log(checkpoint.trace if checkpoint else ())
+        rundir.write_trace([trace_line(r) for r in checkpoint.trace] if checkpoint else ())
     return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
 
 
@@ -296,8 +297,9 @@ def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks
     evaluator.on_wait = writes.drain if deferred else None
     writers = []
     if rundir is not None:
-        files = {"config": rundir.config_path, "log": rundir.log_path, "best": rundir.best_path}
-        writers.append(_RunWriter(rundir, cfg, spec, problem, files, writes))
+        files = {"config": rundir.config_path, "log": rundir.log_path, "trace": rundir.trace_path,
+                 "best": rundir.best_path}
+        writers.append(_RunWriter(rundir, cfg, spec, problem, files, writes, checkpoint.trace if checkpoint else ()))
     callbacks = [*writers, *callbacks]
     # Every queued write is on disk when the run returns or raises.
     with writes, contextlib.ExitStack() as stack:
@@ -342,29 +344,35 @@ class _RunWriter:
     :class:`~crawlies.runs.WriteBehind`), which on a GPU does it during the next generation's kernel."""
 
     def __init__(self, rundir: RunDirectory, cfg: EvolveConfig, spec, problem, files: dict[str, Path],
-                 writes: WriteBehind) -> None:
+                 writes: WriteBehind, trace: Sequence[IterationRecord] = ()) -> None:
         self.rundir, self.cfg, self.spec, self.problem, self.files = rundir, cfg, spec, problem, files
         self.writes = writes
         self.digests = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec)}
         self.last_checkpoint: float | None = None  # time.monotonic() when the last checkpoint was due
-        self.trace_json: list[str] = []  # canonical JSON of the trace's entries so far
+        # trace.jsonl as the queued writes leave it (``trace``: its lines when the run starts): line count and
+        # running SHA-256, so a checkpoint's digest of it costs nothing however long the trace.
+        self.trace_count = len(trace)
+        self.trace_hash = hashlib.sha256(b"".join(trace_line(r).encode() + b"\n" for r in trace))
 
     def __call__(self, progress: Progress) -> None:
         record, opt = progress.record, progress.optimizer
         self.writes.flush()  # the last generation's writes, if the evaluator's hook has not done them
         self.writes.submit(self.rundir.append_log, record)
+        lines = [trace_line(r) for r in progress.trace[self.trace_count :]]
+        for line in lines:
+            self.trace_hash.update(line.encode() + b"\n")
+        self.trace_count = len(progress.trace)
+        self.writes.submit(self.rundir.append_trace, lines)
         if opt.last_improved_index is not None:
             doc = best_document(
                 self.cfg, self.spec, self.problem, opt.best_genome, opt.best_fitness, progress.best_metrics
             )
             self.writes.submit(self.rundir.write_best, doc)
         if self._checkpoint_due(record.iteration, opt.done):
-            # Each trace entry is encoded once, when it first goes into a checkpoint (records never change).
-            self.trace_json += [canonical_json(r.to_dict()) for r in progress.trace[len(self.trace_json):]]
-            payload = {**self.digests, "run": progress.checkpoint().to_dict(trace=False)}
+            trace = {"trace_count": self.trace_count, "trace_sha256": self.trace_hash.hexdigest()}
+            payload = {**self.digests, "run": progress.checkpoint().to_dict(trace=False) | trace}
             keep = self.cfg.run.keep_checkpoints
-            self.writes.submit(self.rundir.save_checkpoint, record.iteration, payload, keep=keep,
-                               trace_json=tuple(self.trace_json))
+            self.writes.submit(self.rundir.save_checkpoint, record.iteration, payload, keep=keep)
             self.files["checkpoint"] = self.rundir.checkpoint_path(record.iteration)
             self.last_checkpoint = time.monotonic()
 

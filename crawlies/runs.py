@@ -5,12 +5,16 @@ A run directory holds::
     config.toml              the fully resolved configuration (loadable with --config)
     creature.toml            the creature, when it is not a built-in
     log.csv                  one row per generation
+    trace.jsonl              the run's trace: one line per generation, the canonical JSON of its record
     best.json                the best genome so far, with everything needed to replay it
     checkpoints/gen_XXXX.json  the newest few checkpoints, written atomically
 
 Checkpoint files are ``{"format_version", "kind": "crawlies-checkpoint", "sha256", "payload"}``; the
 SHA-256 is over the canonical JSON of ``payload`` (sorted keys, no spaces), so a truncated or altered
-file is detected. This module imports only the standard library at import time (``import crawlies``
+file is detected. Since format version 2 a checkpoint does not repeat the trace: its ``run`` holds
+``trace_count`` (generations so far) and ``trace_sha256`` (the SHA-256 of ``trace.jsonl``'s first
+``trace_count`` lines), so its size stays the same however long the run (a version-1 checkpoint held the
+whole trace and still reads). This module imports only the standard library at import time (``import crawlies``
 stays fast); the kernels and optimizers load when a configuration is resolved.
 """
 
@@ -25,7 +29,6 @@ import math
 import os
 import re
 import tomllib
-import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -42,7 +45,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_FORMAT_VERSION = 1
+CHECKPOINT_FORMAT_VERSION = 2
+#: Checkpoint format versions :meth:`RunDirectory.read_checkpoint` reads (1: the trace inside the checkpoint).
+READABLE_CHECKPOINT_VERSIONS = (1, 2)
 BEST_FORMAT_VERSION = 1
 LOG_COLUMNS = ("generation", "best", "median", "mean", "std", "rollouts", "wall_seconds", "best_body_lengths")
 #: Top-level keys of an evolve configuration, with their defaults (``None``: required or automatic).
@@ -186,21 +191,19 @@ def canonical_json(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 
-def checkpoint_text(payload: Mapping[str, Any], trace_json: Sequence[str] | None = None) -> str:
-    """A checkpoint file's text for ``payload`` (see :meth:`RunDirectory.save_checkpoint` for ``trace_json``).
+def trace_line(record: IterationRecord) -> str:
+    """One generation's line of ``trace.jsonl``: the canonical JSON of its record (no newline)."""
+    return canonical_json(record.to_dict())
+
+
+def checkpoint_text(payload: Mapping[str, Any], *, format_version: int = CHECKPOINT_FORMAT_VERSION) -> str:
+    """A checkpoint file's text for ``payload``.
 
     The payload is written in the canonical form its digest is taken over: encoded once, not twice (a
     256-genome checkpoint is ~100 kB of JSON, a noticeable part of a GPU generation)."""
-    if trace_json is None:
-        canonical = canonical_json(payload)
-    else:
-        if "trace" in payload["run"]:
-            raise ValueError("save_checkpoint: trace_json replaces payload['run']['trace']; got both")
-        token = json.dumps(f"crawlies-trace-{uuid.uuid4().hex}")  # occurs nowhere else in the payload
-        canonical = canonical_json({**payload, "run": {**payload["run"], "trace": json.loads(token)}})
-        canonical = canonical.replace(token, "[" + ",".join(trace_json) + "]", 1)
+    canonical = canonical_json(payload)
     head = json.dumps({
-        "format_version": CHECKPOINT_FORMAT_VERSION,
+        "format_version": format_version,
         "kind": "crawlies-checkpoint",
         "sha256": hashlib.sha256(canonical.encode()).hexdigest(),
     })
@@ -437,10 +440,12 @@ class RunDirectory:
         self.config_path = self.path / "config.toml"
         self.creature_path = self.path / "creature.toml"
         self.log_path = self.path / "log.csv"
+        self.trace_path = self.path / "trace.jsonl"
         self.best_path = self.path / "best.json"
         self.checkpoint_dir = self.path / "checkpoints"
         #: ``log.csv``'s columns; :meth:`write_config` sets them from the configuration.
         self.log_columns: tuple[str, ...] = LOG_COLUMNS
+        self._trace_lines: list[bytes] | None = None  # trace.jsonl as read once for resuming, split in lines
 
     def holds_run(self) -> bool:
         return self.config_path.exists()
@@ -481,6 +486,51 @@ class RunDirectory:
             fh.flush()
             os.fsync(fh.fileno())
 
+    # -- trace.jsonl ----------------------------------------------------------------------------------
+    def write_trace(self, lines: Sequence[str]) -> Path:
+        """Rewrite ``trace.jsonl`` with exactly these lines (:func:`trace_line` of each record; at the start
+        and on resume)."""
+        self._trace_lines = None
+        return atomic_write_text(self.trace_path, "".join(line + "\n" for line in lines))
+
+    def append_trace(self, lines: Sequence[str]) -> None:
+        """Append lines to ``trace.jsonl``; :meth:`save_checkpoint` makes them durable before a checkpoint
+        that counts them (a line no checkpoint counts yet is not needed to resume)."""
+        self._trace_lines = None
+        with open(self.trace_path, "a", encoding="utf-8", newline="\n") as fh:
+            fh.write("".join(line + "\n" for line in lines))
+
+    def _sync_trace(self) -> None:
+        if self.trace_path.exists():
+            with open(self.trace_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+
+    def _checkpoint_trace(self, path: Path, run: Mapping[str, Any]) -> list[Any]:
+        """The trace a version-2 checkpoint counts: the first ``trace_count`` lines of ``trace.jsonl``, checked
+        against its ``trace_sha256``; raises :class:`CheckpointError` when they are missing or differ."""
+        count, digest = run.get("trace_count"), run.get("trace_sha256")
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0 or not isinstance(digest, str):
+            raise CheckpointError(f"checkpoint {path}: expected trace_count (an integer >= 0) and trace_sha256")
+        if self._trace_lines is None:
+            try:
+                self._trace_lines = self.trace_path.read_bytes().split(b"\n")[:-1]  # the complete lines
+            except OSError as exc:
+                raise CheckpointError(f"checkpoint {path}: its trace {self.trace_path} is unreadable ({exc})") from exc
+        lines = self._trace_lines[:count]
+        if len(lines) < count:
+            raise CheckpointError(
+                f"checkpoint {path}: {self.trace_path} holds {len(lines)} of its {count} generations (truncated)"
+            )
+        if hashlib.sha256(b"".join(line + b"\n" for line in lines)).hexdigest() != digest:
+            raise CheckpointError(
+                f"checkpoint {path}: {self.trace_path} is corrupt (its first {count} lines do not match the "
+                "checkpoint's SHA-256)"
+            )
+        try:
+            return [json.loads(line) for line in lines]
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:  # only if the digest was forged
+            raise CheckpointError(f"checkpoint {path}: {self.trace_path} is unreadable ({exc})") from exc
+
     # -- checkpoints ----------------------------------------------------------------------------------
     def checkpoint_path(self, generation: int) -> Path:
         return self.checkpoint_dir / f"gen_{generation:04d}.json"
@@ -496,32 +546,32 @@ class RunDirectory:
                 found.append((int(m.group(1)), p))
         return sorted(found)
 
-    def save_checkpoint(self, generation: int, payload: Mapping[str, Any], *, keep: int,
-                        trace_json: Sequence[str] | None = None) -> Path:
-        """Write ``checkpoints/gen_XXXX.json`` atomically, then delete all but the newest ``keep``.
+    def save_checkpoint(self, generation: int, payload: Mapping[str, Any], *, keep: int) -> Path:
+        """Write ``checkpoints/gen_XXXX.json`` atomically (``trace.jsonl`` made durable first, so the lines the
+        checkpoint counts are on disk before it is), then delete all but the newest ``keep``.
 
-        ``trace_json``: the :func:`canonical_json` of each entry of the run's trace, which ``payload["run"]``
-        then leaves out. They are spliced into the file as they are, so a long run does not re-encode its
-        whole trace at every checkpoint (by generation 200 of 256 genomes it was 40 % of the file); the
-        file is byte for byte the one the trace itself in ``payload`` would give."""
-        text = checkpoint_text({**payload, "generation": generation}, trace_json)
+        ``payload["run"]`` holds ``trace_count`` and ``trace_sha256`` instead of the trace (see the module
+        docstring): by generation 200 of 256 genomes the trace was 40 % of a checkpoint, and it kept growing."""
+        text = checkpoint_text({**payload, "generation": generation})
+        self._sync_trace()
         path = atomic_write_text(self.checkpoint_path(generation), text)
         for _, old in self.checkpoints()[:-keep]:
             old.unlink(missing_ok=True)
         return path
 
     def read_checkpoint(self, path: Path) -> dict[str, Any]:
-        """The payload of one checkpoint; raises :class:`CheckpointError` naming the file and the problem."""
+        """The payload of one checkpoint, its ``run`` with the ``trace`` (a version-2 checkpoint's read from
+        ``trace.jsonl``); raises :class:`CheckpointError` naming the file and the problem."""
         try:
             body = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise CheckpointError(f"checkpoint {path} is unreadable ({exc})") from exc
         if not isinstance(body, dict) or body.get("kind") != "crawlies-checkpoint":
             raise CheckpointError(f"checkpoint {path} is not a crawlies checkpoint")
-        if body.get("format_version") != CHECKPOINT_FORMAT_VERSION:
+        version = body.get("format_version")
+        if isinstance(version, bool) or version not in READABLE_CHECKPOINT_VERSIONS:
             raise CheckpointError(
-                f"checkpoint {path}: format_version: expected {CHECKPOINT_FORMAT_VERSION}, "
-                f"got {body.get('format_version')!r}"
+                f"checkpoint {path}: format_version: expected one of {READABLE_CHECKPOINT_VERSIONS}, got {version!r}"
             )
         payload = body.get("payload")
         if not isinstance(payload, dict) or hashlib.sha256(canonical_json(payload).encode()).hexdigest() != body.get(
@@ -533,6 +583,10 @@ class RunDirectory:
             raise CheckpointError(
                 f"checkpoint {path}: generation: expected {int(m.group(1))}, got {payload.get('generation')!r}"
             )
+        run = payload.get("run")
+        if version >= 2 and isinstance(run, dict):
+            run = {k: v for k, v in run.items() if k not in ("trace_count", "trace_sha256")}
+            payload = {**payload, "run": {**run, "trace": self._checkpoint_trace(path, payload["run"])}}
         return payload
 
     # -- best.json ------------------------------------------------------------------------------------

@@ -1,28 +1,29 @@
-"""What encoding one checkpoint costs as a run's trace grows: the whole payload encoded at once (the trace
-inside it) against the run writer's way (each trace entry encoded once, when it first goes into a
-checkpoint, and spliced in: ``crawlies.runs.checkpoint_text(..., trace_json=...)``), for a 256-genome
-op-code population.
+"""What one checkpoint costs as a run's trace grows, for a 256-genome op-code population: a format-1
+checkpoint (the whole trace inside it, encoded at once) against format 2 (the trace in ``trace.jsonl``, one
+line appended per generation; the checkpoint holds only the line count and their SHA-256).
 
     python scripts/bench_checkpoint.py [--generations 200,2000] [--population 256] [--repeats 7]
 
-Both give the same text (checked); the figure is the best of ``--repeats`` of encoding one checkpoint whose
-last trace entry is the only one not encoded yet. Writing the file and its fsync are not included.
+Per trace length: each checkpoint's size and the best of ``--repeats`` of encoding it (format 2: also what
+each generation adds, encoding its trace line and updating the running SHA-256). Writing the files and
+their fsyncs are not included.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 import time
 
 
-def time_checkpoint(generations: int, population: int, repeats: int) -> tuple[int, float, float]:
-    """(checkpoint size [bytes], best seconds encoded whole, best seconds with the trace spliced)."""
+def time_checkpoint(generations: int, population: int, repeats: int) -> dict[str, float]:
+    """Sizes [bytes] and best seconds of both formats' checkpoints after ``generations`` generations."""
     import numpy as np
 
     from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.optim.base import IterationRecord, RunCheckpoint
-    from crawlies.runs import canonical_json, checkpoint_text
+    from crawlies.runs import checkpoint_text, trace_line
 
     rng = np.random.default_rng(0)
     optimizer = {"population": [OpcodeProgram.random(rng, 12, 4).to_dict() for _ in range(population)],
@@ -33,27 +34,30 @@ def time_checkpoint(generations: int, population: int, repeats: int) -> tuple[in
                   for i in range(generations))
     checkpoint = RunCheckpoint(trace, population * generations, 0.05 * generations, metrics, optimizer)
     head = {"config_digest": "-", "generation": generations - 1}
-    encoded = [canonical_json(r.to_dict()) for r in trace[:-1]]
+    running = hashlib.sha256(b"".join(trace_line(r).encode() + b"\n" for r in trace[:-1]))
 
-    def whole() -> str:
-        return checkpoint_text({**head, "run": checkpoint.to_dict()})
+    def version_1() -> str:
+        return checkpoint_text({**head, "run": checkpoint.to_dict()}, format_version=1)
 
-    def spliced() -> str:
-        entries = [*encoded, canonical_json(trace[-1].to_dict())]
-        return checkpoint_text({**head, "run": checkpoint.to_dict(trace=False)}, entries)
+    def per_generation():
+        digest = running.copy()
+        digest.update(trace_line(trace[-1]).encode() + b"\n")
+        return digest
 
-    text = whole()
-    if spliced() != text:
-        raise AssertionError("the two encodings differ")
-    times = []
-    for fn in (whole, spliced):
-        best = float("inf")
+    def version_2() -> str:
+        counted = {"trace_count": generations, "trace_sha256": per_generation().hexdigest()}
+        return checkpoint_text({**head, "run": checkpoint.to_dict(trace=False) | counted})
+
+    def best(fn) -> float:
+        out = float("inf")
         for _ in range(repeats):
             t0 = time.perf_counter()
             fn()
-            best = min(best, time.perf_counter() - t0)
-        times.append(best)
-    return len(text.encode()), times[0], times[1]
+            out = min(out, time.perf_counter() - t0)
+        return out
+
+    return {"bytes_1": len(version_1().encode()), "bytes_2": len(version_2().encode()),
+            "seconds_1": best(version_1), "seconds_2": best(version_2), "line_seconds": best(per_generation)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,9 +67,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args(argv)
     for n in (int(g) for g in args.generations.split(",")):
-        size, whole, spliced = time_checkpoint(n, args.population, args.repeats)
-        print(f"{n:6d} generations, {args.population} genomes: checkpoint {size / 1e3:6.0f} kB, encoded "
-              f"{whole * 1e3:7.1f} ms whole, {spliced * 1e3:6.1f} ms with the trace spliced", flush=True)
+        t = time_checkpoint(n, args.population, args.repeats)
+        print(f"{n:6d} generations, {args.population} genomes: format 1 {t['bytes_1'] / 1e3:6.0f} kB encoded in "
+              f"{t['seconds_1'] * 1e3:6.1f} ms; format 2 {t['bytes_2'] / 1e3:6.0f} kB in "
+              f"{t['seconds_2'] * 1e3:5.1f} ms (+ {t['line_seconds'] * 1e6:.0f} us per generation for its trace line)",
+              flush=True)
     return 0
 
 

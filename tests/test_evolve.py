@@ -41,10 +41,14 @@ def test_evolve_improves_on_the_random_initial_population():
 
 
 def test_run_directory_files(tmp_path):
-    """A run writes config.toml, log.csv (one row per generation), best.json and the last few checkpoints."""
+    """A run writes config.toml, log.csv (one row per generation), trace.jsonl (the same, every record
+    whole), best.json and the last few checkpoints."""
     out = tmp_path / "run"
     result = crawlies.evolve("worm-2d", controller="cpg", out=out, seed=2, **SMALL)
-    assert sorted(p.name for p in out.iterdir()) == ["best.json", "checkpoints", "config.toml", "log.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["best.json", "checkpoints", "config.toml", "log.csv",
+                                                     "trace.jsonl"]
+    lines = (out / "trace.jsonl").read_text().splitlines()
+    assert [json.loads(line) for line in lines] == [r.to_dict() for r in result.trace]
     rows = read_log(out / "log.csv")
     assert list(rows[0]) == ["generation", "best", "median", "mean", "std", "rollouts", "wall_seconds",
                              "best_body_lengths"]
@@ -305,34 +309,11 @@ def test_a_run_error_is_the_one_raised_even_when_a_queued_write_fails_after_it(t
     assert _checkpoint_names(tmp_path / "ok") == ["gen_0000.json", "gen_0001.json"]
 
 
-def test_a_spliced_trace_writes_the_checkpoint_the_inline_trace_would(tmp_path):
-    """save_checkpoint(trace_json=...) splices pre-encoded trace entries into the file: byte for byte the file
-    the trace inside the payload gives (NaN, extra columns and non-ASCII keys included), and it reads back."""
-    import math
-
-    from crawlies.optim.base import IterationRecord
-    from crawlies.runs import RunDirectory, canonical_json
-
-    trace = [IterationRecord(0, -math.inf, math.nan, 1.5, 0.0, 10, 0.25, {"body_lengths": 0.1}),
-             IterationRecord(1, 2.0, 1.0, 1.5, 0.5, 20, 0.5, {"body_lengths": 0.2, "débit": 3.0}, {"island_0": 1.0})]
-    run = {"rollouts": 20, "wall_seconds": 0.5, "best_metrics": {"x": 1.0}, "optimizer": {"a": [1, 2.5, None]}}
-    inline, spliced = RunDirectory(tmp_path / "inline"), RunDirectory(tmp_path / "spliced")
-    for d in (inline, spliced):
-        d.create()
-    a = inline.save_checkpoint(1, {"config_digest": "c", "run": {**run, "trace": [r.to_dict() for r in trace]}},
-                               keep=3)
-    b = spliced.save_checkpoint(1, {"config_digest": "c", "run": run}, keep=3,
-                                trace_json=[canonical_json(r.to_dict()) for r in trace])
-    assert a.read_bytes() == b.read_bytes()
-    assert spliced.read_checkpoint(b)["run"]["trace"][1]["extra"] == {"island_0": 1.0}
-    with pytest.raises(ValueError, match="got both"):
-        spliced.save_checkpoint(2, {"run": {**run, "trace": []}}, keep=3, trace_json=[])
-
-
 @pytest.mark.parametrize("islands", [False, True], ids=["ga", "islands"])
-def test_run_checkpoints_are_the_canonical_encoding_of_their_payload(tmp_path, islands):
-    """Every checkpoint a run writes (its trace spliced in entry by entry) is the canonical encoding of what
-    it holds, with the whole trace up to its generation."""
+def test_run_checkpoints_count_the_trace_instead_of_holding_it(tmp_path, islands):
+    """Every checkpoint a run writes (format 2) is the canonical encoding of its payload, which holds the
+    number of trace.jsonl lines so far and their SHA-256 instead of the trace; read back, it has the whole
+    trace up to its generation."""
     import hashlib
 
     from crawlies.runs import RunDirectory, canonical_json
@@ -341,13 +322,96 @@ def test_run_checkpoints_are_the_canonical_encoding_of_their_payload(tmp_path, i
     out = tmp_path / "run"
     crawlies.evolve("worm-2d", out=out, seed=5, **{**SMALL, "generations": 4}, **extra)
     rundir = RunDirectory(out)
+    lines = (out / "trace.jsonl").read_bytes().splitlines(keepends=True)
+    assert len(lines) == 5
     for generation, path in rundir.checkpoints():
-        payload = rundir.read_checkpoint(path)
+        payload = json.loads(path.read_text())["payload"]
         canonical = canonical_json(payload)
-        head = json.dumps({"format_version": 1, "kind": "crawlies-checkpoint",
+        head = json.dumps({"format_version": 2, "kind": "crawlies-checkpoint",
                            "sha256": hashlib.sha256(canonical.encode()).hexdigest()})
         assert path.read_text() == f'{head[:-1]}, "payload": {canonical}}}\n'
-        assert [r["iteration"] for r in payload["run"]["trace"]] == list(range(generation + 1))
+        run = payload["run"]
+        assert "trace" not in run and run["trace_count"] == generation + 1
+        assert run["trace_sha256"] == hashlib.sha256(b"".join(lines[: generation + 1])).hexdigest()
+        trace = rundir.read_checkpoint(path)["run"]["trace"]
+        assert [r["iteration"] for r in trace] == list(range(generation + 1))
+        assert trace == [json.loads(line) for line in lines[: generation + 1]]
+
+
+def test_a_checkpoint_is_written_only_after_the_trace_lines_it_counts_are_durable(tmp_path, monkeypatch):
+    """save_checkpoint fsyncs trace.jsonl (appended without fsync) before it writes the checkpoint file."""
+    import crawlies.runs as runs
+
+    events: list[str] = []
+    sync, write = runs.RunDirectory._sync_trace, runs.atomic_write_text
+
+    def synced(self):
+        events.append(f"fsync trace.jsonl ({len(self.trace_path.read_text().splitlines())} lines)")
+        sync(self)
+
+    def written(path, text):
+        events.append(f"write {Path(path).name}")
+        return write(path, text)
+
+    monkeypatch.setattr(runs.RunDirectory, "_sync_trace", synced)
+    monkeypatch.setattr(runs, "atomic_write_text", written)
+    crawlies.evolve("worm-2d", out=tmp_path / "run", **{**SMALL, "generations": 1})
+    checkpoints = [e for e in events if "gen_" in e or "fsync" in e]
+    assert checkpoints == ["fsync trace.jsonl (1 lines)", "write gen_0000.json",
+                           "fsync trace.jsonl (2 lines)", "write gen_0001.json"]
+
+
+def test_a_version_1_checkpoint_resumes_and_the_run_goes_on_in_version_2(tmp_path):
+    """A run directory from before format 2 (the trace inside each checkpoint, no trace.jsonl) resumes and
+    ends as the uninterrupted run; its trace.jsonl is written from the checkpoint's trace."""
+    from crawlies.runs import RunDirectory, checkpoint_text
+
+    full, old = tmp_path / "full", tmp_path / "old"
+    crawlies.evolve("worm-2d", out=full, **{**SMALL, "generations": 5})
+    crawlies.evolve("worm-2d", out=old, **SMALL)
+    rundir = RunDirectory(old)
+    for _, path in rundir.checkpoints():  # rewrite every checkpoint as a version-1 writer would have
+        payload = rundir.read_checkpoint(path)
+        payload["run"] = {k: v for k, v in payload["run"].items()}
+        path.write_text(checkpoint_text(payload, format_version=1))
+        assert '"trace_count"' not in path.read_text() and '"trace":[' in path.read_text()
+    (old / "trace.jsonl").unlink()
+    result = crawlies.evolve(out=old, resume=True, generations=5)
+    assert result.resumed_from.name == "gen_0003.json" and result.skipped_checkpoints == ()
+    assert _best(old) == _best(full) and _log_without_wall(old / "log.csv") == _log_without_wall(full / "log.csv")
+    assert [json.loads(line)["iteration"] for line in (old / "trace.jsonl").read_text().splitlines()] == list(range(6))
+    assert json.loads((old / "checkpoints" / "gen_0005.json").read_text())["format_version"] == 2
+
+
+@pytest.mark.parametrize("damage", ["altered", "truncated", "missing"])
+def test_a_damaged_trace_falls_back_to_the_checkpoints_it_still_matches(tmp_path, caplog, damage):
+    """trace.jsonl altered in its last line, or cut to two lines: the checkpoints that count the damaged
+    lines are skipped, naming trace.jsonl, and the run resumes from an older one and ends the same; with
+    trace.jsonl gone no checkpoint is usable, and the error names it."""
+    out = tmp_path / "run"
+    crawlies.evolve("worm-2d", out=out, **SMALL)
+    expected_best, expected_log = _best(out), _log_without_wall(out / "log.csv")
+    trace = out / "trace.jsonl"
+    lines = trace.read_text().splitlines(keepends=True)
+    if damage == "missing":
+        trace.unlink()
+        with pytest.raises(ValueError, match="no usable checkpoint") as info:
+            crawlies.evolve(out=out, resume=True)
+        assert str(info.value).count("trace.jsonl is unreadable") == 3
+        return
+    if damage == "altered":
+        trace.write_text("".join(lines[:-1]) + lines[-1].replace('"iteration":3', '"iteration":4'))
+    else:
+        trace.write_text("".join(lines[:2]) + lines[2][:10])
+    with caplog.at_level(logging.WARNING, logger="crawlies.evolve"):
+        result = crawlies.evolve(out=out, resume=True)
+    want = {"altered": ("gen_0002.json", ["gen_0003.json"], "corrupt"),
+            "truncated": ("gen_0001.json", ["gen_0003.json", "gen_0002.json"], "truncated")}[damage]
+    assert result.resumed_from.name == want[0]
+    assert [p.name for p, _ in result.skipped_checkpoints] == want[1]
+    assert any("trace.jsonl" in m and want[2] in m for m in caplog.messages)
+    assert _best(out) == expected_best and _log_without_wall(out / "log.csv") == expected_log
+    assert [json.loads(line)["iteration"] for line in trace.read_text().splitlines()] == [0, 1, 2, 3]
 
 
 @pytest.mark.parametrize("value", ["-1", "nan", "inf", "true", '"10"'])
@@ -372,7 +436,7 @@ def _corrupt(path: Path, how: str) -> None:
         path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     else:  # valid JSON, altered content
         body = json.loads(path.read_text())
-        body["payload"]["run"]["trace"][-1]["best"] += 1.0
+        body["payload"]["run"]["rollouts"] += 1
         path.write_text(json.dumps(body))
 
 

@@ -47,13 +47,19 @@ def test_diag_generation_runs_on_the_cpu(controller):
         assert any(line.startswith(head) and " ms, synchronous " in line for line in lines), res.stdout
 
 
-def test_bench_checkpoint_times_both_encodings_of_the_same_text():
-    """scripts/bench_checkpoint.py checks that the spliced trace gives the whole encoding's text, and times both."""
-    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_checkpoint.py"), "--generations", "3,30",
+def test_bench_checkpoint_sizes_and_times_both_checkpoint_formats():
+    """scripts/bench_checkpoint.py reports both formats' checkpoint sizes and encoding times per trace length:
+    format 1's grows with the trace, format 2's does not."""
+    import re
+
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_checkpoint.py"), "--generations", "3,300",
                           "--population", "8", "--repeats", "1"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
-    lines = [line for line in res.stdout.splitlines() if "generations, 8 genomes: checkpoint" in line]
-    assert len(lines) == 2 and all("ms whole" in line and "ms with the trace spliced" in line for line in lines)
+    pattern = r"generations, 8 genomes: format 1 +(\d+) kB encoded in .* ms; format 2 +(\d+) kB in .* per generation"
+    sizes = [tuple(map(int, m.groups())) for m in map(re.compile(pattern).search, res.stdout.splitlines()) if m]
+    assert len(sizes) == 2, res.stdout
+    (short_1, short_2), (long_1, long_2) = sizes
+    assert long_1 > 10 * short_1 and long_2 == short_2, sizes
 
 
 def test_probe_wave_gaits_scores_chain_and_radial_grids_and_rejects_other_bodies():
