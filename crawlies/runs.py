@@ -584,9 +584,10 @@ class RunDirectory:
                 f"checkpoint {path}: generation: expected {int(m.group(1))}, got {payload.get('generation')!r}"
             )
         run = payload.get("run")
-        if version >= 2 and isinstance(run, dict):
-            run = {k: v for k, v in run.items() if k not in ("trace_count", "trace_sha256")}
-            payload = {**payload, "run": {**run, "trace": self._checkpoint_trace(path, payload["run"])}}
+        if version >= 2 and isinstance(run, dict):  # the trace it counts, in place of the count
+            trace = self._checkpoint_trace(path, run)
+            rest = {k: v for k, v in run.items() if k not in ("trace_count", "trace_sha256")}
+            payload = {**payload, "run": {**rest, "trace": trace}}
         return payload
 
     # -- best.json ------------------------------------------------------------------------------------

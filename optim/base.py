@@ -338,7 +338,7 @@ class RunCheckpoint:
         return len(self.trace) - 1
 
     def to_dict(self, *, trace: bool = True) -> dict:
-        """JSON-ready; ``trace=False`` leaves the trace out (for a writer that encodes it entry by entry)."""
+        """JSON-ready; ``trace=False`` leaves the trace out (a run directory keeps it in ``trace.jsonl``)."""
         out: dict[str, Any] = {"trace": [r.to_dict() for r in self.trace]} if trace else {}
         return out | {
             "rollouts": self.rollouts,

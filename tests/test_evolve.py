@@ -371,8 +371,7 @@ def test_a_version_1_checkpoint_resumes_and_the_run_goes_on_in_version_2(tmp_pat
     crawlies.evolve("worm-2d", out=old, **SMALL)
     rundir = RunDirectory(old)
     for _, path in rundir.checkpoints():  # rewrite every checkpoint as a version-1 writer would have
-        payload = rundir.read_checkpoint(path)
-        payload["run"] = {k: v for k, v in payload["run"].items()}
+        payload = rundir.read_checkpoint(path)  # its run with the trace, read from trace.jsonl
         path.write_text(checkpoint_text(payload, format_version=1))
         assert '"trace_count"' not in path.read_text() and '"trace":[' in path.read_text()
     (old / "trace.jsonl").unlink()
