@@ -18,7 +18,7 @@ from crawlies.creatures.spec import CreatureSpec
 from crawlies.kernels.control import compile_control
 from crawlies.kernels.controllers import Program
 from crawlies.kernels.evaluate import Evaluator
-from crawlies.kernels.rollout import new_state, rollout
+from crawlies.kernels.rollout import check_memory_fits, new_state, rollout
 from crawlies.kernels.tasks import Score, Task, add_loop_penalty, controller_period, loop_mismatch
 
 #: Frames recorded per second for the loop penalty (poses between frames are interpolated).
@@ -51,6 +51,15 @@ class LoopScoringEvaluator(Evaluator):
         """Fitness and metrics for each program, the loop penalty included."""
         programs = list(programs)
         self._mismatch = {}
+        frames = self.steps // self.record_every + 1
+        # Every shard's poses at once (float32 on the device; on the host that array and its float64 copy),
+        # refused before any is simulated.
+        check_memory_fits(
+            frames * len(programs) * self.creature.node_count * 12,
+            self.device,
+            f"loop scoring: {frames:,} frames of {len(programs)} world(s) of {self.creature.node_count} nodes",
+            "evaluate a shorter duration (--seconds), a smaller population or without the loop term (--loop-weight 0)",
+        )
         base = super().evaluate(programs)
         # Keyed by program object: a program listed twice is simulated twice, identically.
         return add_loop_penalty(self.task, base, np.array([self._mismatch[id(p)] for p in programs]))

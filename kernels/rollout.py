@@ -130,6 +130,29 @@ def _recorder_columns(cm: CompiledModel) -> tuple[tuple[str, int, type], ...]:
     )
 
 
+def check_memory_fits(need: int, device: str, what: str, advice: str, host_copies: int = RECORDING_HOST_COPIES) -> None:
+    """Refuse, before anything is allocated, ``need`` bytes of device arrays that the memory left cannot hold.
+
+    On the host they count ``host_copies`` times (the arrays themselves on the CPU, their NumPy copies);
+    on a CUDA device once, against its free memory.
+
+    Raises:
+        ValueError: ``"{what} need about X GiB, more than the Y GiB of free memory; {advice}"``.
+    """
+    limits = []
+    host = available_host_memory()
+    if host is not None:
+        limits.append((need * host_copies, host, "memory"))
+    if device.startswith("cuda"):
+        limits.append((need, int(wp.get_device(device).free_memory), f"{device} memory"))
+    for needed, free, where in limits:
+        if needed > free:
+            raise ValueError(
+                f"{what} need about {needed / 2**30:.1f} GiB, more than the {free / 2**30:.1f} GiB of free {where}; "
+                f"{advice}"
+            )
+
+
 def check_recording_fits(cm: CompiledModel, frames: int) -> None:
     """Refuse, before allocating anything, a recording larger than the memory left for it.
 
@@ -137,19 +160,12 @@ def check_recording_fits(cm: CompiledModel, frames: int) -> None:
         ValueError: with the frame count, the bytes needed and the bytes free.
     """
     need = frames * sum(width * wp.types.type_size_in_bytes(dtype) for _, width, dtype in _recorder_columns(cm))
-    limits = []
-    host = available_host_memory()
-    if host is not None:
-        limits.append((need * RECORDING_HOST_COPIES, host, "memory"))
-    if cm.device.startswith("cuda"):
-        limits.append((need, int(wp.get_device(cm.device).free_memory), f"{cm.device} memory"))
-    for needed, free, where in limits:
-        if needed > free:
-            raise ValueError(
-                f"recording: {frames:,} frames of {cm.world_count} world(s) need about {needed / 2**30:.1f} GiB, "
-                f"more than the {free / 2**30:.1f} GiB of free {where}; record fewer frames (a larger "
-                "record_every, a lower --fps) or a shorter duration"
-            )
+    check_memory_fits(
+        need,
+        cm.device,
+        f"recording: {frames:,} frames of {cm.world_count} world(s)",
+        "record fewer frames (a larger record_every, a lower --fps) or a shorter duration",
+    )
 
 
 def new_recorder(cm: CompiledModel, steps: int, every: int) -> Recorder:

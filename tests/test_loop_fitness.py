@@ -169,3 +169,40 @@ def test_evolve_with_a_loop_task_replays_its_fitness(tmp_path):
     assert Task("jump").label == "jump"
     assert again.score.loop_mismatch is not None
     assert again.fitness == pytest.approx(again.score.distance[0] - 20.0 * again.score.loop_mismatch[0])
+
+
+def test_loop_scoring_larger_than_free_memory_is_refused_before_anything_is_simulated(monkeypatch, capsys, tmp_path):
+    """The loop evaluator records every world's poses: a batch whose frames cannot fit in the memory left
+    gets a clear error (the CLI's one line) before it is simulated, not the OOM killer mid-run."""
+    import crawlies.kernels.rollout as rollout_mod
+    from crawlies.cli import main
+    from crawlies.kernels.rollout import RECORDING_HOST_COPIES
+
+    spec = load_creature("quadruped-2d")
+    config = CpgConfig()
+    rng = np.random.default_rng(5)
+    programs = [
+        CpgProgram.from_vector(rng.random(config.dimension(spec.channel_count)), spec.channel_count, config)
+        for _ in range(4)
+    ]
+    loop_eval = make_evaluator(spec, Task("walk", loop_weight=1.0, loop_window=1.0), seconds=1.0, device="cpu",
+                               threads=2)
+    frames = loop_eval.steps // loop_eval.record_every + 1
+    need = frames * 4 * spec.node_count * 12 * RECORDING_HOST_COPIES  # every shard's float32 vec3 poses
+    simulated = []
+    monkeypatch.setattr(loop_eval, "_run", lambda part: simulated.append(part))
+    monkeypatch.setattr(rollout_mod, "available_host_memory", lambda: need - 1)
+    with pytest.raises(ValueError, match=rf"loop scoring: {frames} frames of 4 world\(s\) of {spec.node_count} "
+                                         r"nodes need .* free memory; .*--loop-weight 0"):
+        loop_eval.evaluate(programs)
+    assert simulated == []
+    monkeypatch.undo()
+    monkeypatch.setattr(rollout_mod, "available_host_memory", lambda: need + 1)
+    assert np.all(np.isfinite(loop_eval.evaluate(programs).fitness))
+    monkeypatch.setattr(rollout_mod, "available_host_memory", lambda: 10**6)
+    argv = ["evolve", "--creature", "worm-2d", "--loop-weight", "1", "--seconds", "100", "--population", "4",
+            "--generations", "0", "--quiet", "--out", str(tmp_path / "run")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "loop scoring:" in err and "--loop-weight 0" in err
+    assert not (tmp_path / "run" / "best.json").exists()
