@@ -39,12 +39,15 @@ class StepStability:
         element: The stiffest single element, as a phrase such as ``"bone 3 (nodes 0-1)"`` (or the ground
             contact, when its per-kilogram stiffness is what limits the step).
         element_max_dt: That element's own largest stable step [s], as if it alone held its end nodes.
+        element_kind: What that element is: ``"bone"``, ``"muscle"``, ``"claw"``, ``"angular spring"``,
+            ``"ground"`` or ``"none"`` (a creature with nothing stiff).
     """
 
     dt: float
     max_dt: float
     element: str
     element_max_dt: float
+    element_kind: str = "none"
 
     @property
     def stable(self) -> bool:
@@ -59,7 +62,7 @@ class StepStability:
         """One line: the verdict, with the stiffest element when unstable."""
         if self.stable:
             return f"stable step up to about {self.max_dt:.3g} s ({self.margin:.3g}× the time step of {self.dt:g} s)"
-        fix = ("lower those [sim] settings" if self.element.startswith("the ground") else
+        fix = ("lower those [sim] settings" if self.element_kind == "ground" else
                "lower its stiffness or damping, raise its nodes' masses")
         return (f"the time step of {self.dt:g} s is above this creature's stable step, about {self.max_dt:.3g} s: "
                 f"the simulation would blow up (or, on the ground, bounce); its stiffest element is {self.element} "
@@ -137,23 +140,25 @@ def step_stability(spec: CreatureSpec, options: SimOptions | None = None) -> Ste
     max_dt = max_stable_step(_largest_per_mass(k_mat, inv_sqrt_m), _largest_per_mass(c_mat, inv_sqrt_m))
     m, q = spec.masses, spec.rest_positions[:, : spec.dims]
     # Each element alone: its mode's stiffness and damping per unit mass are k and c times gᵀ M⁻¹ g.
-    candidates: list[tuple[str, float, float, float]] = []  # (element, k, c, gᵀ M⁻¹ g)
+    candidates: list[tuple[str, str, float, float, float]] = []  # (kind, element, k, c, gᵀ M⁻¹ g)
     groups: tuple[tuple[str, Sequence[Bone | Muscle]], ...] = (("bone", spec.bones), ("muscle", spec.muscles))
     for kind, group in groups:
         for i, s in enumerate(group):
-            candidates.append((f"{kind} {i} (nodes {s.a}-{s.b})", s.stiffness, s.damping, 1.0 / m[s.a] + 1.0 / m[s.b]))
+            inv = 1.0 / m[s.a] + 1.0 / m[s.b]
+            candidates.append((kind, f"{kind} {i} (nodes {s.a}-{s.b})", s.stiffness, s.damping, inv))
     for i, claw in enumerate(spec.claws):
-        candidates.append((f"claw {i} (node {claw.node})", claw.stiffness, claw.damping, 1.0 / m[claw.node]))
+        candidates.append(("claw", f"claw {i} (node {claw.node})", claw.stiffness, claw.damping, 1.0 / m[claw.node]))
     for i, a in enumerate(spec.angular_springs):
         ga, gc = _angle_gradients(q[a.a] - q[a.b], q[a.c] - q[a.b])
         inv = float(ga @ ga / m[a.a] + (ga + gc) @ (ga + gc) / m[a.b] + gc @ gc / m[a.c])
-        candidates.append((f"angular spring {i} (nodes {a.a}-{a.b}-{a.c})", a.stiffness, a.damping, inv))
+        name = f"angular spring {i} (nodes {a.a}-{a.b}-{a.c})"
+        candidates.append(("angular spring", name, a.stiffness, a.damping, inv))
     # the contact law: per-kilogram stiffness and damping on every node
-    candidates.append((f"the ground contact ([sim] ground_stiffness {o.ground_stiffness:g}, ground_damping "
+    candidates.append(("ground", f"the ground contact ([sim] ground_stiffness {o.ground_stiffness:g}, ground_damping "
                        f"{o.ground_damping:g}, per kg)", o.ground_stiffness, o.ground_damping, 1.0))
-    element, element_dt = "none", math.inf
-    for name, k, c, inv in candidates:
+    element_kind, element, element_dt = "none", "none", math.inf
+    for kind, name, k, c, inv in candidates:
         h = max_stable_step(k * inv, c * inv)
         if h < element_dt:
-            element, element_dt = name, h
-    return StepStability(float(o.dt), float(max_dt), element, float(element_dt))
+            element_kind, element, element_dt = kind, name, h
+    return StepStability(float(o.dt), float(max_dt), element, float(element_dt), element_kind)

@@ -69,7 +69,7 @@ def test_angular_spring_estimate_matches_the_simulator():
     b.angular_spring(p[0], p[1], p[2], stiffness=30.0, damping=0.0)
     spec = b.build()
     est = step_stability(spec, SimOptions(**AIR))
-    assert est.element == "angular spring 0 (nodes 0-1-2)"
+    assert est.element == "angular spring 0 (nodes 0-1-2)" and est.element_kind == "angular spring"
     # the bones are 60 times softer, so the hinge's own limit is nearly the creature's
     assert est.max_dt == pytest.approx(est.element_max_dt, rel=0.01) and est.max_dt < est.element_max_dt
     for factor, stable in [(0.97, True), (1.03, False)]:
@@ -103,7 +103,8 @@ def test_a_stiff_bone_is_named_as_the_culprit():
     stiff = spec.bones[3].__class__(**{**spec.bones[3].__dict__, "stiffness": 1e12})
     bad = spec.__class__(**{**spec.__dict__, "bones": (*spec.bones[:3], stiff, *spec.bones[4:])})
     est = step_stability(bad)
-    assert not est.stable and est.element == f"bone 3 (nodes {stiff.a}-{stiff.b})"
+    assert not est.stable and est.element == f"bone 3 (nodes {stiff.a}-{stiff.b})" and est.element_kind == "bone"
+    assert "raise its nodes' masses" in est.message()
     assert "blow up" in est.message() and "bone 3" in est.message()
 
 
@@ -121,7 +122,8 @@ def test_a_ground_too_stiff_for_the_step_is_named_as_the_culprit():
         if stable:
             assert top < 0.085, top  # the worm's top rail rests at 0.08 m
         else:
-            assert est.element.startswith("the ground contact") and top > 1.0, top
+            assert est.element.startswith("the ground contact") and est.element_kind == "ground" and top > 1.0, top
+            assert "lower those [sim] settings" in est.message()
             assert est.element_max_dt == pytest.approx(2.0 / math.sqrt(1e8))
 
 
@@ -134,5 +136,6 @@ def test_a_stiff_claw_is_named_and_its_anchor_spring_counts_on_its_node():
     b.claw(j, strength=5.0, stiffness=4e6, damping=0.0)
     spec = b.build()
     est = step_stability(spec, SimOptions(**AIR))
-    assert est.element == "claw 0 (node 1)" and est.element_max_dt == pytest.approx(2.0 / math.sqrt(4e6 / 0.2))
+    assert est.element == "claw 0 (node 1)" and est.element_kind == "claw"
+    assert est.element_max_dt == pytest.approx(2.0 / math.sqrt(4e6 / 0.2))
     assert not est.stable and est.max_dt <= est.element_max_dt
