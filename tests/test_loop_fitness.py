@@ -116,15 +116,17 @@ def test_add_loop_penalty_subtracts_the_weighted_mismatch():
         add_loop_penalty(Task("walk"), base, np.zeros(2))
 
 
+def _random_cpg(spec, count: int, *, seed: int) -> list[CpgProgram]:
+    config = CpgConfig()
+    rng = np.random.default_rng(seed)
+    return [CpgProgram.from_vector(rng.random(config.dimension(spec.channel_count)), spec.channel_count, config)
+            for _ in range(count)]
+
+
 def test_loop_scoring_evaluator_adds_the_penalty_to_the_plain_distance():
     """Recording frames leaves the physics alone: same distances as a plain evaluation, minus the weighted mismatch."""
     spec = load_creature("quadruped-2d")
-    config = CpgConfig()
-    rng = np.random.default_rng(3)
-    programs = [
-        CpgProgram.from_vector(rng.random(config.dimension(spec.channel_count)), spec.channel_count, config)
-        for _ in range(3)
-    ]
+    programs = _random_cpg(spec, 3, seed=3)
     programs.append(programs[0])  # the same program twice scores the same
     task = Task("walk", loop_weight=20.0, loop_window=1.0)
     loop_eval = make_evaluator(spec, task, seconds=3.0, device="cpu", threads=1)
@@ -179,12 +181,7 @@ def test_loop_scoring_larger_than_free_memory_is_refused_before_anything_is_simu
     from crawlies.kernels.rollout import RECORDING_HOST_COPIES
 
     spec = load_creature("quadruped-2d")
-    config = CpgConfig()
-    rng = np.random.default_rng(5)
-    programs = [
-        CpgProgram.from_vector(rng.random(config.dimension(spec.channel_count)), spec.channel_count, config)
-        for _ in range(4)
-    ]
+    programs = _random_cpg(spec, 4, seed=5)
     loop_eval = make_evaluator(spec, Task("walk", loop_weight=1.0, loop_window=1.0), seconds=1.0, device="cpu",
                                threads=2)
     frames = loop_eval.steps // loop_eval.record_every + 1
