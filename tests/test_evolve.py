@@ -685,3 +685,4 @@ def test_the_summary_names_a_file_creature_by_its_own_name(tmp_path, capsys, mon
     out = capsys.readouterr().out
     assert code == 0 and 'creature = "creature.toml"' in (tmp_path / "run" / "config.toml").read_text()
     assert any(line.startswith("my-worm / walk / opcodes: best fitness") for line in out.splitlines()), out
+    assert " after 1 generation, 6 rollouts, " in out, out

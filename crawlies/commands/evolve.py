@@ -134,9 +134,11 @@ def _run(args) -> int:
         skipped = ", ".join(p.name for p, _ in result.skipped_checkpoints)
         print(f"resumed from {result.resumed_from}" + (f" (unusable, see the warning: {skipped})" if skipped else ""))
     m = result.metrics
+    generations = len(result.trace) - 1
     print(
         f"{result.creature_name} / {cfg.task.name} / {cfg.controller}: best fitness {result.fitness!r} {cfg.task.unit}"
-        f" ({m.get('body_lengths', float('nan')):.3f} body lengths) after {len(result.trace) - 1} generations,"
+        f" ({m.get('body_lengths', float('nan')):.3f} body lengths) after {generations} "
+        f"generation{'' if generations == 1 else 's'},"
         f" {result.rollouts} rollouts, {result.wall_seconds:.1f} s"
     )
     for name, path in result.files.items():
