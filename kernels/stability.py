@@ -12,8 +12,10 @@ through the joint angle's gradient, every node pressed into the ground (the cont
 stiffness and damping) and every claw gripping (its anchor spring) — and applies the criterion to the
 largest eigenvalues of M⁻¹K and M⁻¹C. For a single spring (or any system whose K and C share their modes)
 that is exact; in general it is an estimate, since the stiffest and the most damped modes need not be
-the same. Friction needs no term: the contact law clamps it so it never reverses a node within a step.
-Muscles keep their stiffness whatever their commanded length, so the estimate holds for any controller.
+the same. The largest eigenvalues come from a dense eigensolve for small bodies and from Lanczos iteration
+on the sparse matrices beyond :data:`DENSE_DOFS` coordinates. Friction needs no term: the contact law
+clamps it so it never reverses a node within a step. Muscles keep their stiffness whatever their commanded
+length, so the estimate holds for any controller.
 """
 
 from __future__ import annotations
@@ -76,38 +78,61 @@ def max_stable_step(stiffness: float, damping: float) -> float:
     return (math.sqrt(damping * damping + 4.0 * stiffness) - damping) / stiffness
 
 
-def linearised_matrices(spec: CreatureSpec, options: SimOptions | None = None) -> tuple[NDArray, NDArray]:
-    """(K, C) of the creature at rest, each (dims · nodes)² [N/m, N s/m]: coordinates x, y (, z) per node."""
-    o = options or SimOptions()
-    d = spec.dims
-    n = spec.node_count * d
-    k_mat, c_mat = np.zeros((n, n)), np.zeros((n, n))
-    q = spec.rest_positions[:, :d]
+#: Degrees of freedom up to which the largest eigenvalues come from a dense eigensolve (exact, and quick at
+#: this size); larger creatures use Lanczos iteration on the sparse matrices, whose cost grows with the
+#: element count instead of the cube of the node count.
+DENSE_DOFS = 1000
+#: Relative tolerance of the Lanczos eigenvalues (ARPACK's residual criterion): a step estimate needs no more.
+LANCZOS_TOL = 1e-5
 
-    def add(nodes: list[int], grads: list[NDArray], k: float, c: float) -> None:
-        # a generalised coordinate s(q) with gradient g: force −k g gᵀ δq − c g gᵀ δv, on its nodes' blocks only
-        idx = np.concatenate([np.arange(i * d, (i + 1) * d) for i in nodes])
-        g = np.concatenate(grads)
-        outer = np.outer(g, g)
-        block = np.ix_(idx, idx)
-        k_mat[block] += k * outer
-        c_mat[block] += c * outer
+
+def _triplets(spec: CreatureSpec, o: SimOptions) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """(rows, cols, K values, C values) of K and C at rest, duplicates to be summed."""
+    d = spec.dims
+    q = spec.rest_positions[:, :d]
+    parts: list[tuple[NDArray, NDArray, NDArray, NDArray]] = []
+
+    def add(idx: NDArray, g: NDArray, k: NDArray, c: NDArray) -> None:
+        # generalised coordinates s(q) with gradients g (E, L) on coordinates idx (E, L): each adds
+        # −k g gᵀ δq − c g gᵀ δv on its own coordinates only
+        outer = g[:, :, None] * g[:, None, :]
+        rows = np.broadcast_to(idx[:, :, None], outer.shape)
+        cols = np.broadcast_to(idx[:, None, :], outer.shape)
+        parts.append((rows.ravel(), cols.ravel(), (k[:, None, None] * outer).ravel(),
+                      (c[:, None, None] * outer).ravel()))
+
+    def coords(nodes: NDArray) -> NDArray:  # (E, n) node indices -> (E, n · d) coordinate indices
+        return (nodes[:, :, None] * d + np.arange(d)).reshape(len(nodes), -1)
 
     springs: list[Bone | Muscle] = [*spec.bones, *spec.muscles]
-    for s in springs:
-        u = q[s.b] - q[s.a]
-        u = u / max(float(np.linalg.norm(u)), 1e-12)
-        add([s.a, s.b], [-u, u], s.stiffness, s.damping)
+    if springs:
+        ends = np.array([(s.a, s.b) for s in springs])
+        u = q[ends[:, 1]] - q[ends[:, 0]]
+        u = u / np.maximum(np.linalg.norm(u, axis=1), 1e-12)[:, None]
+        add(coords(ends), np.concatenate([-u, u], axis=1), np.array([s.stiffness for s in springs]),
+            np.array([s.damping for s in springs]))
     for a in spec.angular_springs:
         ga, gc = _angle_gradients(q[a.a] - q[a.b], q[a.c] - q[a.b])
-        add([a.a, a.b, a.c], [ga, -(ga + gc), gc], a.stiffness, a.damping)
-    for i, node in enumerate(spec.nodes):  # pressed into the ground: stiffness and damping per kilogram
-        k_mat[i * d + 1, i * d + 1] += node.mass * o.ground_stiffness
-        c_mat[i * d + 1, i * d + 1] += node.mass * o.ground_damping
-    for claw in spec.claws:  # gripping: an isotropic anchor spring
-        sl = slice(claw.node * d, (claw.node + 1) * d)
-        k_mat[sl, sl] += claw.stiffness * np.eye(d)
-        c_mat[sl, sl] += claw.damping * np.eye(d)
+        add(coords(np.array([[a.a, a.b, a.c]])), np.concatenate([ga, -(ga + gc), gc])[None],
+            np.array([a.stiffness]), np.array([a.damping]))
+    masses = spec.masses
+    vertical = np.arange(spec.node_count) * d + 1  # pressed into the ground: stiffness and damping per kilogram
+    parts.append((vertical, vertical, masses * o.ground_stiffness, masses * o.ground_damping))
+    if spec.claws:  # gripping: an isotropic anchor spring
+        claw_coords = coords(np.array([[claw.node] for claw in spec.claws])).ravel()
+        parts.append((claw_coords, claw_coords, np.repeat([claw.stiffness for claw in spec.claws], d),
+                      np.repeat([claw.damping for claw in spec.claws], d)))
+    rows, cols, kv, cv = (np.concatenate(column) for column in zip(*parts, strict=True))
+    return rows.astype(np.int64), cols.astype(np.int64), kv.astype(np.float64), cv.astype(np.float64)
+
+
+def linearised_matrices(spec: CreatureSpec, options: SimOptions | None = None) -> tuple[NDArray, NDArray]:
+    """(K, C) of the creature at rest, each (dims · nodes)² [N/m, N s/m]: coordinates x, y (, z) per node."""
+    rows, cols, kv, cv = _triplets(spec, options or SimOptions())
+    n = spec.node_count * spec.dims
+    k_mat, c_mat = np.zeros((n, n)), np.zeros((n, n))
+    np.add.at(k_mat, (rows, cols), kv)
+    np.add.at(c_mat, (rows, cols), cv)
     return k_mat, c_mat
 
 
@@ -125,19 +150,41 @@ def _angle_gradients(u: NDArray, v: NDArray) -> tuple[NDArray, NDArray]:
     return (uh * c - vh) / (lu * sn), (vh * c - uh) / (lv * sn)
 
 
-def _largest_per_mass(mat: NDArray, inv_sqrt_m: NDArray) -> float:
-    """Largest eigenvalue of M⁻¹ A, from the symmetric M^-1/2 A M^-1/2."""
-    if not mat.any():
+def _largest_per_mass(rows: NDArray, cols: NDArray, values: NDArray, inv_sqrt_m: NDArray, *,
+                      dense: bool | None = None) -> float:
+    """Largest eigenvalue of M⁻¹ A, from the symmetric M^-1/2 A M^-1/2 (A given as summed triplets):
+    a dense eigensolve up to :data:`DENSE_DOFS` coordinates (or when ``dense``), Lanczos beyond."""
+    n = inv_sqrt_m.size
+    if not values.any():
         return 0.0
-    return float(np.linalg.eigvalsh(inv_sqrt_m[:, None] * mat * inv_sqrt_m[None, :])[-1])
+    scaled = values * inv_sqrt_m[rows] * inv_sqrt_m[cols]
+    if (n <= DENSE_DOFS) if dense is None else dense:
+        mat = np.zeros((n, n))
+        np.add.at(mat, (rows, cols), scaled)
+        return float(np.linalg.eigvalsh(mat)[-1])
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+
+    mat = coo_matrix((scaled, (rows, cols)), shape=(n, n)).tocsr()
+    try:
+        # a seeded start (ARPACK's own is random per call), generic enough not to miss a symmetric body's
+        # antisymmetric stiffest mode, as a uniform vector could
+        start = np.random.default_rng(0).standard_normal(n)
+        top = eigsh(mat, k=1, which="LA", tol=LANCZOS_TOL, v0=start, return_eigenvectors=False)
+    except ArpackNoConvergence as exc:  # rare; its best estimate if it has one, else the exact answer
+        if len(exc.eigenvalues):
+            return float(np.max(exc.eigenvalues))
+        return _largest_per_mass(rows, cols, values, inv_sqrt_m, dense=True)
+    return float(top[-1])
 
 
 def step_stability(spec: CreatureSpec, options: SimOptions | None = None) -> StepStability:
     """Estimate whether ``options.dt`` is a stable step for ``spec`` (module docstring: how)."""
     o = options or SimOptions()
-    k_mat, c_mat = linearised_matrices(spec, o)
+    rows, cols, kv, cv = _triplets(spec, o)
     inv_sqrt_m = np.repeat(1.0 / np.sqrt(spec.masses), spec.dims)
-    max_dt = max_stable_step(_largest_per_mass(k_mat, inv_sqrt_m), _largest_per_mass(c_mat, inv_sqrt_m))
+    max_dt = max_stable_step(_largest_per_mass(rows, cols, kv, inv_sqrt_m),
+                             _largest_per_mass(rows, cols, cv, inv_sqrt_m))
     m, q = spec.masses, spec.rest_positions[:, : spec.dims]
     # Each element alone: its mode's stiffness and damping per unit mass are k and c times gᵀ M⁻¹ g.
     candidates: list[tuple[str, str, float, float, float]] = []  # (kind, element, k, c, gᵀ M⁻¹ g)

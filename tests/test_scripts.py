@@ -63,6 +63,23 @@ def test_bench_checkpoint_sizes_and_times_both_checkpoint_formats():
     assert long_1 > 10 * short_1 and long_2 == short_2, sizes
 
 
+def test_bench_stability_times_both_eigensolves_and_they_agree():
+    """scripts/bench_stability.py: a small bar stays on the dense path, a larger one takes Lanczos, and both
+    give the forced dense eigensolve's largest stable step."""
+    import re
+
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_stability.py"), "--cells", "20,90",
+                          "--repeats", "1"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    lines = res.stdout.splitlines()
+    assert len(lines) == 2, res.stdout
+    assert lines[0].startswith("    84 nodes    265 springs: as run (dense) "), res.stdout
+    assert lines[1].startswith("   364 nodes   1175 springs: as run (Lanczos) "), res.stdout
+    for line in lines:
+        rel = re.search(r"relative difference (\S+)\)$", line)
+        assert rel and float(rel.group(1)) < 1e-6, line
+
+
 def test_probe_wave_gaits_scores_chain_and_radial_grids_and_rejects_other_bodies():
     """probe_wave_gaits.py scores its grid on snake-3d (chain) and starfish-3d (radial), best first; a legged or
     2D creature is a one-line error."""

@@ -139,3 +139,60 @@ def test_a_stiff_claw_is_named_and_its_anchor_spring_counts_on_its_node():
     assert est.element == "claw 0 (node 1)" and est.element_kind == "claw"
     assert est.element_max_dt == pytest.approx(2.0 / math.sqrt(4e6 / 0.2))
     assert not est.stable and est.max_dt <= est.element_max_dt
+
+
+@pytest.mark.parametrize("name", BUILTIN_CREATURES)
+def test_lanczos_and_the_dense_eigensolve_agree_and_the_matrices_are_the_elements_sum(name):
+    """Large creatures get their largest eigenvalues from Lanczos iteration on sparse matrices; on every
+    built-in (damped, with claws, angular springs, ground) it agrees with the dense eigensolve, and K and C are
+    symmetric positive semi-definite with each spring's k (or c) times (g gᵀ) summed in (checked on the
+    first bone's entry with its partner, −k ûᵢ ûⱼ summed over everything that couples those coordinates)."""
+    import crawlies.kernels.stability as stability
+
+    spec = load_creature(name)
+    rows, cols, kv, cv = stability._triplets(spec, SimOptions())
+    inv_sqrt_m = np.repeat(1.0 / np.sqrt(spec.masses), spec.dims)
+    for values in (kv, cv):
+        dense = stability._largest_per_mass(rows, cols, values, inv_sqrt_m, dense=True)
+        lanczos = stability._largest_per_mass(rows, cols, values, inv_sqrt_m, dense=False)
+        assert lanczos == pytest.approx(dense, rel=1e-4) and dense > 0
+    k_mat, c_mat = stability.linearised_matrices(spec)
+    for mat in (k_mat, c_mat):
+        np.testing.assert_allclose(mat, mat.T, atol=1e-9 * abs(mat).max())
+        assert np.linalg.eigvalsh(mat)[0] > -1e-9 * abs(mat).max()
+    d = spec.dims
+    q = spec.rest_positions[:, :d]
+    bone = spec.bones[0]
+    expected = 0.0  # K[a·d, b·d + 1]: only springs joining a and b couple those two coordinates
+    for s in [*spec.bones, *spec.muscles]:
+        if {s.a, s.b} == {bone.a, bone.b}:
+            u = (q[s.b] - q[s.a]) / np.linalg.norm(q[s.b] - q[s.a])
+            expected -= s.stiffness * u[0] * u[1]
+    if not spec.angular_springs:
+        assert k_mat[bone.a * d, bone.b * d + 1] == pytest.approx(expected, rel=1e-12, abs=1e-9)
+
+
+def test_a_large_creature_uses_lanczos_and_gets_the_dense_answer(monkeypatch):
+    """Past DENSE_DOFS coordinates the estimate takes the Lanczos path (the dense one grows with the cube of
+    the node count) and gives the dense path's largest stable step."""
+    import crawlies.kernels.stability as stability
+
+    b = CreatureBuilder(3, "chain")
+    rng = np.random.default_rng(2)
+    for i in range(400):  # a zig-zag chain with random masses and stiffnesses: no two modes alike
+        b.node((0.05 * i, 0.1 + 0.03 * (i % 2), 0.02 * rng.standard_normal()), mass=float(rng.uniform(0.05, 0.2)))
+        if i:
+            b.bone(i - 1, i, stiffness=float(rng.uniform(1e3, 1e4)), damping=float(rng.uniform(0.0, 5.0)))
+        if i > 1:
+            b.muscle(i - 2, i)
+    spec = b.build()
+    assert spec.node_count * 3 > stability.DENSE_DOFS
+    dense_solves = []
+    real = np.linalg.eigvalsh
+    monkeypatch.setattr(np.linalg, "eigvalsh", lambda a: dense_solves.append(a.shape) or real(a))
+    fast = step_stability(spec)
+    assert dense_solves == []
+    monkeypatch.setattr(stability, "DENSE_DOFS", 10**6)
+    exact = step_stability(spec)
+    assert dense_solves == [(1200, 1200)] * 2
+    assert fast.max_dt == pytest.approx(exact.max_dt, rel=1e-6) and fast.element == exact.element
