@@ -32,6 +32,7 @@ def _expected_output(code: str) -> list[str]:
 
 
 def test_the_api_tour_prints_what_the_readme_says(tmp_path, monkeypatch):
+    """Each print in the tour prints its comment; the run it evolves replays its fitness exactly."""
     code = _tour()
     expected = _expected_output(code)
     assert len(expected) == 4
