@@ -171,10 +171,12 @@ def _largest_per_mass(rows: NDArray, cols: NDArray, values: NDArray, inv_sqrt_m:
         # antisymmetric stiffest mode, as a uniform vector could
         start = np.random.default_rng(0).standard_normal(n)
         top = eigsh(mat, k=1, which="LA", tol=LANCZOS_TOL, v0=start, return_eigenvectors=False)
-    except ArpackNoConvergence as exc:  # rare; its best estimate if it has one, else the exact answer
+    except ArpackNoConvergence as exc:
+        # Rare. Its converged estimate if it has one, else Gershgorin's bound (the largest absolute row sum):
+        # it can only overstate the stiffness, so the step errs on the safe side, and it needs no dense matrix.
         if len(exc.eigenvalues):
             return float(np.max(exc.eigenvalues))
-        return _largest_per_mass(rows, cols, values, inv_sqrt_m, dense=True)
+        return float(abs(mat).sum(axis=1).max())
     return float(top[-1])
 
 

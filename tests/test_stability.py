@@ -196,3 +196,27 @@ def test_a_large_creature_uses_lanczos_and_gets_the_dense_answer(monkeypatch):
     exact = step_stability(spec)
     assert dense_solves == [(1200, 1200)] * 2
     assert fast.max_dt == pytest.approx(exact.max_dt, rel=1e-6) and fast.element == exact.element
+
+
+def test_lanczos_without_convergence_falls_back_to_a_safe_bound(monkeypatch):
+    """If ARPACK does not converge, its converged estimate is used, else Gershgorin's bound, which is never
+    below the largest eigenvalue (a smaller, safe step) and needs no dense matrix."""
+    import scipy.sparse.linalg as sla
+
+    import crawlies.kernels.stability as stability
+
+    spec = load_creature("hexapod-3d")
+    rows, cols, kv, _ = stability._triplets(spec, SimOptions())
+    inv_sqrt_m = np.repeat(1.0 / np.sqrt(spec.masses), spec.dims)
+    exact = stability._largest_per_mass(rows, cols, kv, inv_sqrt_m, dense=True)
+
+    def no_convergence(found):
+        def eigsh(*args, **kwargs):
+            raise sla.ArpackNoConvergence("no convergence", np.array(found), np.zeros((0, 0)))
+        return eigsh
+
+    monkeypatch.setattr(sla, "eigsh", no_convergence([0.5 * exact]))
+    assert stability._largest_per_mass(rows, cols, kv, inv_sqrt_m, dense=False) == 0.5 * exact
+    monkeypatch.setattr(sla, "eigsh", no_convergence([]))
+    bound = stability._largest_per_mass(rows, cols, kv, inv_sqrt_m, dense=False)
+    assert exact <= bound < 10.0 * exact
