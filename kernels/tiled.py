@@ -34,8 +34,10 @@ from crawlies.kernels.physics import (
 
 wp.set_module_options({"enable_backward": False})
 
-#: Default layout of :func:`build_incidence` (its ``split`` argument).
-SPLIT = False
+#: Default layout of :func:`build_incidence` (its ``split`` argument). Split, since it first ran on a GPU
+#: (NVIDIA H200, 2026-12-18, benchmarks/sim-gpu.md): 256 quadruped-3d worlds × 10 s took 25.7 ms of kernel
+#: against the gather layout's 69.2 ms, and a GA generation 35 ms against 81 ms.
+SPLIT = True
 #: Most lanes a world may take: CUDA's limit on threads per block.
 MAX_LANES = 1024
 

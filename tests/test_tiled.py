@@ -195,7 +195,7 @@ def test_tiled_records_the_fused_kernels_frames(device, unstable, unstable_spec)
                       record=(wp.zeros((3, cm.node_count), dtype=wp.vec3, device=device), every))
 
 
-def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device):
+def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device, split):
     """The loop-aware walk scores a batch the same whether its frames come from the tiled or the fused kernel."""
     from crawlies.kernels.loop_fitness import LoopScoringEvaluator
 
@@ -205,8 +205,12 @@ def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device):
     fused = LoopScoringEvaluator(spec, task, seconds=1.5, device=device, path="fused", threads=1).evaluate(progs)
     tiled = LoopScoringEvaluator(spec, task, seconds=1.5, device=device, path="tiled").evaluate(progs)
     assert np.ptp(fused.loop_mismatch) > 0
-    np.testing.assert_allclose(tiled.loop_mismatch, fused.loop_mismatch, atol=1e-4)
-    np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=5e-3)
+    # On the CPU the layouts are bit-identical to the fused kernel. On CUDA the split layout sums each node's
+    # spring forces in lane order, a different rounding from the fused kernel's, which 1.5 s of contacts
+    # amplify: 1.5e-4 m of loop mismatch (0.1 %) on an H200, 2026-12-18.
+    mismatch_tol = 1e-3 if split and device.startswith("cuda") else 1e-4
+    np.testing.assert_allclose(tiled.loop_mismatch, fused.loop_mismatch, atol=mismatch_tol)
+    np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=5e-3 + task.loop_weight * mismatch_tol)
 
 
 def _chain(nodes: int):
