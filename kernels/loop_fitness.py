@@ -45,19 +45,20 @@ class LoopScoringEvaluator(Evaluator):
             raise ValueError(f"LoopScoringEvaluator: expected a task with loop_weight > 0, got {task.to_dict()}")
         super().__init__(creature, task, **kwargs)
         self.record_every = max(1, round(1.0 / (LOOP_FPS * self.options.dt)))
+        self.frame_count = self.steps // self.record_every + 1  # recorded per world
         self._mismatch: dict[int, float] = {}
 
     def evaluate(self, programs: Sequence[Program]) -> Score:
         """Fitness and metrics for each program, the loop penalty included."""
         programs = list(programs)
         self._mismatch = {}
-        frames = self.steps // self.record_every + 1
+        nodes = self.creature.node_count
         # Every shard's poses at once (float32 on the device; on the host that array and its float64 copy),
         # refused before any is simulated.
         check_memory_fits(
-            frames * len(programs) * self.creature.node_count * 12,
+            self.frame_count * len(programs) * nodes * 12,
             self.device,
-            f"loop scoring: {frames:,} frames of {len(programs)} world(s) of {self.creature.node_count} nodes",
+            f"loop scoring: {self.frame_count:,} frames of {len(programs)} world(s) of {nodes} nodes",
             "evaluate a shorter duration (--seconds), a smaller population or without the loop term (--loop-weight 0)",
         )
         base = super().evaluate(programs)
@@ -70,7 +71,7 @@ class LoopScoringEvaluator(Evaluator):
         path = self.path_for(len(programs))
         state = None
         if path in ("unrolled", "tiled"):
-            recorded = wp.zeros((self.steps // self.record_every + 1, cm.node_count), dtype=wp.vec3, device=self.device)
+            recorded = wp.zeros((self.frame_count, cm.node_count), dtype=wp.vec3, device=self.device)
             record = (recorded, self.record_every)
             if path == "unrolled":
                 from crawlies.kernels.unrolled import rollout_unrolled

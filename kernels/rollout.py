@@ -130,11 +130,11 @@ def _recorder_columns(cm: CompiledModel) -> tuple[tuple[str, int, type], ...]:
     )
 
 
-def check_memory_fits(need: int, device: str, what: str, advice: str, host_copies: int = RECORDING_HOST_COPIES) -> None:
-    """Refuse, before anything is allocated, ``need`` bytes of device arrays that the memory left cannot hold.
+def check_memory_fits(need: int, device: str, what: str, advice: str) -> None:
+    """Refuse, before anything is allocated, ``need`` bytes of recorded arrays that the memory left cannot hold.
 
-    On the host they count ``host_copies`` times (the arrays themselves on the CPU, their NumPy copies);
-    on a CUDA device once, against its free memory.
+    On the host they count :data:`RECORDING_HOST_COPIES` times (the arrays themselves on the CPU, their NumPy
+    copies); on a CUDA device once, against its free memory.
 
     Raises:
         ValueError: ``"{what} need about X GiB, more than the Y GiB of free memory; {advice}"``.
@@ -142,7 +142,7 @@ def check_memory_fits(need: int, device: str, what: str, advice: str, host_copie
     limits = []
     host = available_host_memory()
     if host is not None:
-        limits.append((need * host_copies, host, "memory"))
+        limits.append((need * RECORDING_HOST_COPIES, host, "memory"))
     if device.startswith("cuda"):
         limits.append((need, int(wp.get_device(device).free_memory), f"{device} memory"))
     for needed, free, where in limits:

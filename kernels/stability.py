@@ -130,10 +130,14 @@ def linearised_matrices(spec: CreatureSpec, options: SimOptions | None = None) -
     """(K, C) of the creature at rest, each (dims · nodes)² [N/m, N s/m]: coordinates x, y (, z) per node."""
     rows, cols, kv, cv = _triplets(spec, options or SimOptions())
     n = spec.node_count * spec.dims
-    k_mat, c_mat = np.zeros((n, n)), np.zeros((n, n))
-    np.add.at(k_mat, (rows, cols), kv)
-    np.add.at(c_mat, (rows, cols), cv)
-    return k_mat, c_mat
+    return _dense(rows, cols, kv, n), _dense(rows, cols, cv, n)
+
+
+def _dense(rows: NDArray, cols: NDArray, values: NDArray, n: int) -> NDArray:
+    """The n × n matrix of these triplets, duplicates summed."""
+    mat = np.zeros((n, n))
+    np.add.at(mat, (rows, cols), values)
+    return mat
 
 
 def _angle_gradients(u: NDArray, v: NDArray) -> tuple[NDArray, NDArray]:
@@ -159,17 +163,15 @@ def _largest_per_mass(rows: NDArray, cols: NDArray, values: NDArray, inv_sqrt_m:
         return 0.0
     scaled = values * inv_sqrt_m[rows] * inv_sqrt_m[cols]
     if (n <= DENSE_DOFS) if dense is None else dense:
-        mat = np.zeros((n, n))
-        np.add.at(mat, (rows, cols), scaled)
-        return float(np.linalg.eigvalsh(mat)[-1])
+        return float(np.linalg.eigvalsh(_dense(rows, cols, scaled, n))[-1])
     from scipy.sparse import coo_matrix
     from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
     mat = coo_matrix((scaled, (rows, cols)), shape=(n, n)).tocsr()
+    # a seeded start (ARPACK's own is random per call), generic enough not to miss a symmetric body's
+    # antisymmetric stiffest mode, as a uniform vector could
+    start = np.random.default_rng(0).standard_normal(n)
     try:
-        # a seeded start (ARPACK's own is random per call), generic enough not to miss a symmetric body's
-        # antisymmetric stiffest mode, as a uniform vector could
-        start = np.random.default_rng(0).standard_normal(n)
         top = eigsh(mat, k=1, which="LA", tol=LANCZOS_TOL, v0=start, return_eigenvectors=False)
     except ArpackNoConvergence as exc:
         # Rare. Its converged estimate if it has one, else Gershgorin's bound (the largest absolute row sum):

@@ -185,6 +185,7 @@ def test_loop_scoring_larger_than_free_memory_is_refused_before_anything_is_simu
     loop_eval = make_evaluator(spec, Task("walk", loop_weight=1.0, loop_window=1.0), seconds=1.0, device="cpu",
                                threads=2)
     frames = loop_eval.steps // loop_eval.record_every + 1
+    assert loop_eval.frame_count == frames
     need = frames * 4 * spec.node_count * 12 * RECORDING_HOST_COPIES  # every shard's float32 vec3 poses
     simulated = []
     monkeypatch.setattr(loop_eval, "_run", lambda part: simulated.append(part))

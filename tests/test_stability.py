@@ -144,9 +144,10 @@ def test_a_stiff_claw_is_named_and_its_anchor_spring_counts_on_its_node():
 @pytest.mark.parametrize("name", BUILTIN_CREATURES)
 def test_lanczos_and_the_dense_eigensolve_agree_and_the_matrices_are_the_elements_sum(name):
     """Large creatures get their largest eigenvalues from Lanczos iteration on sparse matrices; on every
-    built-in (damped, with claws, angular springs, ground) it agrees with the dense eigensolve, and K and C are
-    symmetric positive semi-definite with each spring's k (or c) times (g gᵀ) summed in (checked on the
-    first bone's entry with its partner, −k ûᵢ ûⱼ summed over everything that couples those coordinates)."""
+    built-in (damped, with claws, ground) it agrees with the dense eigensolve, and K and C are symmetric
+    positive semi-definite with each spring's k (or c) times (g gᵀ) summed in (checked on the first bone's
+    block of K with its partner node: −Σ k û ûᵀ over the springs joining the two, the only elements coupling
+    them)."""
     import crawlies.kernels.stability as stability
 
     spec = load_creature(name)
@@ -163,13 +164,15 @@ def test_lanczos_and_the_dense_eigensolve_agree_and_the_matrices_are_the_element
     d = spec.dims
     q = spec.rest_positions[:, :d]
     bone = spec.bones[0]
-    expected = 0.0  # K[a·d, b·d + 1]: only springs joining a and b couple those two coordinates
+    assert not spec.angular_springs  # which would couple the two nodes as well
+    expected = np.zeros((d, d))
     for s in [*spec.bones, *spec.muscles]:
         if {s.a, s.b} == {bone.a, bone.b}:
             u = (q[s.b] - q[s.a]) / np.linalg.norm(q[s.b] - q[s.a])
-            expected -= s.stiffness * u[0] * u[1]
-    if not spec.angular_springs:
-        assert k_mat[bone.a * d, bone.b * d + 1] == pytest.approx(expected, rel=1e-12, abs=1e-9)
+            expected -= s.stiffness * np.outer(u, u)
+    block = k_mat[bone.a * d : (bone.a + 1) * d, bone.b * d : (bone.b + 1) * d]
+    np.testing.assert_allclose(block, expected, rtol=1e-12, atol=1e-9)
+    assert abs(expected).max() > 0
 
 
 def test_a_large_creature_uses_lanczos_and_gets_the_dense_answer(monkeypatch):

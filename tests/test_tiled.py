@@ -208,9 +208,11 @@ def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device, split):
     # On the CPU the layouts are bit-identical to the fused kernel. On CUDA the split layout sums each node's
     # spring forces in lane order, a different rounding from the fused kernel's, which 1.5 s of contacts
     # amplify: 1.5e-4 m of loop mismatch (0.1 %) on an H200, 2026-12-18.
-    mismatch_tol = 1e-3 if split and device.startswith("cuda") else 1e-4
+    reordered = split and device.startswith("cuda")
+    mismatch_tol = 1e-3 if reordered else 1e-4
     np.testing.assert_allclose(tiled.loop_mismatch, fused.loop_mismatch, atol=mismatch_tol)
-    np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=5e-3 + task.loop_weight * mismatch_tol)
+    fitness_tol = 5e-3 + task.loop_weight * 1e-3 if reordered else 5e-3
+    np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=fitness_tol)
 
 
 def _chain(nodes: int):
