@@ -82,6 +82,36 @@ class EvolveResult:
     creature_name: str = ""
 
 
+@dataclass(frozen=True)
+class RunStart:
+    """What :func:`evolve`'s ``on_start`` hook sees once every check has passed, before the first generation.
+
+    Attributes:
+        config: The resolved configuration.
+        creature_name: The creature's own name.
+        run_dir: The run directory, or ``None`` when nothing is written.
+        resumed_from: The checkpoint the run continues from, if any.
+        next_generation: The first generation to be evaluated now (0 for a new run).
+    """
+
+    config: EvolveConfig
+    creature_name: str
+    run_dir: Path | None = None
+    resumed_from: Path | None = None
+    next_generation: int = 0
+
+    def describe(self) -> str:
+        """One line for people: what runs, how much of it, where, and into which directory."""
+        cfg = self.config
+        count = f"{cfg.islands.count} islands of {cfg.population}" if cfg.islands else f"{cfg.population}"
+        what = f"{self.creature_name} / {cfg.task.name} / {cfg.controller} ({cfg.optimizer})"
+        line = (f"resuming {what} at generation {self.next_generation}" if self.resumed_from else f"evolving {what}")
+        line += f": {count} individuals x {cfg.generations} generations of {cfg.seconds:g} s on {cfg.device}"
+        if self.run_dir is not None:
+            line += f" into {self.run_dir}"
+        return line
+
+
 def evolve(
     creature: str | os.PathLike[str] | CreatureSpec | None = None,
     *,
@@ -101,6 +131,7 @@ def evolve(
     migrants: int | None = None,
     ray: str | bool | None = None,
     callbacks: Sequence[Callable[[Progress], bool | None]] = (),
+    on_start: Callable[[RunStart], None] | None = None,
 ) -> EvolveResult:
     """Evolve a controller for ``creature`` on ``task``.
 
@@ -130,6 +161,8 @@ def evolve(
             result is the same as in-process islands (CPU).
         callbacks: Called after every generation with a :class:`crawlies.optim.Progress`; a truthy
             return stops the run (resumable).
+        on_start: Called once with a :class:`RunStart` after every check has passed, just before the first
+            generation (which also loads or compiles the kernels), so a long run can say it has begun.
 
     Raises:
         ValueError: bad input, naming the field, the expected and the actual value.
@@ -178,6 +211,9 @@ def evolve(
         rundir.write_config(cfg)
         rundir.write_log(checkpoint.trace if checkpoint else ())
         rundir.write_trace([trace_line(r) for r in checkpoint.trace] if checkpoint else ())
+    if on_start is not None:
+        on_start(RunStart(config=cfg, creature_name=spec.name, run_dir=rundir.path if rundir is not None else None,
+                          resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0))
     return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
 
 

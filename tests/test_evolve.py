@@ -566,16 +566,30 @@ def test_bad_config_key_on_the_command_line_is_one_line_without_traceback(tmp_pa
 
 
 def test_cli_evolve_shows_progress_and_names_the_files(tmp_path, capsys):
-    """The CLI prints per-generation progress (best, median, evals/s) on stderr and a summary naming the files."""
+    """The CLI says what it starts before generation 0 (which can take a while: it compiles the kernels),
+    prints per-generation progress (best, median, evals/s) on stderr and a summary naming the files; a
+    resumed run's start line names the generation it continues at."""
     out = tmp_path / "run"
     code = main(["evolve", "--creature", "worm-2d", "--population", "8", "--generations", "2", "--seconds", "0.5",
                  "--device", "cpu", "--out", str(out)])
     captured = capsys.readouterr()
     assert code == 0
-    progress = [line for line in captured.err.splitlines() if line.startswith("gen ")]
+    err = [line for line in captured.err.splitlines() if not line.startswith("Warp")]
+    assert err[0] == (f"crawlies: evolving worm-2d / walk / opcodes (ga): 8 individuals x 2 generations of 0.5 s "
+                      f"on cpu into {out}")
+    progress = [line for line in err if line.startswith("gen ")]
+    assert err[1:] == progress
     assert len(progress) == 3 and "best" in progress[-1] and "median" in progress[-1] and "evals/s" in progress[-1]
     for name in ("config.toml", "log.csv", "best.json", "gen_0002.json"):
         assert name in captured.out
+
+    assert main(["evolve", "--resume", "--out", str(out), "--generations", "4"]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("Warp")]
+    assert err[0] == (f"crawlies: resuming worm-2d / walk / opcodes (ga) at generation 3: 8 individuals x 4 "
+                      f"generations of 0.5 s on cpu into {out}")
+    assert [line.split("/")[0] for line in err[1:]] == ["gen    3", "gen    4"]
+    assert main(["evolve", "--resume", "--out", str(out), "--generations", "5", "--quiet"]) == 0
+    assert [line for line in capsys.readouterr().err.splitlines() if not line.startswith("Warp")] == []
 
 
 @pytest.mark.parametrize("behind", [False, True], ids=["sync-writes", "writes-behind"])

@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--migrants", type=int, metavar="M", help="best individuals sent to the ring neighbour (default 2)")
     p.add_argument("--ray", nargs="?", const=True, metavar="ADDRESS|auto|local",
                    help="one Ray actor per island (bare: RAY_ADDRESS, else this machine's cluster, else a new one)")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--quiet", action="store_true", help="no start line and no progress line")
     p.set_defaults(func=_run)
 
 
@@ -53,6 +53,11 @@ class ProgressLine:
         self.tty = self.stream.isatty()
         self.previous = None
         self.shown = False
+
+    def start(self, info) -> None:
+        """The run's one start line (a :class:`crawlies.RunStart`), before generation 0 is evaluated."""
+        self.stream.write(f"crawlies: {info.describe()}\n")
+        self.stream.flush()
 
     def __call__(self, progress) -> None:
         r, prev = progress.record, self.previous
@@ -112,6 +117,7 @@ def _run(args) -> int:
             migrants=args.migrants,
             ray=args.ray,
             callbacks=callbacks,
+            on_start=None if args.quiet else progress.start,
         )
     except KeyboardInterrupt:
         progress.close()
