@@ -92,6 +92,7 @@ class RunStart:
         run_dir: The run directory, or ``None`` when nothing is written.
         resumed_from: The checkpoint the run continues from, if any.
         next_generation: The first generation to be evaluated now (0 for a new run).
+        iterations: Batches the run evaluates after the first (``config.planned_iterations()``).
     """
 
     config: EvolveConfig
@@ -99,6 +100,7 @@ class RunStart:
     run_dir: Path | None = None
     resumed_from: Path | None = None
     next_generation: int = 0
+    iterations: int = 0
 
     def describe(self) -> str:
         """One line for people: what runs, how much of it, where, and into which directory."""
@@ -213,7 +215,8 @@ def evolve(
         rundir.write_trace([trace_line(r) for r in checkpoint.trace] if checkpoint else ())
     if on_start is not None:
         on_start(RunStart(config=cfg, creature_name=spec.name, run_dir=rundir.path if rundir is not None else None,
-                          resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0))
+                          resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0,
+                          iterations=cfg.planned_iterations()))
     return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
 
 
@@ -280,6 +283,10 @@ def _make_problem(cfg: EvolveConfig, spec: CreatureSpec) -> ControllerProblem:
     from crawlies.optim.problem import ControllerProblem
 
     evaluator = make_evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=cfg.device)
+    if cfg.controller == "cpg":  # with gradients from the differentiable rollout, for the optimizers that use them
+        from crawlies.optim.parameter_problem import CpgParameterProblem
+
+        return CpgParameterProblem(evaluator, cpg=cfg.cpg)
     return ControllerProblem(evaluator, cfg.controller, opcodes=cfg.opcodes, trees=cfg.trees, cpg=cfg.cpg)
 
 

@@ -64,7 +64,9 @@ TOP_LEVEL_DEFAULTS: dict[str, Any] = {
 }
 #: Sections of an evolve configuration besides the optimizers' own (one per registered optimizer).
 SECTIONS = ("opcodes", "trees", "cpg", "sim", "run", "islands")
-#: Keys the top level owns, so an optimizer section may not set them.
+#: Keys the top level owns, so an optimizer section may not set them. Each goes into the optimizer's config
+#: field of the same name, or where the config class's ``EVOLVE_KEYS`` says (a dotted path: the gradient
+#: optimizer's ``starts`` and ``iterations``, the hybrid's ``ga.population``).
 _SHARED_OPTIMIZER_KEYS = ("population", "generations")
 #: What may change when a run is resumed (everything else must match the run directory's config).
 RESUMABLE_CHANGES = ("generations", "device")
@@ -154,13 +156,22 @@ class EvolveConfig:
             table["device"] = self.device
         table["task"] = _toml_ready(self.task.to_dict())
         section = asdict(self.optimizer_config)
-        table[self.optimizer] = _toml_ready({k: v for k, v in section.items() if k not in _SHARED_OPTIMIZER_KEYS})
+        for path in _shared_paths(type(self.optimizer_config)).values():
+            _pop_path(section, path)
+        table[self.optimizer] = _toml_ready(section)
         for name in ("opcodes", "trees", "cpg", "run"):
             table[name] = _toml_ready(asdict(getattr(self, name)))
         if self.islands is not None:  # only then, so one-population digests are unchanged
             table["islands"] = asdict(self.islands)
         table["sim"] = _toml_ready(self.sim.to_dict())
         return table
+
+    def planned_iterations(self) -> int:
+        """Batches after the first that the run evaluates: ``generations``, or for an optimizer whose config
+        says otherwise (the hybrid's refinement steps) its ``planned_iterations()``, an upper bound where
+        an optimizer can stop early."""
+        planned = getattr(self.optimizer_config, "planned_iterations", None)
+        return planned() if callable(planned) and self.islands is None else self.generations
 
     def log_columns(self) -> tuple[str, ...]:
         """``log.csv``'s columns: :data:`LOG_COLUMNS`, then an island run's per-island ones."""
@@ -270,7 +281,7 @@ def build_config(
 def _resolve_top_level(table: Mapping[str, Any], overrides: Mapping[str, Any], source: str) -> dict[str, Any]:
     from crawlies.kernels.controllers import CONTROLLER_KINDS
     from crawlies.kernels.tasks import Task
-    from crawlies.optim import OPTIMIZERS
+    from crawlies.optim import OPTIMIZERS, check_controller
 
     top = dict(TOP_LEVEL_DEFAULTS)
     top.update({k: v for k, v in table.items() if k in TOP_LEVEL_DEFAULTS})
@@ -283,6 +294,10 @@ def _resolve_top_level(table: Mapping[str, Any], overrides: Mapping[str, Any], s
     for key, choices in (("controller", CONTROLLER_KINDS), ("optimizer", tuple(sorted(OPTIMIZERS)))):
         if top[key] not in choices:
             raise ValueError(f"{source}: {key}: expected one of {choices}, got {top[key]!r}")
+    try:
+        check_controller(top["optimizer"], top["controller"])
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from exc
     for key in ("population", "generations", "seed"):
         _check_type(source, key, top[key], int, "an integer")
     if top["seed"] < 0:
@@ -304,13 +319,16 @@ def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: 
     from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
     from crawlies.kernels.options import SimOptions
     from crawlies.optim import OPTIMIZERS
+    from crawlies.optim.compare_config import build_dataclass
 
     for name, (config_class, _) in OPTIMIZERS.items():  # unused optimizer sections are validated too
-        _check_section(source, name, table.get(name, {}), config_class, exclude=_SHARED_OPTIMIZER_KEYS)
-    config_class, _ = OPTIMIZERS[top["optimizer"]]
-    shared = {key: top[key] for key in _SHARED_OPTIMIZER_KEYS}
-    opt_table = {**_tuples(config_class, table.get(top["optimizer"], {})), **shared}
-    out = {"optimizer_config": _construct(source, top["optimizer"], lambda d: config_class(**d), opt_table)}
+        _check_optimizer_section(source, name, table.get(name, {}), config_class)
+    name = top["optimizer"]
+    config_class, _ = OPTIMIZERS[name]
+    opt_table = dict(table.get(name, {}))
+    for key, path in _shared_paths(config_class).items():
+        _set_path(opt_table, path, top[key])
+    out = {"optimizer_config": build_dataclass(config_class, opt_table, f"{source}: [{name}]")}
     for name, cls in (("opcodes", OpcodeConfig), ("trees", TreeConfig), ("cpg", CpgConfig), ("run", RunOptions)):
         sub = table.get(name, {})
         _check_section(source, name, sub, cls)
@@ -340,6 +358,41 @@ def _resolve_islands(section: Any, given: Mapping[str, Any] | None, top: Mapping
 def _check_type(source: str, key: str, value: Any, types, expected: str) -> None:
     if isinstance(value, bool) or not isinstance(value, types):
         raise ValueError(f"{source}: {key}: expected {expected}, got {value!r}")
+
+
+def _shared_paths(config_class) -> dict[str, tuple[str, ...]]:
+    """Top-level key -> field path in the optimizer's config (``EVOLVE_KEYS``, else the field of that name)."""
+    declared = getattr(config_class, "EVOLVE_KEYS", {})
+    return {key: tuple(declared.get(key, key).split(".")) for key in _SHARED_OPTIMIZER_KEYS}
+
+
+def _set_path(table: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
+    """Set ``value`` at ``path`` in ``table``, copying (never mutating) the nested tables on the way."""
+    inner = table
+    for part in path[:-1]:
+        inner[part] = dict(inner.get(part, {}))
+        inner = inner[part]
+    inner[path[-1]] = value
+
+
+def _pop_path(table: dict[str, Any], path: tuple[str, ...]) -> None:
+    for part in path[:-1]:
+        table = table.get(part, {})
+    table.pop(path[-1], None)
+
+
+def _check_optimizer_section(source: str, name: str, table: Any, cls) -> None:
+    """An optimizer's section: known keys only, and none of those that the top level sets."""
+    paths = _shared_paths(cls)
+    if isinstance(table, dict):
+        for key, path in paths.items():
+            inner: Any = table
+            for part in path[:-1]:
+                inner = inner.get(part, {}) if isinstance(inner, dict) else {}
+            if isinstance(inner, dict) and path[-1] in inner and path != (key,):
+                raise ValueError(f"{source}: [{name}]: {'.'.join(path)}: set by the top-level {key} "
+                                 f"({', '.join(_SHARED_OPTIMIZER_KEYS)} are top-level keys)")
+    _check_section(source, name, table, cls, exclude=[p[0] for p in paths.values() if len(p) == 1])
 
 
 def _check_section(source: str, name: str, table: Any, cls, *, exclude: Sequence[str] = ()) -> None:
@@ -393,7 +446,13 @@ def resume_config(stored: EvolveConfig, overrides: Mapping[str, Any], *, source:
                 f"(only {', '.join(RESUMABLE_CHANGES)} may change on --resume)"
             )
     if "generations" in changes:
-        changes["optimizer_config"] = replace(stored.optimizer_config, generations=changes["generations"])
+        from crawlies.optim.compare_config import build_dataclass
+
+        path = _shared_paths(type(stored.optimizer_config))["generations"]
+        update: dict[str, Any] = {}
+        _set_path(update, path, changes["generations"])
+        changes["optimizer_config"] = build_dataclass(type(stored.optimizer_config), update,
+                                                      f"{source}: [{stored.optimizer}]", base=stored.optimizer_config)
     return replace(stored, **changes)
 
 

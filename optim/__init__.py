@@ -37,6 +37,22 @@ def make_optimizer(name: str, config=None) -> Optimizer:
     return optimizer_class(config)
 
 
+def check_controller(optimizer: str, controller: str) -> None:
+    """``ValueError`` unless ``optimizer`` can evolve ``controller``'s genomes (CMA-ES, NLopt and the gradient
+    optimizer need the CPG's continuous vector, the hybrid op-codes or CPG), naming the pairings that fit."""
+    from crawlies.kernels.controllers import CONTROLLER_KINDS
+
+    def fits(name: str, kind: str) -> bool:
+        genome = "vector" if kind == "cpg" else kind
+        return genome in getattr(OPTIMIZERS[name][1], "genome_kinds", ("opcodes", "trees", "vector"))
+
+    if not fits(optimizer, controller):
+        ok = [c for c in CONTROLLER_KINDS if fits(optimizer, c)]
+        others = sorted(n for n in OPTIMIZERS if fits(n, controller))
+        raise ValueError(f"optimizer {optimizer!r} evolves {' or '.join(ok)} controllers, got controller "
+                         f"{controller!r} (for {controller!r}: optimizer {' or '.join(others)})")
+
+
 __all__ = [
     "OPTIMIZERS",
     "ControllerProblem",
@@ -50,6 +66,7 @@ __all__ = [
     "Result",
     "RunCheckpoint",
     "Status",
+    "check_controller",
     "make_optimizer",
     "make_rng",
     "run",

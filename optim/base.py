@@ -80,6 +80,8 @@ class Optimizer(ABC):
 
     #: Registry name, written into checkpoints.
     name: str = "optimizer"
+    #: Genome kinds (:data:`crawlies.optim.problem.GENOME_KINDS`) it can optimize.
+    genome_kinds: tuple[str, ...] = ("opcodes", "trees", "vector")
 
     def __init__(self) -> None:
         self._problem: Problem | None = None

@@ -110,6 +110,7 @@ class CMAES(Optimizer):
     """CMA-ES (``cmaes.CMA``) on vector genomes, batched: ``ask`` returns a (λ, dimension) array in the box."""
 
     name = "cmaes"
+    genome_kinds = ("vector",)
 
     def __init__(self, config: CMAESConfig | None = None) -> None:
         super().__init__()

@@ -74,7 +74,7 @@ class CompareConfig:
     def __post_init__(self) -> None:
         from crawlies.kernels.controllers import CONTROLLER_KINDS
         from crawlies.kernels.tasks import TASK_NAMES
-        from crawlies.optim import OPTIMIZERS
+        from crawlies.optim import OPTIMIZERS, check_controller
 
         def fail(name: str, expected: str) -> None:
             raise ValueError(f"compare: {name}: expected {expected}, got {getattr(self, name)!r}")
@@ -119,6 +119,10 @@ class CompareConfig:
                     f"compare: controllers: {name} = {kind!r}: expected a registered optimizer and one of "
                     f"{CONTROLLER_KINDS}"
                 )
+            try:
+                check_controller(name, kind)
+            except ValueError as exc:
+                raise ValueError(f"compare: controllers: {name} = {kind!r}: {exc}") from exc
         allowed = sorted({*OPTIMIZERS, *FAMILIES})
         for name, table in self.sections.items():
             if name not in allowed:

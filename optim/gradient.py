@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any, cast
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +56,9 @@ class GradientConfig:
         min_learning_rate: A start whose step fell below this restarts from a random point.
         fd_step: Finite-difference fallback: probe offset in normalised coordinates.
     """
+
+    #: Where ``crawlies evolve``'s population and generations go (see :mod:`crawlies.runs`).
+    EVOLVE_KEYS: ClassVar[Mapping[str, str]] = {"population": "starts", "generations": "iterations"}
 
     starts: int = 8
     iterations: int = 30
@@ -185,6 +188,7 @@ class GradientOptimizer(Optimizer):
     """Multi-start gradient ascent on a vector problem (see the module docstring)."""
 
     name = "grad"
+    genome_kinds = ("vector",)
 
     def __init__(self, config: GradientConfig | None = None) -> None:
         super().__init__()

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, cast
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +56,9 @@ class HybridConfig:
         lamarckian: Write refined genomes back (``False``: Baldwinian, credit the fitness only).
     """
 
+    #: Where ``crawlies evolve``'s population and generations go (see :mod:`crawlies.runs`).
+    EVOLVE_KEYS: ClassVar[Mapping[str, str]] = {"population": "ga.population", "generations": "ga.generations"}
+
     ga: GAConfig = field(default_factory=GAConfig)
     refine_every: int = 3
     refine_count: int = 8
@@ -80,6 +83,10 @@ class HybridConfig:
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
 
+    def planned_iterations(self) -> int:
+        """Batches after the first: the GA's generations plus ``refine_steps`` after every ``refine_every``-th."""
+        return self.ga.generations + (self.ga.generations // self.refine_every) * self.refine_steps
+
 
 class HybridOptimizer(Optimizer):
     """GA over structure + Lamarckian (or Baldwinian) gradient refinement of the elites' parameters.
@@ -89,6 +96,7 @@ class HybridOptimizer(Optimizer):
     """
 
     name = "hybrid"
+    genome_kinds = ("opcodes", "vector")
 
     def __init__(self, config: HybridConfig | None = None) -> None:
         super().__init__()

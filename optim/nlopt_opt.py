@@ -138,6 +138,8 @@ def registry_entries() -> dict[str, tuple[type, Any]]:
 class _Factory:
     """Builds the optimizer of one algorithm from an :class:`NLoptConfig` (or ``None``), as ``make_optimizer`` does."""
 
+    genome_kinds = ("vector",)  # as NLoptOptimizer's, for callers that check the registry entry
+
     def __init__(self, algorithm: str) -> None:
         self.algorithm = algorithm
 
@@ -293,6 +295,8 @@ class NLoptOptimizer(Optimizer):
         config: Hyperparameters (``None``: defaults).
         algorithm: The NLopt algorithm (overrides ``config.algorithm``, which must then be ``None`` or equal).
     """
+
+    genome_kinds = ("vector",)
 
     def __init__(self, config: NLoptConfig | None = None, *, algorithm: str | None = None) -> None:
         super().__init__()

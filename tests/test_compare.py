@@ -83,17 +83,31 @@ def test_interrupted_compare_resumes_without_redoing_finished_runs(tmp_path):
     assert fresh.ran == 4
 
 
-def test_failing_run_is_recorded_and_the_rest_go_on(tmp_path):
+def test_failing_run_is_recorded_and_the_rest_go_on(tmp_path, monkeypatch):
     """A run that raises is recorded as failed (status column, summary); the others finish; retry_failed reruns it."""
-    config = replace(TINY, seeds=(0,), controllers={"nlopt:LN_BOBYQA": "opcodes"})  # NLopt needs a vector genome
+    from crawlies.optim.nlopt_opt import NLoptOptimizer
+
+    def broken(self) -> None:
+        raise ValueError("nlopt: broken on purpose (test)")
+
+    monkeypatch.setattr(NLoptOptimizer, "_setup", broken)
+    config = replace(TINY, seeds=(0,))
     result = compare(config, out=tmp_path)
     status = {d["spec"]["optimizer"]: d["status"] for d in result.runs}
     assert status == {"ga": "ok", "nlopt:LN_BOBYQA": "failed"}
-    assert "vector" in result.runs[1]["message"]
+    assert "broken on purpose" in result.runs[1]["message"]
     assert {r["status"] for r in _rows(tmp_path / "results.csv") if r["optimizer"] == "ga"} == {"ok"}
     assert "## Failed runs" in (tmp_path / "summary.md").read_text()
     assert compare(config, out=tmp_path).ran == 0
     assert compare(config, out=tmp_path, retry_failed=True).ran == 1
+
+
+def test_a_controller_the_optimizer_cannot_evolve_is_refused_before_any_run():
+    """NLopt, CMA-ES and the gradient optimizer need the CPG's vector genome: the config says so up front."""
+    with pytest.raises(ValueError, match=r"controllers: nlopt:LN_BOBYQA = 'opcodes': optimizer 'nlopt:LN_BOBYQA' "
+                                         r"evolves cpg controllers, got controller 'opcodes'"):
+        replace(TINY, controllers={"nlopt:LN_BOBYQA": "opcodes"})
+    assert replace(TINY, controllers={"ga": "trees"}).controller_of("ga") == "trees"
 
 
 def test_run_resumes_from_its_own_checkpoint(tmp_path, monkeypatch):

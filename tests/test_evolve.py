@@ -91,6 +91,14 @@ def test_flags_override_the_config_file(tmp_path):
         ('creature = "worm-2d"\ncolour = "red"\n', r"unknown key\(s\) \['colour'\]; allowed: \['creature', 'task'"),
         ('creature = "worm-2d"\n[ga]\nmutation = 0.1\n', r"\[ga\]: unknown key\(s\) \['mutation'\]; allowed: .*'elite"),
         ('creature = "worm-2d"\n[ga]\npopulation = 9\n', r"population, generations are top-level keys"),
+        ('creature = "worm-2d"\ncontroller = "cpg"\noptimizer = "grad"\n[grad]\nstarts = 4\n',
+         r"\[grad\]: starts: set by the top-level population \(population, generations are top-level keys\)"),
+        ('creature = "worm-2d"\noptimizer = "hybrid"\n[hybrid.ga]\ngenerations = 4\n',
+         r"\[hybrid\]: ga.generations: set by the top-level generations"),
+        ('creature = "worm-2d"\noptimizer = "hybrid"\n[hybrid.ga]\nselect = "rank"\n',
+         r"\[hybrid\].ga: unknown key\(s\) \['select'\]"),
+        ('creature = "worm-2d"\noptimizer = "cmaes"\n', r"optimizer 'cmaes' evolves cpg controllers, got controller "
+         r"'opcodes' \(for 'opcodes': optimizer ga or hybrid\)"),
         ('creature = "worm-2d"\n[sim]\ndt = "fast"\n', r"\[sim\]: SimOptions.dt: expected a finite number"),
         ('creature = "worm-2d"\npopulation = 1\n', r"GAConfig.population: expected an integer >= 2, got 1"),
         ("creature = \n", r"invalid TOML"),
@@ -125,6 +133,39 @@ def test_resume_with_more_generations_continues_the_same_run(tmp_path):
     result = crawlies.evolve(out=b, resume=True, generations=5)
     assert result.resumed_from.name == "gen_0003.json"
     assert _best(a) == _best(b) and _log_without_wall(a / "log.csv") == _log_without_wall(b / "log.csv")
+
+
+@pytest.mark.parametrize(("optimizer", "controller"), [
+    ("cmaes", "cpg"), ("grad", "cpg"), ("nlopt:LN_BOBYQA", "cpg"), ("nlopt:LD_MMA", "cpg"), ("hybrid", "opcodes"),
+    ("hybrid", "cpg"),
+])
+def test_every_optimizer_evolves_resumes_and_replays_exactly(tmp_path, optimizer, controller):
+    """Each optimizer family runs behind ``evolve``'s --optimizer with the shared population and generations
+    (the gradient optimizer's starts and iterations, the hybrid's GA): its config.toml loads back to the same
+    configuration, a resumed run ends exactly as the uninterrupted one, and replay reproduces the fitness."""
+    flags = {"population": 6, "seconds": 0.5, "device": "cpu", "seed": 3, "controller": controller,
+             "optimizer": optimizer}
+    whole, broken = tmp_path / "whole", tmp_path / "broken"
+    result = crawlies.evolve("worm-2d", out=whole, generations=3, **flags)
+    cfg = result.config
+    assert cfg.optimizer == optimizer and cfg.planned_iterations() == len(result.trace) - 1
+    assert read_config_file(whole / "config.toml")[optimizer].keys().isdisjoint({"population", "generations"})
+    again = build_config(read_config_file(whole / "config.toml"), source="config.toml")
+    assert again.digest() == cfg.digest() and again.optimizer_config == cfg.optimizer_config
+    if optimizer == "grad":
+        assert (cfg.optimizer_config.starts, cfg.optimizer_config.iterations) == (6, 3)
+        assert result.rollouts > 6 * 4  # gradients (the backward passes count as rollouts), not only forward ones
+    if optimizer == "hybrid":
+        assert (cfg.optimizer_config.ga.population, cfg.optimizer_config.ga.generations) == (6, 3)
+        assert len(result.trace) - 1 == 3 + cfg.optimizer_config.refine_steps  # one refinement, after generation 3
+    assert result.fitness >= result.trace[0].best
+
+    crawlies.evolve("worm-2d", out=broken, generations=1, **flags)
+    resumed = crawlies.evolve(out=broken, resume=True, generations=3)
+    assert resumed.resumed_from is not None
+    assert _best(broken) == _best(whole) and _log_without_wall(broken / "log.csv") == _log_without_wall(
+        whole / "log.csv")
+    assert crawlies.replay(whole).fitness == result.fitness
 
 
 def _run_config(tmp_path: Path, run_section: str, generations: int = 5) -> Path:
@@ -528,6 +569,8 @@ def test_replay_reproduces_the_logged_fitness_exactly(tmp_path, capsys):
         (["evolve", "--creature", "worm-2d", "--task", "fly"], "task: expected one of"),
         (["evolve", "--creature", "worm-2d", "--controller", "brain"], "controller: expected one of"),
         (["evolve", "--creature", "worm-2d", "--optimizer", "annealing"], "optimizer: expected one of"),
+        (["evolve", "--creature", "worm-2d", "--optimizer", "nlopt:LN_SBPLX", "--controller", "trees"],
+         "optimizer 'nlopt:LN_SBPLX' evolves cpg controllers, got controller 'trees' (for 'trees': optimizer ga)"),
         (["evolve", "--creature", "worm-2d", "--population", "1"], "population: expected an integer >= 2"),
         (["evolve", "--creature", "worm-2d", "--population", "many"], "invalid int value: 'many'"),
         (["evolve", "--creature", "worm-2d", "--device", "tpu"], "device: expected one of"),

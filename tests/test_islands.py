@@ -153,7 +153,8 @@ def test_resume_keeps_the_island_settings(tmp_path):
         ({"islands": 2, "migrants": 8}, r"migrants: expected fewer than the population \(8\), got 8"),
         ({"islands": 2, "migration_interval": 0}, r"migration_interval: expected an integer >= 1"),
         ({"migrants": 1}, r"\[islands\]: count: expected the number of islands"),
-        ({"islands": 2, "optimizer": "grad"}, r"islands: expected optimizer one of \('ga',\), got 'grad'"),
+        ({"islands": 2, "optimizer": "grad", "controller": "cpg"},
+         r"islands: expected optimizer one of \('ga',\), got 'grad'"),
     ],
 )
 def test_bad_island_settings_are_rejected(tmp_path, kwargs, message):

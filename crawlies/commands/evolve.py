@@ -25,7 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(loopable clips; 0 or unset: plain walk)",
     )
     p.add_argument("--controller", help="opcodes, trees or cpg (default opcodes)")
-    p.add_argument("--optimizer", help="ga (default ga)")
+    p.add_argument("--optimizer", help="ga (default), hybrid; with --controller cpg also cmaes, grad or "
+                                       "nlopt:ALGORITHM (e.g. nlopt:LN_BOBYQA)")
     p.add_argument("--population", type=int, help="individuals per generation (default 64)")
     p.add_argument("--generations", type=int, help="generations after the random initial one (default 30)")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
@@ -47,15 +48,19 @@ class ProgressLine:
     """Generation, best and median fitness and evaluations/s on stderr: one carriage-return line on a
     terminal, one line per generation otherwise."""
 
-    def __init__(self, total_generations: int, stream=None) -> None:
-        self.total = total_generations
+    def __init__(self, total_generations: int | None = None, stream=None) -> None:
+        self.total = total_generations  # or set by start()
+        self.label = "gen"
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty()
         self.previous = None
         self.shown = False
 
     def start(self, info) -> None:
-        """The run's one start line (a :class:`crawlies.RunStart`), before generation 0 is evaluated."""
+        """The run's one start line (a :class:`crawlies.RunStart`), before generation 0 is evaluated; it also
+        sets the total, in iterations where the optimizer's batches are not all generations (the hybrid's)."""
+        self.total = info.iterations
+        self.label = "gen" if _in_generations(info.config) else "iter"
         self.stream.write(f"crawlies: {info.describe()}\n")
         self.stream.flush()
 
@@ -65,7 +70,7 @@ class ProgressLine:
             r.rollouts - prev.rollouts, r.wall_seconds - prev.wall_seconds)
         self.previous = r
         rate = f"  {rollouts / seconds:7.0f} evals/s" if seconds > 0 and (prev or r.iteration == 0) else ""
-        line = f"gen {r.iteration:4d}/{self.total}  best {r.best:+.4f}  median {r.median:+.4f}{rate}"
+        line = f"{self.label} {r.iteration:4d}/{self.total}  best {r.best:+.4f}  median {r.median:+.4f}{rate}"
         self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
         self.stream.flush()
         self.shown = True
@@ -93,10 +98,7 @@ def _run(args) -> int:
 
     check_ray_flag(args.ray)
     out = args.out or _default_out(args)
-    total = args.generations
-    if total is None:
-        total = _generations_hint(args, out)
-    progress = ProgressLine(total)
+    progress = ProgressLine()
     callbacks = () if args.quiet else (progress,)
     try:
         result = evolve(
@@ -140,11 +142,11 @@ def _run(args) -> int:
         skipped = ", ".join(p.name for p, _ in result.skipped_checkpoints)
         print(f"resumed from {result.resumed_from}" + (f" (unusable, see the warning: {skipped})" if skipped else ""))
     m = result.metrics
-    generations = len(result.trace) - 1
+    done = len(result.trace) - 1
+    unit = "generation" if _in_generations(cfg) else "iteration"
     print(
         f"{result.creature_name} / {cfg.task.name} / {cfg.controller}: best fitness {result.fitness!r} {cfg.task.unit}"
-        f" ({m.get('body_lengths', float('nan')):.3f} body lengths) after {generations} "
-        f"generation{'' if generations == 1 else 's'},"
+        f" ({m.get('body_lengths', float('nan')):.3f} body lengths) after {done} {unit}{'' if done == 1 else 's'},"
         f" {result.rollouts} rollouts, {result.wall_seconds:.1f} s"
     )
     for name, path in result.files.items():
@@ -153,18 +155,6 @@ def _run(args) -> int:
     return 0
 
 
-def _generations_hint(args, out: str) -> int:
-    """Total generations for the progress line when no flag gives it (config file, run dir or default)."""
-    from pathlib import Path
-
-    from crawlies.runs import TOP_LEVEL_DEFAULTS, read_config_file
-
-    source = Path(out) / "config.toml" if args.resume else (Path(args.config) if args.config else None)
-    if source is not None and source.is_file():
-        try:
-            value = read_config_file(source).get("generations")
-        except ValueError:
-            value = None
-        if isinstance(value, int):
-            return value
-    return TOP_LEVEL_DEFAULTS["generations"]
+def _in_generations(cfg) -> bool:
+    """Whether the run's iterations are all generations (not the hybrid's, which include refinement steps)."""
+    return cfg.planned_iterations() == cfg.generations
