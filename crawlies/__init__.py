@@ -3,7 +3,7 @@
 from crawlies.creatures import CreatureBuilder, CreatureFormatError, CreatureSpec
 from crawlies.creatures.format import list_creatures, load_creature, save_creature
 from crawlies.creatures.library import chain, legged, radial
-from crawlies.evolve import EvolveResult, ReplayResult, RunStart, evolve, replay
+from crawlies.evolve import EvolveResult, ReplayResult, RunStart, check_config, evolve, replay
 
 __version__ = "0.1.0"
 
@@ -30,5 +30,5 @@ def __getattr__(name: str):
 
 __all__ = ["CreatureBuilder", "CreatureFormatError", "CreatureSpec", "__version__"]
 __all__ += ["chain", "legged", "list_creatures", "load_creature", "radial", "save_creature"]
-__all__ += ["EvolveResult", "ReplayResult", "RunStart", "evolve", "replay"]
+__all__ += ["EvolveResult", "ReplayResult", "RunStart", "check_config", "evolve", "replay"]
 __all__ += list(_LAZY)

@@ -170,8 +170,63 @@ def evolve(
         ValueError: bad input, naming the field, the expected and the actual value.
     """
     spec_given = creature if _is_spec(creature) else None
-    overrides = {
-        "creature": spec_given.name if spec_given is not None else None if creature is None else str(creature),
+    overrides = _overrides(creature, task=task, controller=controller, optimizer=optimizer, population=population,
+                           generations=generations, seed=seed, device=device, seconds=seconds, islands=islands,
+                           migration_interval=migration_interval, migrants=migrants)
+    cfg, spec, problem, rundir = _prepare(spec_given, overrides, out=out, resume=resume, config=config, ray=ray)
+    checkpoint, resumed_from, skipped = None, None, ()
+    if rundir is not None:
+        if resume:
+            checkpoint, resumed_from, skipped = _find_checkpoint(rundir, cfg, spec, problem)
+        else:
+            rundir.create()
+            cfg = _store_creature(rundir, cfg, spec, given=spec_given is not None)
+        rundir.write_config(cfg)
+        rundir.write_log(checkpoint.trace if checkpoint else ())
+        rundir.write_trace([trace_line(r) for r in checkpoint.trace] if checkpoint else ())
+    if on_start is not None:
+        on_start(RunStart(config=cfg, creature_name=spec.name, run_dir=rundir.path if rundir is not None else None,
+                          resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0,
+                          iterations=cfg.planned_iterations()))
+    return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
+
+
+def check_config(
+    creature: str | os.PathLike[str] | CreatureSpec | None = None,
+    *,
+    out: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    config: str | os.PathLike[str] | None = None,
+    **settings: Any,
+) -> EvolveConfig:
+    """What :func:`evolve` with the same arguments would run, without running or writing anything.
+
+    Makes every check that ``evolve`` makes before its first generation (the creature, every key and value,
+    the optimizer and controller pairing, an ``out`` that already holds a run, the stable time step, which
+    it logs as a warning) and returns the fully resolved configuration (``.to_toml()`` is the run's
+    ``config.toml``).
+
+    Args:
+        creature, out, resume, config: As for :func:`evolve`.
+        settings: ``evolve``'s other keywords (``task``, ``controller``, ``population``, ...; not ``callbacks``).
+
+    Raises:
+        ValueError: bad input, as ``evolve`` raises it.
+        TypeError: a keyword ``evolve`` does not take.
+    """
+    spec_given = creature if _is_spec(creature) else None
+    ray = settings.pop("ray", None)
+    cfg, _, _, _ = _prepare(spec_given, _overrides(creature, **settings), out=out, resume=resume, config=config,
+                            ray=ray)
+    return cfg
+
+
+def _overrides(creature, *, task=None, controller=None, optimizer=None, population=None, generations=None,
+               seed=None, device=None, seconds=None, islands=None, migration_interval=None,
+               migrants=None) -> dict[str, Any]:
+    """``evolve``'s keywords as configuration overrides (``None``: from the config file or the default)."""
+    return {
+        "creature": creature.name if _is_spec(creature) else None if creature is None else str(creature),
         "task": task,
         "controller": controller,
         "optimizer": optimizer,
@@ -182,6 +237,10 @@ def evolve(
         "seconds": seconds,
         "islands": {"count": islands, "migration_interval": migration_interval, "migrants": migrants},
     }
+
+
+def _prepare(spec_given, overrides, *, out, resume, config, ray):
+    """The checked configuration, creature, problem and run directory (not yet created) of a run."""
     if ray:
         from crawlies.distributed import require_ray
 
@@ -202,22 +261,7 @@ def evolve(
     stability = step_stability(spec, problem.evaluator.options)
     if not stability.stable:
         log.warning("%s: %s", spec.name, stability.message())
-    cfg = replace(cfg, device=problem.evaluator.device)
-    checkpoint, resumed_from, skipped = None, None, ()
-    if rundir is not None:
-        if resume:
-            checkpoint, resumed_from, skipped = _find_checkpoint(rundir, cfg, spec, problem)
-        else:
-            rundir.create()
-            cfg = _store_creature(rundir, cfg, spec, given=spec_given is not None)
-        rundir.write_config(cfg)
-        rundir.write_log(checkpoint.trace if checkpoint else ())
-        rundir.write_trace([trace_line(r) for r in checkpoint.trace] if checkpoint else ())
-    if on_start is not None:
-        on_start(RunStart(config=cfg, creature_name=spec.name, run_dir=rundir.path if rundir is not None else None,
-                          resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0,
-                          iterations=cfg.planned_iterations()))
-    return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
+    return replace(cfg, device=problem.evaluator.device), spec, problem, rundir
 
 
 def _is_spec(x: Any) -> TypeGuard[CreatureSpec]:

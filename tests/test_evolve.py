@@ -168,6 +168,33 @@ def test_every_optimizer_evolves_resumes_and_replays_exactly(tmp_path, optimizer
     assert crawlies.replay(whole).fitness == result.fitness
 
 
+def test_dry_run_prints_the_configuration_a_run_would_write_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    """``crawlies evolve --dry-run`` (``crawlies.check_config``) makes the run's checks, prints the config.toml
+    the run writes, and leaves no file behind; bad input fails as the run would."""
+    import tomllib
+
+    monkeypatch.chdir(tmp_path)
+    flags = ["--creature", "worm-2d", "--optimizer", "hybrid", "--population", "6", "--generations", "2",
+             "--seconds", "0.5", "--device", "cpu"]
+    assert main(["evolve", *flags, "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
+    assert main(["evolve", *flags, "--quiet", "--out", "run"]) == 0
+    capsys.readouterr()
+    assert printed == (tmp_path / "run" / "config.toml").read_text()
+    assert tomllib.loads(printed)["hybrid"]["refine_steps"] == 6
+    assert crawlies.check_config("worm-2d", optimizer="hybrid", population=6, generations=2, seconds=0.5,
+                                 device="cpu").to_toml() == printed
+    assert crawlies.check_config(out="run", resume=True, generations=4).generations == 4
+
+    assert main(["evolve", *flags, "--out", "run", "--dry-run"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert main(["evolve", "--creature", "worm-2d", "--optimizer", "grad", "--dry-run"]) == 2
+    assert "optimizer 'grad' evolves cpg controllers" in capsys.readouterr().err
+    with pytest.raises(TypeError):
+        crawlies.check_config("worm-2d", callbacks=())
+
+
 def _run_config(tmp_path: Path, run_section: str, generations: int = 5) -> Path:
     path = tmp_path / "config.toml"
     path.write_text(f'creature = "worm-2d"\npopulation = 10\ngenerations = {generations}\nseconds = 1.0\n'

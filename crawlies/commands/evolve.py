@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ray", nargs="?", const=True, metavar="ADDRESS|auto|local",
                    help="one Ray actor per island (bare: RAY_ADDRESS, else this machine's cluster, else a new one)")
     p.add_argument("--quiet", action="store_true", help="no start line and no progress line")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check the configuration as a run would and print it (its config.toml); run and write "
+                        "nothing")
     p.set_defaults(func=_run)
 
 
@@ -100,27 +103,31 @@ def _run(args) -> int:
     out = args.out or _default_out(args)
     progress = ProgressLine()
     callbacks = () if args.quiet else (progress,)
+    settings = dict(
+        task=args.task if not args.loop_weight else {"name": args.task or "walk", "loop_weight": args.loop_weight},
+        controller=args.controller,
+        optimizer=args.optimizer,
+        population=args.population,
+        generations=args.generations,
+        seed=args.seed,
+        device=args.device,
+        out=out if not (args.dry_run and args.out is None) else None,
+        resume=args.resume,
+        config=args.config,
+        seconds=args.seconds,
+        islands=args.islands,
+        migration_interval=args.migration_interval,
+        migrants=args.migrants,
+        ray=args.ray,
+    )
+    if args.dry_run:
+        from crawlies.evolve import check_config
+
+        sys.stdout.write(check_config(args.creature, **settings).to_toml())
+        return 0
     try:
-        result = evolve(
-            args.creature,
-            task=args.task if not args.loop_weight else {"name": args.task or "walk", "loop_weight": args.loop_weight},
-            controller=args.controller,
-            optimizer=args.optimizer,
-            population=args.population,
-            generations=args.generations,
-            seed=args.seed,
-            device=args.device,
-            out=out,
-            resume=args.resume,
-            config=args.config,
-            seconds=args.seconds,
-            islands=args.islands,
-            migration_interval=args.migration_interval,
-            migrants=args.migrants,
-            ray=args.ray,
-            callbacks=callbacks,
-            on_start=None if args.quiet else progress.start,
-        )
+        result = evolve(args.creature, **settings, callbacks=callbacks,
+                        on_start=None if args.quiet else progress.start)
     except KeyboardInterrupt:
         progress.close()
         print(f"crawlies: interrupted; continue with: crawlies evolve --resume --out {out}", file=sys.stderr)
