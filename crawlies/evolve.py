@@ -92,7 +92,6 @@ class RunStart:
         run_dir: The run directory, or ``None`` when nothing is written.
         resumed_from: The checkpoint the run continues from, if any.
         next_generation: The first generation to be evaluated now (0 for a new run).
-        iterations: Batches the run evaluates after the first (``config.planned_iterations()``).
     """
 
     config: EvolveConfig
@@ -100,7 +99,11 @@ class RunStart:
     run_dir: Path | None = None
     resumed_from: Path | None = None
     next_generation: int = 0
-    iterations: int = 0
+
+    @property
+    def iterations(self) -> int:
+        """Batches the run evaluates after the first (``config.planned_iterations()``)."""
+        return self.config.planned_iterations()
 
     def describe(self) -> str:
         """One line for people: what runs, how much of it, where, and into which directory."""
@@ -186,8 +189,7 @@ def evolve(
         rundir.write_trace([trace_line(r) for r in checkpoint.trace] if checkpoint else ())
     if on_start is not None:
         on_start(RunStart(config=cfg, creature_name=spec.name, run_dir=rundir.path if rundir is not None else None,
-                          resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0,
-                          iterations=cfg.planned_iterations()))
+                          resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0))
     return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
 
 

@@ -41,10 +41,10 @@ def check_controller(optimizer: str, controller: str) -> None:
     """``ValueError`` unless ``optimizer`` can evolve ``controller``'s genomes (CMA-ES, NLopt and the gradient
     optimizer need the CPG's continuous vector, the hybrid op-codes or CPG), naming the pairings that fit."""
     from crawlies.kernels.controllers import CONTROLLER_KINDS
+    from crawlies.optim.problem import genome_kind_of
 
     def fits(name: str, kind: str) -> bool:
-        genome = "vector" if kind == "cpg" else kind
-        return genome in getattr(OPTIMIZERS[name][1], "genome_kinds", ("opcodes", "trees", "vector"))
+        return genome_kind_of(kind) in OPTIMIZERS[name][1].genome_kinds
 
     if not fits(optimizer, controller):
         ok = [c for c in CONTROLLER_KINDS if fits(optimizer, c)]

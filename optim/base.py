@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any, TypeVar, cast
 import numpy as np
 from numpy.typing import NDArray
 
+from crawlies.optim.problem import GENOME_KINDS
+
 if TYPE_CHECKING:
     from crawlies.optim.problem import Problem
 
@@ -80,8 +82,9 @@ class Optimizer(ABC):
 
     #: Registry name, written into checkpoints.
     name: str = "optimizer"
-    #: Genome kinds (:data:`crawlies.optim.problem.GENOME_KINDS`) it can optimize.
-    genome_kinds: tuple[str, ...] = ("opcodes", "trees", "vector")
+    #: Genome kinds (:data:`crawlies.optim.problem.GENOME_KINDS`) it can optimize; ``setup`` and
+    #: ``load_state_dict`` refuse a problem of another.
+    genome_kinds: tuple[str, ...] = GENOME_KINDS
 
     def __init__(self) -> None:
         self._problem: Problem | None = None
@@ -125,6 +128,7 @@ class Optimizer(ABC):
     # -- lifecycle -----------------------------------------------------------------------------------
     def setup(self, problem: Problem, *, seed: int) -> None:
         """Bind to ``problem`` and start from scratch with a generator seeded by ``seed``."""
+        self._check_genome_kind(problem)
         self.problem = problem
         self.rng = make_rng(seed)
         self.best_genome, self.best_fitness = None, -math.inf
@@ -235,6 +239,7 @@ class Optimizer(ABC):
         """Bind to ``problem`` and restore a :meth:`state_dict`; raises ``ValueError`` when malformed."""
         if state.get("name") != self.name:
             raise ValueError(f"optimizer state: name: expected {self.name!r}, got {state.get('name')!r}")
+        self._check_genome_kind(problem)
         try:
             self.problem = problem
             self.rng = rng_from_state(state["rng"])
@@ -249,6 +254,11 @@ class Optimizer(ABC):
             self._load_state_dict(state["state"])
         except (KeyError, TypeError, IndexError) as exc:
             raise ValueError(f"optimizer state ({self.name}): malformed: {exc!r}") from exc
+
+    def _check_genome_kind(self, problem: Problem) -> None:
+        if problem.genome_kind not in self.genome_kinds:
+            expected = " or ".join(repr(k) for k in self.genome_kinds)
+            raise ValueError(f"{self.name}: problem genome kind: expected {expected}, got {problem.genome_kind!r}")
 
     # -- subclass hooks --------------------------------------------------------------------------------
     @abstractmethod

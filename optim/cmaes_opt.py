@@ -138,8 +138,6 @@ class CMAES(Optimizer):
         return f"{self.config.generations + 1} generations completed" if self.done else ""
 
     def _setup(self) -> None:
-        if self.problem.genome_kind != "vector":
-            raise ValueError(f"cmaes: problem genome kind: expected 'vector', got {self.problem.genome_kind!r}")
         self._log = TellLog(rng_state(self.rng))
         self.generation, self.restarts, self._converged, self._asked = 0, 0, False, None
         self._cma = self._new_search(self.config.population)

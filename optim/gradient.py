@@ -226,8 +226,6 @@ class GradientOptimizer(Optimizer):
 
     def _setup(self) -> None:
         p = self.problem
-        if getattr(p, "genome_kind", None) != "vector":
-            raise ValueError(f"grad: expected a vector problem, got genome kind {getattr(p, 'genome_kind', None)!r}")
         self.iteration = -1
         self.rule = StepRule(self.config, p.lower, p.upper)
         self._centers = self._random_points(self.config.starts)

@@ -138,7 +138,10 @@ def registry_entries() -> dict[str, tuple[type, Any]]:
 class _Factory:
     """Builds the optimizer of one algorithm from an :class:`NLoptConfig` (or ``None``), as ``make_optimizer`` does."""
 
-    genome_kinds = ("vector",)  # as NLoptOptimizer's, for callers that check the registry entry
+    @property
+    def genome_kinds(self) -> tuple[str, ...]:
+        """:class:`NLoptOptimizer`'s, for callers that check the registry entry."""
+        return NLoptOptimizer.genome_kinds
 
     def __init__(self, algorithm: str) -> None:
         self.algorithm = algorithm
@@ -376,8 +379,6 @@ class NLoptOptimizer(Optimizer):
             inst.thread.join()
 
     def _setup(self) -> None:
-        if self.problem.genome_kind != "vector":
-            raise ValueError(f"{self.name}: problem genome kind: expected 'vector', got {self.problem.genome_kind!r}")
         if self.needs_gradient and not getattr(self.problem, "has_gradient", False):
             raise ValueError(
                 f"{self.name}: problem: expected one with gradients (has_gradient, e.g. CpgParameterProblem), "

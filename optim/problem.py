@@ -31,6 +31,11 @@ if TYPE_CHECKING:
     from crawlies.kernels.evaluate import Evaluator
 
 GENOME_KINDS = ("opcodes", "trees", "vector")
+def genome_kind_of(controller: str) -> str:
+    """The genome kind of a controller kind's genomes: the CPG's is a ``"vector"``, the others their own."""
+    return "vector" if controller == "cpg" else controller
+
+
 #: Attempts at drawing a random tree within ``TreeConfig.max_size`` before settling for a terminal.
 _RANDOM_TREE_TRIES = 100
 
@@ -132,7 +137,7 @@ class ControllerProblem(Problem):
         self.channel_count = spec.channel_count
         if controller == "trees":
             _check_device_tree_limits(self.trees)
-        self.genome_kind = "vector" if controller == "cpg" else controller
+        self.genome_kind = genome_kind_of(controller)
         if controller == "cpg":
             self.dimension = self.cpg.dimension(self.channel_count)
             self.lower, self.upper = np.zeros(self.dimension), np.ones(self.dimension)

@@ -114,6 +114,19 @@ def test_ask_returns_the_announced_batch(pair):
         opt.tell(batch, problem.evaluate(batch))
 
 
+@pytest.mark.parametrize(("make", "kinds"), [pytest.param(make, tuple(kinds), id=name) for name, make, kinds in CASES])
+def test_genome_kinds_are_declared_and_every_other_kind_is_refused(make, kinds):
+    """``genome_kinds`` names exactly the kinds an optimizer runs on (what ``crawlies evolve`` checks a
+    controller against up front); setup and load_state_dict refuse a problem of any other."""
+    opt = make()
+    assert set(opt.genome_kinds) == set(kinds)
+    for kind in set(PROBLEMS) - set(kinds):
+        with pytest.raises(ValueError, match=rf"problem genome kind: expected .*, got {kind!r}"):
+            opt.setup(PROBLEMS[kind](), seed=0)
+        with pytest.raises(ValueError, match=rf"problem genome kind: expected .*, got {kind!r}"):
+            make().load_state_dict(PROBLEMS[kind](), {"name": opt.name})
+
+
 def test_tell_before_ask_is_a_runtime_error(pair):
     """tell() without a pending ask() raises RuntimeError naming ask."""
     make, make_problem = pair
