@@ -218,8 +218,10 @@ def check_config(
     """
     spec_given = creature if _is_spec(creature) else None
     ray = settings.pop("ray", None)
-    cfg, _, _, _ = _prepare(spec_given, _overrides(creature, **settings), out=out, resume=resume, config=config,
-                            ray=ray)
+    cfg, _, _, rundir = _prepare(spec_given, _overrides(creature, **settings), out=out, resume=resume,
+                                 config=config, ray=ray)
+    if rundir is not None and not resume:
+        cfg = _stored_config(rundir, cfg, given=spec_given is not None)
     return cfg
 
 
@@ -313,15 +315,23 @@ def _load_creature(cfg: EvolveConfig) -> CreatureSpec:
     return load_creature(path)
 
 
-def _store_creature(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec, *, given: bool) -> EvolveConfig:
-    """Copy a non-built-in creature into the run directory, so ``config.toml`` stays loadable."""
-    from crawlies.creatures.format import save_creature
+def _stored_config(rundir: RunDirectory, cfg: EvolveConfig, *, given: bool) -> EvolveConfig:
+    """``cfg`` as a new run in ``rundir`` stores it: a non-built-in creature is named by its copy there."""
     from crawlies.creatures.library import BUILTIN_CREATURES
 
     if not given and cfg.creature in BUILTIN_CREATURES:
         return cfg
-    save_creature(spec, rundir.creature_path)
     return replace(cfg, creature=rundir.creature_path.name, base_dir=str(rundir.path))
+
+
+def _store_creature(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec, *, given: bool) -> EvolveConfig:
+    """Copy a non-built-in creature into the run directory, so ``config.toml`` stays loadable."""
+    from crawlies.creatures.format import save_creature
+
+    stored = _stored_config(rundir, cfg, given=given)
+    if stored is not cfg:
+        save_creature(spec, rundir.creature_path)
+    return stored
 
 
 def _make_problem(cfg: EvolveConfig, spec: CreatureSpec) -> ControllerProblem:

@@ -194,6 +194,20 @@ def test_dry_run_prints_the_configuration_a_run_would_write_and_writes_nothing(t
     with pytest.raises(TypeError):
         crawlies.check_config("worm-2d", callbacks=())
 
+    # a creature from a file (or a CreatureSpec) is stored in the run directory, and the dry run says so
+    from crawlies.creatures.format import load_creature, save_creature
+
+    save_creature(load_creature("worm-2d"), tmp_path / "mine.toml")
+    file_flags = ["--creature", "mine.toml", *flags[2:], "--out", "mine"]
+    assert main(["evolve", *file_flags, "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert 'creature = "creature.toml"' in printed and not (tmp_path / "mine").exists()
+    assert main(["evolve", *file_flags, "--quiet"]) == 0
+    assert printed == (tmp_path / "mine" / "config.toml").read_text()
+    spec_cfg = crawlies.check_config(load_creature("worm-2d"), out="spec", optimizer="hybrid", population=6,
+                                     generations=2, seconds=0.5, device="cpu")
+    assert spec_cfg.creature == "creature.toml" and Path(spec_cfg.base_dir) == Path("spec")
+
 
 def _run_config(tmp_path: Path, run_section: str, generations: int = 5) -> Path:
     path = tmp_path / "config.toml"

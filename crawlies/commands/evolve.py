@@ -111,7 +111,7 @@ def _run(args) -> int:
         generations=args.generations,
         seed=args.seed,
         device=args.device,
-        out=out if not (args.dry_run and args.out is None) else None,
+        out=out,
         resume=args.resume,
         config=args.config,
         seconds=args.seconds,
