@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import logging
 import math
@@ -83,6 +84,58 @@ def _cell(v: float) -> str:
     return "" if math.isnan(v) else repr(float(v))
 
 
+# -- how sure a lead is ---------------------------------------------------------------------------------------
+#: Largest number of splits the exact rank test enumerates (C(20, 10) = 184,756); beyond, the normal approximation.
+_EXACT_SPLITS = 200_000
+
+
+@dataclass(frozen=True)
+class RankTest:
+    """Two samples of final fitness compared by ranks (no assumption about their distributions).
+
+    Attributes:
+        a12: Vargha and Delaney's A: the probability that a random run of the first sample beats a random
+            run of the second (ties count half); 0.5 is no difference, 1.0 the first beats the second always.
+        p: Two-sided Mann–Whitney U p-value: exact (every split of the pooled runs, ties as midranks) up to
+            200,000 splits, else the normal approximation with tie correction (scipy).
+        smallest_p: The smallest ``p`` samples of these sizes can give at all, ``2 / C(n + m, n)``.
+    """
+
+    a12: float
+    p: float
+    smallest_p: float
+
+
+def rank_test(a: Sequence[float], b: Sequence[float]) -> RankTest:
+    """Compare samples ``a`` and ``b`` (finite values) by ranks; NaN fields when either is empty."""
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    n, m = x.size, y.size
+    if n == 0 or m == 0:
+        return RankTest(math.nan, math.nan, math.nan)
+    a12 = float(((x[:, None] > y[None, :]).sum() + 0.5 * (x[:, None] == y[None, :]).sum()) / (n * m))
+    splits = math.comb(n + m, n)
+    smallest = min(1.0, 2.0 / splits)
+    pooled = np.concatenate([x, y])
+    order = np.argsort(pooled, kind="stable")
+    ranks = np.empty(n + m)
+    ranks[order] = np.arange(1, n + m + 1)
+    for v in np.unique(pooled):  # midranks for ties
+        tied = pooled == v
+        ranks[tied] = ranks[tied].mean()
+    centre = n * m / 2.0
+    observed = abs(ranks[:n].sum() - n * (n + 1) / 2.0 - centre)
+    if splits <= _EXACT_SPLITS:
+        chosen = np.fromiter(itertools.chain.from_iterable(itertools.combinations(range(n + m), n)),
+                             dtype=np.int64, count=splits * n).reshape(splits, n)
+        u = ranks[chosen].sum(axis=1) - n * (n + 1) / 2.0
+        p = float(np.mean(np.abs(u - centre) >= observed - 1e-9))
+    else:
+        from scipy.stats import mannwhitneyu
+
+        p = float(mannwhitneyu(x, y, alternative="two-sided", method="asymptotic").pvalue)
+    return RankTest(a12=a12, p=min(1.0, p), smallest_p=smallest)
+
+
 # -- summary -------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SummaryRow:
@@ -99,6 +152,7 @@ class SummaryRow:
         wall_seconds: Median wall time of a run [s].
         nudged_median: Median over the finished runs of their best genome's nudged median fitness (the
             compare's ``robustness_copies``; NaN: not computed).
+        finals: The finished runs' best fitness at the budget (finite ones), the sample of the rank tests.
     """
 
     optimizer: str
@@ -115,6 +169,7 @@ class SummaryRow:
     rollouts_to_target: float
     wall_seconds: float
     nudged_median: float = math.nan
+    finals: tuple[float, ...] = ()
 
 
 def _nudged(doc: Mapping[str, Any]) -> float:
@@ -169,6 +224,7 @@ def summarize(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequence[Ma
             target=target, reached=int(hits.size), rollouts_to_target=float(np.median(hits)) if hits.size else math.nan,
             wall_seconds=float(np.median(walls)) if walls else math.nan,
             nudged_median=float(np.median(nudged)) if nudged else math.nan,
+            finals=tuple(float(v) for v in finals),
         ))
     return rows
 
@@ -221,6 +277,43 @@ def verdict(config: CompareConfig, rows: Sequence[SummaryRow]) -> str:
             f"({where}); by mean rank over all pairs **{leader}** comes first ({ranks[leader]:.2f}).")
 
 
+def _seeds_for(alpha: float) -> int:
+    """The fewest runs per optimizer with which a two-sided rank test can reach ``p < alpha``."""
+    k = 1
+    while 2.0 / math.comb(2 * k, k) >= alpha:
+        k += 1
+    return k
+
+
+def separation(config: CompareConfig, rows: Sequence[SummaryRow], alpha: float = 0.05) -> str:
+    """How sure each pair's lead is: the winner against the runner-up by a rank test, in a sentence or three."""
+    wins = winners(config, rows)
+    parts, tests = [], []
+    for (creature, task), winner in wins.items():
+        rest = sorted((r for r in rows if r.creature == creature and r.task == task and r is not winner
+                       and r.finals), key=lambda r: -r.median)
+        if not rest or not winner.finals:
+            continue
+        test = rank_test(winner.finals, rest[0].finals)
+        tests.append(test)
+        parts.append(f"{creature}/{task}: {winner.optimizer} over {rest[0].optimizer}, A12 {test.a12:.2f}, "
+                     f"p {test.p:.3f}")
+    if not tests:
+        return ""
+    text = ("How sure each lead is (the winner's runs against the runner-up's, Mann–Whitney U, two-sided; A12: "
+            "the chance that a winner's run beats a runner-up's): " + "; ".join(parts) + ". ")
+    if all(t.smallest_p >= alpha for t in tests):
+        k = _seeds_for(alpha)
+        text += (f"With {len(config.seeds)} seed(s) per optimizer no rank test can go below p = "
+                 f"{min(t.smallest_p for t in tests):.3f}, so none of these leads is significant at {alpha:g}, "
+                 f"whatever the medians say; {k} seeds each would allow p = {2.0 / math.comb(2 * k, k):.3f}.")
+    else:
+        sure = sum(t.p < alpha for t in tests)
+        text += (f"{sure} of {len(tests)} leads have p < {alpha:g} (uncorrected for the {len(tests)} tests); "
+                 "the others could be chance.")
+    return text
+
+
 def summary_markdown(config: CompareConfig, rows: Sequence[SummaryRow], specs: Sequence[RunSpec],
                      runs: Sequence[Mapping[str, Any]], *, command: str | None, calls: Sequence[Mapping[str, Any]],
                      video: Path | None, notes: Sequence[str] = ()) -> str:
@@ -244,6 +337,7 @@ def summary_markdown(config: CompareConfig, rows: Sequence[SummaryRow], specs: S
         "",
         verdict(config, rows),
         "",
+        *([sep, ""] if (sep := separation(config, rows)) else []),
         "## Median best fitness at the budget",
         "",
     ]
@@ -300,12 +394,19 @@ def _detail_table(config: CompareConfig, rows: Sequence[SummaryRow]) -> list[str
     source = "given" if config.target is not None else "the GA's median best at the budget"
     out = [f"### {r0.creature} / {r0.task}", "",
            f"Target {target} ({source}).", "",
-           "| optimizer | median best | IQR [q25, q75] | best nudged (median) | reached target "
-           "| rollouts to target (median) | wall per run [s] (median) | failed |",
-           "|---|---|---|---|---|---|---|---|"]
-    for r in sorted(rows, key=lambda r: -r.median if math.isfinite(r.median) else math.inf):
+           "| optimizer | median best | IQR [q25, q75] | leader vs it (A12, p) | best nudged (median) "
+           "| reached target | rollouts to target (median) | wall per run [s] (median) | failed |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    ordered = sorted(rows, key=lambda r: -r.median if math.isfinite(r.median) else math.inf)
+    for r in ordered:
         ok = r.runs - r.failed
-        out.append(f"| {r.optimizer} | {_fmt(r.median)} | [{_fmt(r.q25)}, {_fmt(r.q75)}] | {_fmt(r.nudged_median)} "
+        if r is ordered[0]:
+            versus = "leader"
+        else:
+            test = rank_test(ordered[0].finals, r.finals)
+            versus = "—" if math.isnan(test.p) else f"{test.a12:.2f}, {test.p:.3f}"
+        out.append(f"| {r.optimizer} | {_fmt(r.median)} | [{_fmt(r.q25)}, {_fmt(r.q75)}] | {versus} "
+                   f"| {_fmt(r.nudged_median)} "
                    f"| {r.reached}/{ok} | "
                    f"{_fmt(r.rollouts_to_target, 0)} | {_fmt(r.wall_seconds, 1)} | {r.failed}/{r.runs} |")
     return [*out, ""]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -208,8 +209,6 @@ def test_each_best_is_rescored_nudged_and_summarized(tmp_path):
     """Every finished run's best genome is re-scored with nudged copies: with a nudge of 0 they reproduce the
     logged best fitness exactly (deterministic rollouts); the summary's column is the median of the runs'
     medians; a rerun with other settings re-scores without redoing any run, and 0 copies leaves it out."""
-    import math
-
     import numpy as np
 
     from crawlies.optim.compare_report import summarize
@@ -254,7 +253,6 @@ def test_bad_robustness_settings_are_one_line_errors(tmp_path, capsys):
 def test_a_failing_rescoring_keeps_the_runs_and_the_report(tmp_path, monkeypatch, caplog):
     """If the nudged re-scoring raises, the runs are still written and the report still comes out, its
     column empty; the next compare re-scores them."""
-    import math
 
     def broken(*args, **kwargs):
         raise RuntimeError("device lost")
@@ -268,3 +266,73 @@ def test_a_failing_rescoring_keeps_the_runs_and_the_report(tmp_path, monkeypatch
     monkeypatch.undo()
     again = compare(config, out=tmp_path)
     assert again.ran == 0 and all(len(d["robustness"]["fitness"]) == 2 for d in again.runs)
+
+
+def _brute_force_p(a, b):
+    """Two-sided permutation p of the difference in rank sums, every relabelling listed the slow way."""
+    import itertools
+
+    pooled = list(a) + list(b)
+    ranks = [sum(1.0 for w in pooled if w < v) + (sum(1.0 for w in pooled if w == v) + 1) / 2 for v in pooled]
+    n, total = len(a), sum(ranks)
+    mean = n * total / len(pooled)
+    observed = abs(sum(ranks[:n]) - mean)
+    hits = splits = 0
+    for chosen in itertools.combinations(range(len(pooled)), n):
+        splits += 1
+        hits += abs(sum(ranks[i] for i in chosen) - mean) >= observed - 1e-9
+    return hits / splits
+
+
+def test_rank_test_matches_scipy_exact_and_a_brute_force_permutation_with_ties():
+    """The leads a comparison reports: A12 is the pairwise win rate, p the exact two-sided Mann–Whitney p
+    (scipy's exact method without ties; a brute-force relabelling with ties), and the smallest p follows
+    from the sample sizes alone; larger samples fall back to scipy's normal approximation."""
+    import numpy as np
+    from scipy.stats import mannwhitneyu
+
+    from crawlies.optim.compare_report import rank_test
+
+    rng = np.random.default_rng(3)
+    for n, m in [(3, 3), (4, 2), (5, 7), (8, 8)]:
+        a, b = rng.normal(0.3, 1.0, n), rng.normal(0.0, 1.0, m)
+        t = rank_test(a, b)
+        assert t.p == pytest.approx(mannwhitneyu(a, b, alternative="two-sided", method="exact").pvalue, abs=1e-12)
+        assert t.a12 == pytest.approx(np.mean([x > y for x in a for y in b]))
+        assert t.smallest_p == pytest.approx(min(1.0, 2 / math.comb(n + m, n)))
+    tied_a, tied_b = [1.0, 2.0, 2.0, 3.0], [2.0, 0.5, 0.5]
+    t = rank_test(tied_a, tied_b)
+    assert t.p == pytest.approx(_brute_force_p(tied_a, tied_b), abs=1e-12)
+    assert t.a12 == pytest.approx((9 + 0.5 * 2) / 12)
+    sure = rank_test([3.0, 4.0, 5.0], [0.0, 1.0, 2.0])
+    assert (sure.a12, sure.p, sure.smallest_p) == (1.0, pytest.approx(0.1), pytest.approx(0.1))
+    big_a, big_b = rng.normal(1.0, 1.0, 15), rng.normal(0.0, 1.0, 15)
+    assert rank_test(big_a, big_b).p == pytest.approx(
+        mannwhitneyu(big_a, big_b, alternative="two-sided", method="asymptotic").pvalue)
+    assert math.isnan(rank_test([], [1.0]).p)
+
+
+def test_summary_says_how_sure_each_lead_is(tmp_path):
+    """summary.md tests the winner against the runner-up and every row against the leader; with 2 seeds it
+    says that no lead can be significant, with enough runs it counts the leads below 0.05."""
+    import numpy as np
+
+    from crawlies.optim.compare_report import SummaryRow, separation
+
+    result = compare(TINY, out=tmp_path / "out")
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "How sure each lead is" in summary and "| leader vs it (A12, p) |" in summary
+    assert "With 2 seed(s) per optimizer no rank test can go below p = 0.333" in summary
+    assert "4 seeds each would allow p = 0.029" in summary
+    assert "| leader |" in summary
+
+    def row(optimizer, finals):
+        return SummaryRow(optimizer=optimizer, creature="c", task="walk", controller="cpg", runs=len(finals),
+                          failed=0, median=float(np.median(finals)), q25=0.0, q75=0.0, target=0.0, reached=0,
+                          rollouts_to_target=0.0, wall_seconds=0.0, finals=tuple(finals))
+
+    config = replace(TINY, creatures=("c",), seeds=tuple(range(5)))
+    rows = [row("ga", [5.0, 6, 7, 8, 9]), row("nlopt:LN_BOBYQA", [0.0, 1, 2, 3, 4])]
+    text = separation(config, rows)
+    assert "c/walk: ga over nlopt:LN_BOBYQA, A12 1.00, p 0.008" in text and "1 of 1 leads have p < 0.05" in text
+    assert len(result.summary) == 2
