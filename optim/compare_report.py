@@ -308,9 +308,13 @@ def separation(config: CompareConfig, rows: Sequence[SummaryRow], alpha: float =
                  f"{min(t.smallest_p for t in tests):.3f}, so none of these leads is significant at {alpha:g}, "
                  f"whatever the medians say; {k} seeds each would allow p = {2.0 / math.comb(2 * k, k):.3f}.")
     else:
-        sure = sum(t.p < alpha for t in tests)
-        text += (f"{sure} of {len(tests)} leads have p < {alpha:g} (uncorrected for the {len(tests)} tests); "
-                 "the others could be chance.")
+        sure, n = sum(t.p < alpha for t in tests), len(tests)
+        if sure == 0:
+            text += f"No lead has p < {alpha:g}: with these runs, each could be chance."
+        else:
+            which = "All" if sure == n else f"{sure} of"
+            text += (f"{which} {n} leads have p < {alpha:g} (uncorrected for the {n} tests)"
+                     + ("." if sure == n else "; the others could be chance."))
     return text
 
 

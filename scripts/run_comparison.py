@@ -1,4 +1,4 @@
-"""The committed optimizer comparison: every optimizer family × 3 creatures × 3 seeds at equal rollout budgets.
+"""The committed optimizer comparison: every optimizer family × 3 creatures × 5 seeds at equal rollout budgets.
 
     python scripts/run_comparison.py                  # writes benchmarks/comparison/ (resumes if interrupted)
     python scripts/run_comparison.py --smoke --out DIR  # seconds-long sanity run (used by the tests)
@@ -11,8 +11,8 @@ if registered. Genomes: op-code programs for the GA and the hybrid (structure is
 the CPG controller's unit-box vector for every continuous optimizer.
 
 Settings (all in :func:`comparison_config`): 1000 rollouts per run (a backward pass counts as one),
-3 s evaluations (instead of the default 10 s, so that the whole comparison fits in minutes on a
-2-core CPU: 18 min with the first simulator, 8 min since the unrolled kernel), GA population 32,
+3 s evaluations (instead of the default 10 s, so that the whole comparison fits in under an hour on a
+2-core CPU: the 225 runs of 5 seeds take about 5,100 s of run wall time, two at a time), GA population 32,
 CMA-ES with its default population and IPOP restarts, ``grad`` with 8 starts; NLopt with 4 instances
 in lockstep (8 for LD_*, whose backward passes are cheaper per world in larger batches; 2 for
 CRS2/ISRES/ESCH with a population of 60, since NLopt's defaults of 10-20 × D points would use up the
@@ -37,8 +37,8 @@ NLOPT_GRADIENT = ("LD_LBFGS", "LD_MMA", "LD_SLSQP")
 
 
 SETTINGS_NOTES = (
-    "Evaluations last 3 s (not the default 10 s) so that the comparison fits in minutes on the 2-core CPU (8 min "
-    "here since the unrolled kernel). GA "
+    "Evaluations last 3 s (not the default 10 s) so that the comparison fits in under an hour on the 2-core CPU "
+    "(about 42 min for 5 seeds, two runs at a time). GA "
     "population 32 (elitism 2, tournaments of 3); CMA-ES with its default population (4 + 3 ln D) and IPOP restarts; "
     "grad: 8 Adam starts; NLopt: 4 instances in lockstep (8 for LD_*; 2 for CRS2/ISRES/ESCH, with a population of "
     "60), each restarting from a random point when it ends. Wall times are per run, two runs at a time on the 2 "
@@ -92,7 +92,7 @@ def comparison_config(*, smoke: bool, workers: int):
         return CompareConfig(optimizers=tuple(optimizers), creatures=("quadruped-2d",), seeds=(0,), budget=40,
                              seconds=0.3, checkpoints=4, workers=1, video=False,
                              sections={"ga": {"population": 8}, "nlopt": {"population": 4}}), notes
-    return CompareConfig(optimizers=tuple(optimizers), creatures=CREATURES, tasks=("walk",), seeds=(0, 1, 2),
+    return CompareConfig(optimizers=tuple(optimizers), creatures=CREATURES, tasks=("walk",), seeds=(0, 1, 2, 3, 4),
                          budget=1000, seconds=3.0, checkpoints=20, device="cpu", workers=workers,
                          sections=sections), notes
 

@@ -334,5 +334,11 @@ def test_summary_says_how_sure_each_lead_is(tmp_path):
     config = replace(TINY, creatures=("c",), seeds=tuple(range(5)))
     rows = [row("ga", [5.0, 6, 7, 8, 9]), row("nlopt:LN_BOBYQA", [0.0, 1, 2, 3, 4])]
     text = separation(config, rows)
-    assert "c/walk: ga over nlopt:LN_BOBYQA, A12 1.00, p 0.008" in text and "1 of 1 leads have p < 0.05" in text
+    assert "c/walk: ga over nlopt:LN_BOBYQA, A12 1.00, p 0.008" in text and "All 1 leads have p < 0.05" in text
+    rows[1] = row("nlopt:LN_BOBYQA", [0.0, 1, 2, 3, 10])
+    assert "No lead has p < 0.05: with these runs, each could be chance." in separation(config, rows)
+    pairs = replace(config, creatures=("c", "d"))
+    rows += [replace(r, creature="d") for r in (row("ga", [5.0, 6, 7, 8, 9]), row("cmaes", [0.0, 1, 2, 3, 4]))]
+    assert "1 of 2 leads have p < 0.05 (uncorrected for the 2 tests); the others could be chance." in separation(
+        pairs, rows)
     assert len(result.summary) == 2
