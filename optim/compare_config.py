@@ -34,7 +34,8 @@ class CompareConfig:
         optimizers: Registry names (``crawlies.optim.OPTIMIZERS``), e.g. ``"ga"``, ``"nlopt:LN_BOBYQA"``.
         creatures: Built-in names or creature files.
         tasks: Task names (``walk``, ``walk-efficient``, ``jump``, ``climb``, ``reach``).
-        seeds: One run per seed of every optimizer × creature × task.
+        seeds: One run per seed of every optimizer × creature × task. ``summary.md`` tests each lead by ranks
+            (:func:`~crawlies.optim.compare_report.rank_test`); below 4 seeds none can reach p < 0.05.
         budget: Rollouts per run (a backward pass counts as one).
         seconds: Evaluation duration [s].
         checkpoints: Budget checkpoints per run in ``results.csv`` (evenly spaced, the last at the budget).

@@ -28,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(crawlies compare --list-optimizers shows them)")
     p.add_argument("--creatures", metavar="X,Y,...", help="built-in names or creature files")
     p.add_argument("--tasks", metavar="T,...", help="walk, walk-efficient, jump, climb, reach (default walk)")
-    p.add_argument("--seeds", metavar="LIST", help="seeds: 0,1,2 or a range 0-4 (default 0,1,2)")
+    p.add_argument("--seeds", metavar="LIST", help="seeds: 0,1,2 or a range 0-4 (default 0,1,2; with fewer than 4, "
+                   "no rank test of two optimizers can reach p < 0.05)")
     p.add_argument("--budget", type=int, help="rollouts per run (default 2000; a backward pass counts as one)")
     p.add_argument("--seconds", type=float, help="evaluation duration [s] (default 10)")
     p.add_argument("--checkpoints", type=int, help="budget checkpoints per run in results.csv (default 20)")
