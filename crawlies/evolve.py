@@ -178,6 +178,7 @@ def evolve(
                            migration_interval=migration_interval, migrants=migrants)
     cfg, spec, problem, rundir = _prepare(spec_given, overrides, out=out, resume=resume, config=config, ray=ray)
     checkpoint, resumed_from, skipped = None, None, ()
+    trace_lines: list[str] = []  # trace.jsonl's lines when the run starts (a resumed run's, from its checkpoint)
     if rundir is not None:
         if resume:
             checkpoint, resumed_from, skipped = _find_checkpoint(rundir, cfg, spec, problem)
@@ -186,11 +187,13 @@ def evolve(
             cfg = _store_creature(rundir, cfg, spec, given=spec_given is not None)
         rundir.write_config(cfg)
         rundir.write_log(checkpoint.trace if checkpoint else ())
-        rundir.write_trace([trace_line(r) for r in checkpoint.trace] if checkpoint else ())
+        trace_lines = [trace_line(r) for r in checkpoint.trace] if checkpoint else []
+        rundir.write_trace(trace_lines)
     if on_start is not None:
         on_start(RunStart(config=cfg, creature_name=spec.name, run_dir=rundir.path if rundir is not None else None,
                           resumed_from=resumed_from, next_generation=checkpoint.iteration + 1 if checkpoint else 0))
-    return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray)
+    return _run(cfg, spec, problem, rundir, checkpoint, callbacks, resumed_from, skipped, ray=ray,
+                trace_lines=trace_lines)
 
 
 def check_config(
@@ -394,7 +397,8 @@ def _check_island_state(cfg: EvolveConfig, spec: CreatureSpec, problem: Controll
         IslandModel(cfg.islands, pool, problem).load_state_dict(problem, state)
 
 
-def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks, resumed_from, skipped, *, ray=None):
+def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks, resumed_from, skipped, *, ray=None,
+         trace_lines: Sequence[str] = ()):
     from crawlies import runs
     from crawlies.optim import make_optimizer, run
 
@@ -407,7 +411,7 @@ def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks
     if rundir is not None:
         files = {"config": rundir.config_path, "log": rundir.log_path, "trace": rundir.trace_path,
                  "best": rundir.best_path}
-        writers.append(_RunWriter(rundir, cfg, spec, problem, files, writes, checkpoint.trace if checkpoint else ()))
+        writers.append(_RunWriter(rundir, cfg, spec, problem, files, writes, trace_lines))
     callbacks = [*writers, _warn_if_all_failed, *callbacks]
     # Every queued write is on disk when the run returns or raises.
     with writes, contextlib.ExitStack() as stack:
@@ -462,15 +466,15 @@ class _RunWriter:
     :class:`~crawlies.runs.WriteBehind`), which on a GPU does it during the next generation's kernel."""
 
     def __init__(self, rundir: RunDirectory, cfg: EvolveConfig, spec, problem, files: dict[str, Path],
-                 writes: WriteBehind, trace: Sequence[IterationRecord] = ()) -> None:
+                 writes: WriteBehind, trace_lines: Sequence[str] = ()) -> None:
         self.rundir, self.cfg, self.spec, self.problem, self.files = rundir, cfg, spec, problem, files
         self.writes = writes
         self.digests = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec)}
         self.last_checkpoint: float | None = None  # time.monotonic() when the last checkpoint was due
-        # trace.jsonl as the queued writes leave it (``trace``: its lines when the run starts): line count and
-        # running SHA-256, so a checkpoint's digest of it costs nothing however long the trace.
-        self.trace_count = len(trace)
-        self.trace_hash = hashlib.sha256(trace_text([trace_line(r) for r in trace]).encode())
+        # trace.jsonl as the queued writes leave it (``trace_lines``: its lines when the run starts): line count
+        # and running SHA-256, so a checkpoint's digest of it costs nothing however long the trace.
+        self.trace_count = len(trace_lines)
+        self.trace_hash = hashlib.sha256(trace_text(trace_lines).encode())
 
     def __call__(self, progress: Progress) -> None:
         record, opt = progress.record, progress.optimizer
