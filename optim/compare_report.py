@@ -272,8 +272,14 @@ def verdict(config: CompareConfig, rows: Sequence[SummaryRow]) -> str:
     leader = min(ranks, key=lambda o: (ranks[o], -counts.get(o, 0)))
     pairs = len(config.creatures) * len(config.tasks)
     where = "; ".join(f"{c}/{t}: **{r.optimizer}** ({_fmt(r.median)})" for (c, t), r in wins.items())
-    top = max(counts, key=lambda o: (counts[o], -ranks[o]))
-    return (f"**{top}** won {counts[top]} of {pairs} creature × task pairs by median best fitness at the budget "
+    most = max(counts.values())
+    tops = sorted((o for o in counts if counts[o] == most), key=lambda o: ranks[o])
+    if len(tops) == 1:
+        who = f"**{tops[0]}** won {most} of {pairs}"
+    else:
+        names = ", ".join(f"**{o}**" for o in tops[:-1]) + f" and **{tops[-1]}**"
+        who = f"No optimizer won more pairs than the others: {names} each won {most} of {pairs}"
+    return (f"{who} creature × task pairs by median best fitness at the budget "
             f"({where}); by mean rank over all pairs **{leader}** comes first ({ranks[leader]:.2f}).")
 
 

@@ -342,3 +342,20 @@ def test_summary_says_how_sure_each_lead_is(tmp_path):
     assert "1 of 2 leads have p < 0.05 (uncorrected for the 2 tests); the others could be chance." in separation(
         pairs, rows)
     assert len(result.summary) == 2
+
+
+def test_verdict_names_every_optimizer_tied_for_most_wins():
+    """Three optimizers winning one pair each is a tie, not a win for the one the mean rank puts first."""
+    from crawlies.optim.compare_report import SummaryRow, verdict
+
+    def row(optimizer, creature, median):
+        return SummaryRow(optimizer=optimizer, creature=creature, task="walk", controller="cpg", runs=1, failed=0,
+                          median=median, q25=median, q75=median, target=0.0, reached=0, rollouts_to_target=0.0,
+                          wall_seconds=0.0, finals=(median,))
+
+    config = replace(TINY, optimizers=("ga", "cmaes"), creatures=("a", "b"))
+    tied = [row("ga", "a", 2.0), row("cmaes", "a", 1.0), row("ga", "b", 1.0), row("cmaes", "b", 3.0)]
+    assert verdict(config, tied).startswith("No optimizer won more pairs than the others: **ga** and **cmaes** "
+                                            "each won 1 of 2 creature × task pairs")
+    sole = [row("ga", "a", 2.0), row("cmaes", "a", 1.0), row("ga", "b", 4.0), row("cmaes", "b", 3.0)]
+    assert verdict(config, sole).startswith("**ga** won 2 of 2 creature × task pairs")
