@@ -112,16 +112,11 @@ def rank_test(a: Sequence[float], b: Sequence[float]) -> RankTest:
     n, m = x.size, y.size
     if n == 0 or m == 0:
         return RankTest(math.nan, math.nan, math.nan)
+    from scipy.stats import mannwhitneyu, rankdata
+
     a12 = float(((x[:, None] > y[None, :]).sum() + 0.5 * (x[:, None] == y[None, :]).sum()) / (n * m))
     splits = math.comb(n + m, n)
-    smallest = min(1.0, 2.0 / splits)
-    pooled = np.concatenate([x, y])
-    order = np.argsort(pooled, kind="stable")
-    ranks = np.empty(n + m)
-    ranks[order] = np.arange(1, n + m + 1)
-    for v in np.unique(pooled):  # midranks for ties
-        tied = pooled == v
-        ranks[tied] = ranks[tied].mean()
+    ranks = rankdata(np.concatenate([x, y]))  # ties get their midrank
     centre = n * m / 2.0
     observed = abs(ranks[:n].sum() - n * (n + 1) / 2.0 - centre)
     if splits <= _EXACT_SPLITS:
@@ -130,10 +125,13 @@ def rank_test(a: Sequence[float], b: Sequence[float]) -> RankTest:
         u = ranks[chosen].sum(axis=1) - n * (n + 1) / 2.0
         p = float(np.mean(np.abs(u - centre) >= observed - 1e-9))
     else:
-        from scipy.stats import mannwhitneyu
-
         p = float(mannwhitneyu(x, y, alternative="two-sided", method="asymptotic").pvalue)
-    return RankTest(a12=a12, p=min(1.0, p), smallest_p=smallest)
+    return RankTest(a12=a12, p=min(1.0, p), smallest_p=_smallest_p(n, m))
+
+
+def _smallest_p(n: int, m: int) -> float:
+    """The smallest two-sided rank-test p samples of sizes ``n`` and ``m`` allow: ``2 / C(n + m, n)``."""
+    return min(1.0, 2.0 / math.comb(n + m, n))
 
 
 # -- summary -------------------------------------------------------------------------------------------------
@@ -286,7 +284,7 @@ def verdict(config: CompareConfig, rows: Sequence[SummaryRow]) -> str:
 def _seeds_for(alpha: float) -> int:
     """The fewest runs per optimizer with which a two-sided rank test can reach ``p < alpha``."""
     k = 1
-    while 2.0 / math.comb(2 * k, k) >= alpha:
+    while _smallest_p(k, k) >= alpha:
         k += 1
     return k
 
@@ -312,7 +310,7 @@ def separation(config: CompareConfig, rows: Sequence[SummaryRow], alpha: float =
         k = _seeds_for(alpha)
         text += (f"With {len(config.seeds)} seed(s) per optimizer no rank test can go below p = "
                  f"{min(t.smallest_p for t in tests):.3f}, so none of these leads is significant at {alpha:g}, "
-                 f"whatever the medians say; {k} seeds each would allow p = {2.0 / math.comb(2 * k, k):.3f}.")
+                 f"whatever the medians say; {k} seeds each would allow p = {_smallest_p(k, k):.3f}.")
     else:
         sure, n = sum(t.p < alpha for t in tests), len(tests)
         if sure == 0:

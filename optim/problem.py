@@ -31,6 +31,8 @@ if TYPE_CHECKING:
     from crawlies.kernels.evaluate import Evaluator
 
 GENOME_KINDS = ("opcodes", "trees", "vector")
+
+
 def genome_kind_of(controller: str) -> str:
     """The genome kind of a controller kind's genomes: the CPG's is a ``"vector"``, the others their own."""
     return "vector" if controller == "cpg" else controller

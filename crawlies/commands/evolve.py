@@ -103,23 +103,12 @@ def _run(args) -> int:
     out = args.out or _default_out(args)
     progress = ProgressLine()
     callbacks = () if args.quiet else (progress,)
-    settings = dict(
-        task=args.task if not args.loop_weight else {"name": args.task or "walk", "loop_weight": args.loop_weight},
-        controller=args.controller,
-        optimizer=args.optimizer,
-        population=args.population,
-        generations=args.generations,
-        seed=args.seed,
-        device=args.device,
-        out=out,
-        resume=args.resume,
-        config=args.config,
-        seconds=args.seconds,
-        islands=args.islands,
-        migration_interval=args.migration_interval,
-        migrants=args.migrants,
-        ray=args.ray,
-    )
+    settings = {k: getattr(args, k) for k in ("controller", "optimizer", "population", "generations", "seed",
+                                               "device", "resume", "config", "seconds", "islands",
+                                               "migration_interval", "migrants", "ray")}
+    settings["task"] = args.task if not args.loop_weight else {"name": args.task or "walk",
+                                                               "loop_weight": args.loop_weight}
+    settings["out"] = out
     if args.dry_run:
         from crawlies.evolve import check_config
 
