@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from fractions import Fraction
 
 import numpy as np
 
@@ -28,6 +29,33 @@ BONE_STIFFNESS_PER_KG = 5.0e4
 MUSCLE_STIFFNESS_FRACTION = 0.1
 #: Default damping ratio of bones and muscles [-].
 DAMPING_RATIO = 0.3
+
+
+def _fma(a: float, b: float, c: float) -> float:
+    """``a * b + c`` rounded once (``math.fma`` arrives only with Python 3.13); plain arithmetic off the finite."""
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        return a * b + c
+    return float(Fraction(a) * Fraction(b) + Fraction(c))
+
+
+def dot(u: Sequence[float], v: Sequence[float]) -> float:
+    """Sum of ``u[i] * v[i]``, one fused multiply-add after another, each rounded once.
+
+    Creature geometry must not depend on the machine. NumPy's ``dot`` and ``linalg.norm`` of a vector go
+    through the BLAS, whose kernel, and so whether it fuses the multiply-adds, depends on the CPU and the
+    NumPy build: the shipped creature files were written by one that fused them, and NumPy 2.4.6 on
+    another machine differed from them in the last bit of 16 of their 486 rest lengths. This computes the
+    fused chain exactly, so every machine gets the files' numbers.
+    """
+    acc = 0.0
+    for a, b in zip(u, v, strict=True):
+        acc = _fma(float(a), float(b), acc)
+    return acc
+
+
+def norm(v: Sequence[float]) -> float:
+    """Euclidean length of ``v``, the same on every machine (see :func:`dot`)."""
+    return math.sqrt(dot(v, v))
 
 
 def _reduced_mass(m1: float, m2: float) -> float:
@@ -129,7 +157,7 @@ class CreatureBuilder:
         rest = np.array([n.position for n in self._nodes])
         if target is None:
             target = rest_angle(rest[i], rest[j], rest[k], self.dims)
-        arm = float(min(np.linalg.norm(rest[i] - rest[j]), np.linalg.norm(rest[k] - rest[j])))
+        arm = min(norm(rest[i] - rest[j]), norm(rest[k] - rest[j]))
         m = _reduced_mass(self._nodes[i].mass, self._nodes[k].mass)
         if stiffness is None:
             stiffness = 0.1 * BONE_STIFFNESS_PER_KG * m * arm * arm
@@ -179,7 +207,7 @@ class CreatureBuilder:
     def _spring_defaults(self, i, j, stiffness, damping, rest_length, fraction):
         self._check_index(i, j)
         pi, pj = np.array(self._nodes[i].position), np.array(self._nodes[j].position)
-        length = float(np.linalg.norm(pi - pj)) if rest_length is None else float(rest_length)
+        length = norm(pi - pj) if rest_length is None else float(rest_length)
         m = _reduced_mass(self._nodes[i].mass, self._nodes[j].mass)
         k = fraction * BONE_STIFFNESS_PER_KG * m if stiffness is None else float(stiffness)
         c = _default_damping(k, m) if damping is None else float(damping)
@@ -189,11 +217,11 @@ class CreatureBuilder:
 def rest_angle(pa: np.ndarray, pb: np.ndarray, pc: np.ndarray, dims: int) -> float:
     """Angle at ``pb`` between pb→pa and pb→pc [rad], with the simulator's convention (see AngularSpring)."""
     u, v = np.asarray(pa, float) - pb, np.asarray(pc, float) - pb
-    norms = float(np.linalg.norm(u) * np.linalg.norm(v))
+    norms = norm(u) * norm(v)
     if not norms > 0.0:
         return math.nan  # coincident nodes: validate_spec names them
     if dims == 2:
         ang = math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])
         return ang % (2.0 * math.pi)
-    cos = float(np.dot(u, v)) / norms
+    cos = dot(u, v) / norms
     return math.acos(max(-1.0, min(1.0, cos)))

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crawlies.creatures.builder import BONE_STIFFNESS_PER_KG, MUSCLE_STIFFNESS_FRACTION, CreatureBuilder
+from crawlies.creatures.builder import BONE_STIFFNESS_PER_KG, MUSCLE_STIFFNESS_FRACTION, CreatureBuilder, dot, norm
 from crawlies.creatures.format import save_creature
 from crawlies.creatures.spec import CreatureSpec
 
@@ -251,10 +251,10 @@ class _Leg:
         (the opposite hip) also takes every later joint's sideways muscle.
         """
         chord = foot_pos - hip_pos
-        unit = chord / np.linalg.norm(chord)
+        unit = chord / norm(chord)
         forward = np.array([1.0, 0.0, 0.0])
-        bend = forward - np.dot(forward, unit) * unit
-        bend /= np.linalg.norm(bend)
+        bend = forward - dot(forward, unit) * unit
+        bend /= norm(bend)
         joints = [hip]
         for k in range(1, self.segments + 1):
             t = k / self.segments
