@@ -15,7 +15,7 @@ defaults is stiff yet stable at the default 1 ms time step whatever its size.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from fractions import Fraction
 
 import numpy as np
@@ -38,7 +38,7 @@ def _fma(a: float, b: float, c: float) -> float:
     return float(Fraction(a) * Fraction(b) + Fraction(c))
 
 
-def dot(u: Sequence[float], v: Sequence[float]) -> float:
+def dot(u: Iterable[float], v: Iterable[float]) -> float:
     """Sum of ``u[i] * v[i]``, one fused multiply-add after another, each rounded once.
 
     Creature geometry must not depend on the machine. NumPy's ``dot`` and ``linalg.norm`` of a vector go
@@ -53,8 +53,9 @@ def dot(u: Sequence[float], v: Sequence[float]) -> float:
     return acc
 
 
-def norm(v: Sequence[float]) -> float:
+def norm(v: Iterable[float]) -> float:
     """Euclidean length of ``v``, the same on every machine (see :func:`dot`)."""
+    v = list(v)
     return math.sqrt(dot(v, v))
 
 
