@@ -20,10 +20,16 @@ if [ ! -x .venv/bin/python ]; then
   "$python" -m venv .venv
 fi
 stamp=.venv/.crawlies-installed$extras
-if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ] || [ scripts/constraints.txt -nt "$stamp" ]; then
   echo "setup: installing crawlies$extras into .venv (first time: a few minutes)" >&2
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-  .venv/bin/python -m pip install -q -e ".$extras"
+  # The tested versions (scripts/constraints.txt); where they cannot be installed, pyproject.toml's ranges.
+  if ! log=$(.venv/bin/python -m pip install -q -e ".$extras" -c scripts/constraints.txt 2>&1); then
+    echo "$log" | tail -n 3 >&2
+    echo "setup: the tested versions in scripts/constraints.txt do not install here; installing the newest" \
+         "versions pyproject.toml allows instead (results may differ from the committed ones)" >&2
+    .venv/bin/python -m pip install -q -e ".$extras"
+  fi
   # pyrender 0.1.45 pins PyOpenGL 3.1.0, which cannot pass ctypes pointers on Python >= 3.12 (CArgObject moved
   # to _ctypes; fixed in PyOpenGL 3.1.7): every frame fails there. Replace it.
   if .venv/bin/python -c 'import sys; sys.exit(sys.version_info < (3, 12))'; then
