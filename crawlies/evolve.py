@@ -513,14 +513,13 @@ def best_document(
 ) -> dict[str, Any]:
     """The ``best.json`` content: the genome and everything needed to replay it (no wall times, so
     resumed and uninterrupted runs write identical files)."""
-    from crawlies import __version__
     from crawlies.creatures.format import spec_to_dict
     from crawlies.kernels.controllers import program_to_dict
 
     doc: dict[str, Any] = {
         "format_version": BEST_FORMAT_VERSION,
         "kind": "crawlies-best",
-        "crawlies_version": __version__,
+        **{f"{name}_version": version for name, version in _replay_versions().items()},
         "fitness": fitness,
         "score": {k: (bool(v) if k == "failed" else v) for k, v in metrics.items()},
         "controller": cfg.controller,
@@ -543,6 +542,15 @@ def best_document(
 
 
 # -- replay ------------------------------------------------------------------------------------------------
+def _replay_versions() -> dict[str, str]:
+    """The versions a replay's numbers depend on: crawlies' model and Warp's compiled kernels."""
+    import warp as wp
+
+    from crawlies import __version__
+
+    return {"crawlies": __version__, "warp": wp.__version__}
+
+
 @dataclass(frozen=True)
 class ReplayResult:
     """What :func:`replay` returns.
@@ -559,6 +567,9 @@ class ReplayResult:
         device: The device it was re-simulated on.
         perturbed: With ``perturb``: the score of the nudged copies, else ``None``.
         sigma: The nudge's relative size.
+        version_drift: What the file was written with that differs from here, e.g. ``("warp 1.19.0 (here
+            1.20.1)",)``; empty when the versions agree (or the file does not record them): only then is a
+            replay on the CPU expected to be exact.
     """
 
     path: Path
@@ -572,6 +583,7 @@ class ReplayResult:
     device: str = "cpu"
     perturbed: Score | None = None
     sigma: float = 0.0
+    version_drift: tuple[str, ...] = ()
 
     @property
     def matches(self) -> bool:
@@ -656,13 +668,15 @@ def replay(
     else:
         score = evaluator.evaluate([program])
     fitness = float(score.fitness[0])
+    drift = tuple(f"{name} {doc[name + '_version']} (here {here})" for name, here in _replay_versions().items()
+                  if doc.get(name + "_version", here) != here)
     if fitness != logged and not math.isnan(logged):
         log.warning("%s: replayed fitness %r differs from the logged %r", source, fitness, logged)
     perturbed = None
     if perturb:
         perturbed = evaluator.evaluate(perturbed_copies(program, perturb, sigma))
     return ReplayResult(path, fitness, logged, score, program, creature, trajectory, saved, evaluator.device,
-                        perturbed, sigma)
+                        perturbed, sigma, drift)
 
 
 def _available(device: str | None) -> str | None:

@@ -10,7 +10,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "replay",
         help="re-simulate a run's best genome and check its fitness",
         description="Re-simulate the genome of a best.json (or a run directory) and print its fitness, "
-        "which equals the logged one exactly on the CPU. --out saves the trajectory for `crawlies render`.",
+        "which equals the logged one exactly on the CPU with the crawlies and Warp versions that wrote the file "
+        "(exit 1 if it does not). --out saves the trajectory for `crawlies render`.",
     )
     p.add_argument("best", help="best.json of a run, or the run directory")
     p.add_argument("--out", help="save the trajectory here (.npz)")
@@ -28,18 +29,26 @@ def _run(args) -> int:
 
     result = replay(args.best, out=args.out, device=args.device, fps=args.fps, perturb=args.perturb,
                     sigma=args.sigma)
+    # On the CPU, with the versions that wrote the file, a mismatch means the run is not reproducible (exit 1);
+    # on CUDA float sums reorder, and other versions may compute the last bits otherwise: expected there.
+    expected = result.device != "cpu" or bool(result.version_drift)
     if result.matches:
         verdict = "matches the logged fitness"
     else:
-        verdict = (f"differs from the logged {result.logged_fitness!r} by "
-                   f"{result.fitness - result.logged_fitness:+.3g}; replays are exact on the CPU only")
+        gap = result.fitness - result.logged_fitness
+        verdict = f"differs from the logged {result.logged_fitness!r} by {gap:+.3g}; "
+        if result.version_drift:
+            verdict += f"the file was written with {', '.join(result.version_drift)}, so it need not be exact"
+        elif result.device != "cpu":
+            verdict += "replays are exact on the CPU only"
+        else:
+            verdict += "with the same versions on the CPU it should be exact: this run does not reproduce here"
     print(f"{result.creature.name}: fitness {result.fitness!r} ({verdict})")
     if result.trajectory_path is not None:
         print(f"  trajectory {result.trajectory_path}")
     if result.perturbed is not None:
         print(robustness_line(result))
-    # On the CPU a mismatch means the run is not reproducible; on CUDA float reordering is expected.
-    return 0 if result.matches or result.device != "cpu" else 1
+    return 0 if result.matches or expected else 1
 
 
 def robustness_line(result) -> str:
