@@ -15,7 +15,7 @@ import sys
 from crawlies.render.context import RenderError
 
 #: Subcommand modules, in --help order.
-COMMANDS = ("demo", "evolve", "replay", "render", "show", "creatures", "simulate", "compare", "export")
+COMMANDS = ("demo", "evolve", "replay", "render", "show", "creatures", "simulate", "compare", "export", "doctor")
 
 
 class UserError(Exception):

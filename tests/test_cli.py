@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -137,3 +138,45 @@ def test_a_machine_that_cannot_render_gets_one_line_naming_the_fix(capsys, tmp_p
     assert err.strip() == "crawlies: error: crawlies.render: cannot load OpenGL (test). on Debian/Ubuntu: " \
                           "apt-get install -y libegl1"
     assert not (tmp_path / "pose.png").exists()
+
+
+def test_doctor_reports_versions_devices_and_a_working_render(capsys):
+    """doctor lists every runtime package at its installed version, the CPU device, a rendered frame and ffmpeg,
+    and exits 0 on this (set-up) machine."""
+    from importlib import metadata
+
+    from crawlies.commands.doctor import PACKAGES
+
+    code, out, _ = _run(capsys, "doctor")
+    assert code == 0, out
+    for name in PACKAGES:
+        assert re.search(rf"^  {re.escape(name)} +{re.escape(metadata.version(name))}", out, re.M), name
+    assert re.search(r"^  devices +cpu", out, re.M)
+    assert re.search(r"^  rendering +ok: a 160x120 frame", out, re.M) and re.search(r"^  video +ok: ", out, re.M)
+    assert out.rstrip().endswith("everything crawlies needs works here")
+
+
+def test_doctor_names_what_is_missing_broken_or_not_the_tested_version(capsys, monkeypatch):
+    """A missing package, a render that fails and a version other than constraints.txt's are each reported;
+    the first two make the exit code 1, the last is a note."""
+    import crawlies.commands.doctor as doctor
+    import crawlies.render.frame as frame
+    from crawlies.render import RenderError
+
+    tested = doctor.tested_versions()
+    assert tested["numpy"] and tested["warp-lang"]  # a source checkout: the pins are found
+    real = doctor.installed_version
+    monkeypatch.setattr(doctor, "installed_version",
+                        lambda name: {"nlopt": None, "numpy": "0.0.1"}.get(name, real(name)))
+
+    def cannot():
+        raise RenderError("cannot load OpenGL (test); apt-get install -y libegl1")
+
+    monkeypatch.setattr(frame, "load_backend", cannot)
+    code, out, _ = _run(capsys, "doctor")
+    assert code == 1
+    assert re.search(rf"^  numpy +0\.0\.1 \(tested: {re.escape(tested['numpy'])}\)", out, re.M)
+    assert re.search(r"^  nlopt +NOT INSTALLED", out, re.M)
+    assert "note: not the tested versions (scripts/constraints.txt, which scripts/setup.sh installs): numpy;" in out
+    assert "2 problems:" in out and "  - nlopt is not installed" in out
+    assert "  - rendering: cannot load OpenGL (test); apt-get install -y libegl1" in out
