@@ -180,3 +180,12 @@ def test_doctor_names_what_is_missing_broken_or_not_the_tested_version(capsys, m
     assert "note: not the tested versions (scripts/constraints.txt, which scripts/setup.sh installs): numpy;" in out
     assert "2 problems:" in out and "  - nlopt is not installed" in out
     assert "  - rendering: cannot load OpenGL (test); apt-get install -y libegl1" in out
+
+
+def test_doctor_takes_setups_pyopengl_on_python_3_12_as_tested():
+    """On Python >= 3.12 setup replaces pyrender's pinned PyOpenGL 3.1.0 with a release that renders there, so
+    doctor does not call that an untested version; 3.1.0 itself is still flagged there (it cannot render)."""
+    import crawlies.commands.doctor as doctor
+
+    assert doctor._replaced_pyopengl("3.1.10", (3, 12)) and not doctor._replaced_pyopengl("3.1.0", (3, 12))
+    assert not doctor._replaced_pyopengl("3.1.10", (3, 11))

@@ -58,6 +58,21 @@ def installed_version(name: str) -> str | None:
         return None
 
 
+def _replaced_pyopengl(version: str, python: tuple[int, ...] | None = None) -> bool:
+    """Whether ``version`` is a PyOpenGL that setup installs over pyrender's pin on ``python`` (default: this
+    one), which it does from 3.12 on."""
+    from crawlies.render.context import RenderError, check_pyopengl
+
+    python = tuple(python or sys.version_info[:2])
+    if python < (3, 12):
+        return False
+    try:
+        check_pyopengl(version, python)
+    except RenderError:
+        return False
+    return True
+
+
 def _devices() -> str:
     import warp as wp
 
@@ -104,6 +119,8 @@ def _run(args) -> int:
             rows.append((name, "NOT INSTALLED"))
             continue
         want = tested.get(canonical(name))
+        if name == "PyOpenGL" and _replaced_pyopengl(have):
+            want = None  # on Python >= 3.12 setup replaces pyrender's pinned 3.1.0 on purpose
         rows.append((name, have if want in (None, have) else f"{have} (tested: {want})"))
         if want not in (None, have):
             drift.append(name)
