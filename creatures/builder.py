@@ -32,7 +32,8 @@ DAMPING_RATIO = 0.3
 
 
 def _fma(a: float, b: float, c: float) -> float:
-    """``a * b + c`` rounded once (``math.fma`` arrives only with Python 3.13); plain arithmetic off the finite."""
+    """``a * b + c`` rounded once (``math.fma`` arrives only with Python 3.13); plain arithmetic for an infinite
+    or NaN operand, which a Fraction cannot hold (validate_spec then names the node)."""
     if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
         return a * b + c
     return float(Fraction(a) * Fraction(b) + Fraction(c))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,10 +144,16 @@ def test_a_machine_that_cannot_render_gets_one_line_naming_the_fix(capsys, tmp_p
 def test_doctor_reports_versions_devices_and_a_working_render(capsys):
     """doctor lists every runtime package at its installed version, the CPU device, a rendered frame and ffmpeg,
     and exits 0 on this (set-up) machine."""
+    import tomllib
     from importlib import metadata
 
-    from crawlies.commands.doctor import PACKAGES
+    from packaging.requirements import Requirement
 
+    from crawlies.commands.doctor import PACKAGES, canonical
+
+    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+    assert {canonical(p) for p in PACKAGES} == {canonical(Requirement(d).name) for d in project["dependencies"]} | {
+        "pyopengl"}
     code, out, _ = _run(capsys, "doctor")
     assert code == 0, out
     for name in PACKAGES:

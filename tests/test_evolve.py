@@ -603,7 +603,6 @@ def test_replay_reproduces_the_logged_fitness_exactly(tmp_path, capsys):
     assert traj.creature.name == "quadruped-2d" and traj.frame_count == 101
 
 
-
 def test_replay_that_does_not_reproduce_exits_1_unless_the_file_names_other_versions(tmp_path, capsys):
     """best.json records the crawlies and Warp versions. A CPU replay that misses the logged fitness with the
     same versions exits 1 and says the run does not reproduce; with other versions recorded it names them
@@ -628,6 +627,7 @@ def test_replay_that_does_not_reproduce_exits_1_unless_the_file_names_other_vers
     del doc["warp_version"], doc["crawlies_version"]  # files from before the versions were recorded
     (out / "best.json").write_text(json.dumps(doc))
     assert crawlies.replay(out).version_drift == () and main(["replay", str(out)]) == 1
+
 
 @pytest.mark.parametrize(
     ("args", "needle"),

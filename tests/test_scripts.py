@@ -101,28 +101,26 @@ def test_probe_wave_gaits_scores_chain_and_radial_grids_and_rejects_other_bodies
         assert bad.returncode == 2 and "expected a 3D chain" in bad.stderr and "Traceback" not in bad.stderr
 
 
-def test_constraints_pin_every_requirement_inside_its_range():
-    """scripts/constraints.txt (what setup installs) pins each of pyproject's run and test requirements, exactly
-    once and within the range pyproject allows, and nothing is pinned twice."""
+def test_constraints_pin_every_requirement_inside_its_range(tmp_path):
+    """scripts/constraints.txt (what setup installs) pins each of pyproject's run and test requirements within
+    the range pyproject allows; a malformed line or a package pinned twice is an error naming the line."""
     import tomllib
 
     from packaging.requirements import Requirement
-    from packaging.utils import canonicalize_name
 
-    pins: dict[str, str] = {}
-    for line in (ROOT / "scripts" / "constraints.txt").read_text().splitlines():
-        if not line.strip() or line.startswith("#"):
-            continue
-        name, sep, version = line.partition("==")
-        assert sep and version.strip(), f"constraints.txt: {line!r} is not NAME==VERSION"
-        key = canonicalize_name(name)
-        assert key not in pins, f"constraints.txt pins {name} twice"
-        pins[key] = version.strip()
+    from crawlies.commands.doctor import canonical, tested_versions
+
+    pins = tested_versions(ROOT)
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     for text in project["dependencies"] + project["optional-dependencies"]["test"]:
         req = Requirement(text)
-        key = canonicalize_name(req.name)
-        assert key in pins, f"{req.name} ({text}) is not pinned in scripts/constraints.txt"
-        assert req.specifier.contains(pins[key], prereleases=True), (
-            f"constraints.txt pins {req.name}=={pins[key]}, outside pyproject's {text!r}")
+        assert canonical(req.name) in pins, f"{req.name} ({text}) is not pinned in scripts/constraints.txt"
+        assert req.specifier.contains(pins[canonical(req.name)], prereleases=True), (
+            f"constraints.txt pins {req.name}=={pins[canonical(req.name)]}, outside pyproject's {text!r}")
     assert "crawlies" not in pins
+    (tmp_path / "scripts").mkdir()
+    for body, needle in (("numpy==2.4.6\nnumpy>=2\n", ":2: expected NAME==VERSION"),
+                         ("numpy==2.4.6\n# note\nNumPy==2.4.6\n", ":3: NumPy is pinned twice")):
+        (tmp_path / "scripts" / "constraints.txt").write_text(body)
+        with pytest.raises(ValueError, match=needle):
+            tested_versions(tmp_path)

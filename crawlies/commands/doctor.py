@@ -17,7 +17,8 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-#: The distributions crawlies imports at run time (pyproject.toml's dependencies), as pip names them.
+#: The distributions crawlies imports at run time, as pip names them: pyproject.toml's dependencies (a test keeps
+#: the two lists equal) and pyrender's PyOpenGL, which decides whether rendering works.
 PACKAGES = ("warp-lang", "numpy", "scipy", "nlopt", "cmaes", "tomli-w", "matplotlib", "pyrender", "PyOpenGL",
             "imageio", "imageio-ffmpeg", "pygltflib")
 
@@ -38,16 +39,26 @@ def canonical(name: str) -> str:
 
 
 def tested_versions(root: Path | None = None) -> dict[str, str]:
-    """``name -> version`` pinned by ``scripts/constraints.txt`` (empty outside a source checkout)."""
+    """``canonical name -> version`` pinned by ``scripts/constraints.txt`` (empty outside a source checkout).
+
+    Raises:
+        ValueError: a line is not ``NAME==VERSION`` or a package is pinned twice (the message names the line).
+    """
     root = root or Path(__file__).resolve().parents[2]
     path = root / "scripts" / "constraints.txt"
     if not path.is_file():
         return {}
-    pins = {}
-    for line in path.read_text(encoding="utf-8").splitlines():
-        name, sep, version = line.partition("==")
-        if sep and not line.startswith("#"):
-            pins[canonical(name)] = version.strip()
+    pins: dict[str, str] = {}
+    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        name, sep, version = (part.strip() for part in line.partition("=="))
+        if not (sep and name and version):
+            raise ValueError(f"{path}:{number}: expected NAME==VERSION, got {line!r}")
+        if canonical(name) in pins:
+            raise ValueError(f"{path}:{number}: {name} is pinned twice")
+        pins[canonical(name)] = version
     return pins
 
 
@@ -121,8 +132,9 @@ def _run(args) -> int:
         want = tested.get(canonical(name))
         if name == "PyOpenGL" and _replaced_pyopengl(have):
             want = None  # on Python >= 3.12 setup replaces pyrender's pinned 3.1.0 on purpose
-        rows.append((name, have if want in (None, have) else f"{have} (tested: {want})"))
-        if want not in (None, have):
+        differs = want is not None and want != have
+        rows.append((name, f"{have} (tested: {want})" if differs else have))
+        if differs:
             drift.append(name)
     for label, check in (("devices", _devices), ("rendering", _render_check), ("video", _ffmpeg)):
         try:
