@@ -179,7 +179,7 @@ def score(
         fitness = (final_com[:, 1] - rest[1]) + 0.1 * np.clip(distance, -gap, gap)
     else:
         target = task.resolved_target(spec)
-        fitness = np.linalg.norm(target - rest) - np.linalg.norm(final_com - target, axis=1)
+        fitness = _lengths(target - rest) - _lengths(final_com - target)
     failed = np.asarray(failed, dtype=bool) | ~np.isfinite(fitness)
     fitness = np.where(failed, FAILED_FITNESS, fitness)
     return Score(
@@ -190,6 +190,16 @@ def score(
         height_gain=height_gain,
         work=np.asarray(work, dtype=np.float64),
     )
+
+
+def _lengths(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Euclidean lengths along the last axis, summed the same way on every machine.
+
+    ``np.linalg.norm`` of a single vector goes through the BLAS ``dot``, whose rounding depends on the CPU
+    and the NumPy build, while with ``axis=`` it does not: mixing the two made a reach fitness differ in
+    the last bit between machines, and a creature that ends at rest score not exactly 0.
+    """
+    return np.sqrt(np.add.reduce(v * v, axis=-1))
 
 
 def add_loop_penalty(task: Task, result: Score, mismatch: NDArray[np.float64]) -> Score:

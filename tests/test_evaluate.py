@@ -85,6 +85,23 @@ def test_climb_task_builds_a_step_in_front():
     assert opts.terrain.position > spec.rest_positions[:, 0].max()
 
 
+def test_reach_scores_a_world_that_ends_where_it_started_exactly_zero():
+    """Reach fitness is the distance to the target closed: exactly 0 for a COM that ends at rest, and the
+    closed distance for one that ends on the target, for targets in every direction. Both lengths are
+    summed the same way (a BLAS ``dot`` for one of them can round differently from a reduction)."""
+    from crawlies.kernels.tasks import score
+
+    spec = _walker()
+    rest = spec.rest_com
+    offsets = np.random.default_rng(3).normal(scale=0.7, size=(200, 3))
+    zero, ones, false = np.zeros(2), np.ones(2), np.zeros(2, dtype=bool)
+    for offset in offsets:
+        target = tuple(rest + offset)
+        s = score(Task("reach", target=target), spec, np.stack([rest, np.array(target)]), zero, ones, false)
+        assert s.fitness[0] == 0.0
+        assert s.fitness[1] == pytest.approx(float(np.sqrt(np.sum(offset * offset))), rel=1e-15)
+
+
 @pytest.mark.parametrize("loop", [False, True], ids=["walk", "walk-loop"])
 def test_auto_falls_back_to_fused_when_the_tiled_kernel_fails(monkeypatch, caplog, loop):
     """CUDA "auto" runs small batches on the tiled kernel; if that kernel fails on its first launch (say, it
