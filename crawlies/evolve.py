@@ -109,7 +109,7 @@ class RunStart:
         """One line for people: what runs, how much of it, where, and into which directory."""
         cfg = self.config
         count = f"{cfg.islands.count} islands of {cfg.population}" if cfg.islands else f"{cfg.population}"
-        what = f"{self.creature_name} / {cfg.task.name} / {cfg.controller} ({cfg.optimizer})"
+        what = f"{self.creature_name} / {cfg.task.label} / {cfg.controller} ({cfg.optimizer})"
         line = (f"resuming {what} at generation {self.next_generation}" if self.resumed_from else f"evolving {what}")
         line += f": {count} individuals x {cfg.generations} generations of {cfg.seconds:g} s on {cfg.device}"
         if self.run_dir is not None:

@@ -686,10 +686,11 @@ def perturb_program(program: Program, rng: np.random.Generator, sigma: float) ->
 PERTURB_SEED = 0
 
 
-def perturbed_copies(program: Program, copies: int, sigma: float) -> list[Program]:
-    """``copies`` nudged copies of ``program`` (:func:`perturb_program`, one generator seeded
-    :data:`PERTURB_SEED`): the robustness probe's batch."""
-    rng = np.random.default_rng(PERTURB_SEED)
+def perturbed_copies(program: Program, copies: int, sigma: float, *, seed: int = PERTURB_SEED) -> list[Program]:
+    """``copies`` nudged copies of ``program`` (:func:`perturb_program`, one generator seeded ``seed``): the
+    robustness probe's batch (:data:`PERTURB_SEED`), or a robust task's
+    (:data:`~crawlies.kernels.tasks.ROBUST_SEED`)."""
+    rng = np.random.default_rng(seed)
     return [perturb_program(program, rng, sigma) for _ in range(copies)]
 
 

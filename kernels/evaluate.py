@@ -12,20 +12,20 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import warp as wp
 
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.kernels.control import compile_control
-from crawlies.kernels.controllers import Program, TreeConfig
+from crawlies.kernels.controllers import Program, TreeConfig, perturbed_copies
 from crawlies.kernels.model import CompiledModel, compile_model
 from crawlies.kernels.options import SimOptions
 from crawlies.kernels.physics import sim_params
 from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.simulate import resolve_device, simulate
-from crawlies.kernels.tasks import Score, Task, score
+from crawlies.kernels.tasks import ROBUST_SEED, Score, Task, score
 from crawlies.kernels.unrolled import UnrolledModel, unrolled_suits
 
 log = logging.getLogger(__name__)
@@ -135,11 +135,25 @@ class Evaluator:
         return self._models[count]
 
     def evaluate(self, programs: Sequence[Program]) -> Score:
-        """Fitness and metrics for each program (one world each)."""
+        """Fitness and metrics for each program: one world each, or with a robust task
+        (``task.robust_copies`` > 0) the median fitness of the program and its nudged copies."""
         if len(programs) == 0:
             raise ValueError("evaluate: expected at least one program, got none")
-        start = time.perf_counter()
         programs = list(programs)
+        k = self.task.robust_copies
+        if not k:
+            return self._score(programs)
+        worlds = []
+        for p in programs:
+            worlds += [p, *perturbed_copies(p, k, self.task.robust_sigma, seed=ROBUST_SEED)]
+        scored = self._score(worlds)
+        own = np.arange(len(programs)) * (k + 1)
+        fitness = np.median(scored.fitness.reshape(len(programs), k + 1), axis=1)
+        return replace(scored.rows(own), fitness=fitness)
+
+    def _score(self, programs: list[Program]) -> Score:
+        """Fitness and metrics for each program, one world each."""
+        start = time.perf_counter()
         shards = min(self.threads, max(1, len(programs) // 8))
         bounds = np.linspace(0, len(programs), shards + 1).round().astype(int)
         parts = [programs[a:b] for a, b in itertools.pairwise(bounds)]

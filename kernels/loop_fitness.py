@@ -9,8 +9,6 @@ task with ``loop_weight > 0``; every other task gets the plain :class:`Evaluator
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 import warp as wp
 
@@ -48,9 +46,8 @@ class LoopScoringEvaluator(Evaluator):
         self.frame_count = self.steps // self.record_every + 1  # recorded per world
         self._mismatch: dict[int, float] = {}
 
-    def evaluate(self, programs: Sequence[Program]) -> Score:
-        """Fitness and metrics for each program, the loop penalty included."""
-        programs = list(programs)
+    def _score(self, programs: list[Program]) -> Score:
+        """Fitness and metrics for each program, one world each, the loop penalty included."""
         self._mismatch = {}
         nodes = self.creature.node_count
         # Every shard's poses at once (float32 on the device; on the host that array and its float64 copy),
@@ -61,7 +58,7 @@ class LoopScoringEvaluator(Evaluator):
             f"loop scoring: {self.frame_count:,} frames of {len(programs)} world(s) of {nodes} nodes",
             "evaluate a shorter duration (--seconds), a smaller population or without the loop term (--loop-weight 0)",
         )
-        base = super().evaluate(programs)
+        base = super()._score(programs)
         # Keyed by program object: a program listed twice is simulated twice, identically.
         return add_loop_penalty(self.task, base, np.array([self._mismatch[id(p)] for p in programs]))
 

@@ -26,6 +26,12 @@ MIN_LOOP_LAG = 0.25
 #: (:data:`crawlies.render.loop.MIN_MOTION` of body length): a cycle that spreads less is "standing
 #: still" to the exporter, however well it closes, and a single cycle spreads less than the whole window.
 LOOP_MOTION_MARGIN = 1.25
+#: Most nudged copies a robust task may score each genome with.
+MAX_ROBUST_COPIES = 64
+#: Seed of a robust task's nudges: the same for every genome (so a genome's fitness is a function of the
+#: genome, and a replay reproduces it), and not the robustness probe's (:data:`PERTURB_SEED` of
+#: :mod:`crawlies.kernels.controllers`), which would otherwise re-score the very copies evolution saw.
+ROBUST_SEED = 1
 
 
 @dataclass(frozen=True)
@@ -43,6 +49,14 @@ class Task:
             :class:`crawlies.kernels.loop_fitness.LoopScoringEvaluator` adds it (see :func:`add_loop_penalty`;
             a plain :class:`~crawlies.kernels.evaluate.Evaluator` scores the distance alone).
         loop_window: ``walk`` with ``loop_weight``: the final seconds whose poses must repeat [s].
+        robust_copies: Score each genome as the median fitness of itself and this many copies with every
+            continuous parameter nudged by relative noise ``robust_sigma``
+            (:func:`~crawlies.kernels.controllers.perturbed_copies`, seeded :data:`ROBUST_SEED`), so that
+            evolution favours gaits that survive small changes over ones riding on chaotic contacts; each
+            fitness then costs ``1 + robust_copies`` simulated worlds. The score's other metrics (distance,
+            work, ...) are the genome's own. 0: the genome alone. Gradients (``grad``, the hybrid's
+            refinement) are of the genome's own fitness; their steps are accepted on this one.
+        robust_sigma: Relative size of those nudges.
     """
 
     name: str = "walk"
@@ -51,6 +65,8 @@ class Task:
     target: tuple[float, float, float] | None = None
     loop_weight: float = 0.0
     loop_window: float = 2.0
+    robust_copies: int = 0
+    robust_sigma: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.name not in TASK_NAMES:
@@ -65,6 +81,13 @@ class Task:
             raise ValueError(f"task.loop_weight: applies to the walk task only, got task {self.name!r}")
         if not (math.isfinite(self.loop_window) and self.loop_window > 0):
             raise ValueError(f"task.loop_window: expected a positive duration [s], got {self.loop_window!r}")
+        k = self.robust_copies
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= MAX_ROBUST_COPIES:
+            raise ValueError(f"task.robust_copies: expected a whole number of copies from 0 to {MAX_ROBUST_COPIES}, "
+                             f"got {k!r}")
+        s = self.robust_sigma
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0):
+            raise ValueError(f"task.robust_sigma: expected a finite relative size > 0, got {s!r}")
 
     @property
     def unit(self) -> str:
@@ -76,8 +99,12 @@ class Task:
 
     @property
     def label(self) -> str:
-        """Short human-readable name for captions and titles: ``walk``, ``walk (loop weight 40)``."""
-        return f"{self.name} (loop weight {self.loop_weight:g})" if self.scores_loops else self.name
+        """Short human-readable name for captions and titles: ``walk``, ``walk (loop weight 40)``,
+        ``walk (median of 9 nudged by 0.001)``."""
+        terms = [f"loop weight {self.loop_weight:g}"] if self.scores_loops else []
+        if self.robust_copies:
+            terms.append(f"median of {self.robust_copies + 1} nudged by {self.robust_sigma:g}")
+        return f"{self.name} ({', '.join(terms)})" if terms else self.name
 
     @property
     def scores_loops(self) -> bool:
@@ -85,8 +112,9 @@ class Task:
         return self.loop_weight > 0
 
     def to_dict(self) -> dict:
-        # The loop fields are written only when used, so plain tasks keep their old, shorter form.
-        skip = () if self.scores_loops else ("loop_weight", "loop_window")
+        # The loop and robust fields are written only when used, so plain tasks keep their old, shorter form.
+        skip = (() if self.scores_loops else ("loop_weight", "loop_window")) + (
+            () if self.robust_copies else ("robust_copies", "robust_sigma"))
         return {
             f.name: getattr(self, f.name)
             for f in fields(self)
@@ -143,6 +171,12 @@ class Score:
     height_gain: NDArray[np.float64]
     work: NDArray[np.float64]
     loop_mismatch: NDArray[np.float64] | None = None
+
+    def rows(self, index: NDArray[np.intp]) -> Score:
+        """The worlds ``index`` of this score, in that order."""
+        mismatch = None if self.loop_mismatch is None else self.loop_mismatch[index]
+        return Score(self.fitness[index], self.failed[index], self.distance[index], self.body_lengths[index],
+                     self.height_gain[index], self.work[index], mismatch)
 
 
 def score(

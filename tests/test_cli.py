@@ -97,6 +97,9 @@ def test_simulate_writes_a_loadable_trajectory(capsys, tmp_path):
     ("show", "worm-2d", "--out", "pose.jpg"),
     ("evolve", "--creature", "worm-2d", "--task", "jump", "--loop-weight", "5", "--out", "/tmp/crawlies-never"),
     ("evolve", "--creature", "worm-2d", "--loop-weight", "-1", "--out", "/tmp/crawlies-never"),
+    ("evolve", "--creature", "worm-2d", "--robust", "-1", "--out", "/tmp/crawlies-never"),
+    ("evolve", "--creature", "worm-2d", "--robust", "4", "--robust-sigma", "0", "--out", "/tmp/crawlies-never"),
+    ("evolve", "--creature", "worm-2d", "--robust-sigma", "0.01", "--out", "/tmp/crawlies-never"),
 ])
 def test_bad_input_is_one_line_error(capsys, argv):
     """Impossible parameters and missing files are reported in one line with exit code 2."""

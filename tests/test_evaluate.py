@@ -102,6 +102,52 @@ def test_reach_scores_a_world_that_ends_where_it_started_exactly_zero():
         assert s.fitness[1] == pytest.approx(float(np.sqrt(np.sum(offset * offset))), rel=1e-15)
 
 
+@pytest.mark.parametrize("loop_weight", [0.0, 5.0], ids=["walk", "walk-loop"])
+def test_a_robust_task_scores_the_median_of_a_genome_and_its_nudged_copies(loop_weight):
+    """With ``robust_copies`` K, a genome's fitness is the median of the plain task's fitness over the genome
+    and K copies nudged with the robust seed (loop penalty included); every other metric is the genome's
+    own, and each genome costs 1 + K simulated worlds."""
+    from crawlies.creatures.format import load_creature
+    from crawlies.kernels.controllers import PERTURB_SEED, OpcodeConfig, OpcodeProgram, perturbed_copies
+    from crawlies.kernels.loop_fitness import make_evaluator
+    from crawlies.kernels.tasks import ROBUST_SEED
+
+    spec = load_creature("quadruped-2d")
+    k, sigma = 4, 0.05
+    plain = make_evaluator(spec, Task("walk", loop_weight=loop_weight), seconds=1.5, device="cpu")
+    robust = make_evaluator(spec, Task("walk", loop_weight=loop_weight, robust_copies=k, robust_sigma=sigma),
+                            seconds=1.5, device="cpu")
+    rng = np.random.default_rng(5)
+    programs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws), OpcodeConfig()) for _ in range(4)]
+    got = robust.evaluate(programs)
+    assert robust.rollouts == len(programs) * (k + 1)
+    own = plain.evaluate(programs)
+    for i, p in enumerate(programs):
+        copies = plain.evaluate([p, *perturbed_copies(p, k, sigma, seed=ROBUST_SEED)]).fitness
+        assert got.fitness[i] == np.median(copies)
+        assert np.unique(copies).size > 1  # the nudges change the outcome, so the median is not the genome's own
+    for name in ("distance", "body_lengths", "height_gain", "work", "failed"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(own, name))
+    if loop_weight:
+        np.testing.assert_array_equal(got.loop_mismatch, own.loop_mismatch)
+    # Evolution's nudges are not the robustness probe's, which would re-score the copies evolution saw.
+    a, b = perturbed_copies(programs[0], 1, sigma, seed=ROBUST_SEED), perturbed_copies(programs[0], 1, sigma)
+    assert ROBUST_SEED != PERTURB_SEED and a != b
+
+
+def test_robust_task_fields_are_checked_and_written_only_when_used():
+    plain = Task("walk")
+    assert "robust_copies" not in plain.to_dict() and plain.label == "walk"
+    robust = Task("walk", robust_copies=8, robust_sigma=0.01)
+    assert Task.from_dict(robust.to_dict()) == robust
+    assert robust.label == "walk (median of 9 nudged by 0.01)"
+    assert Task("walk", loop_weight=40.0, robust_copies=2).label == "walk (loop weight 40, median of 3 nudged by 0.001)"
+    for bad in (dict(robust_copies=-1), dict(robust_copies=65), dict(robust_copies=2.0), dict(robust_copies=True),
+                dict(robust_sigma=0.0), dict(robust_sigma=float("nan")), dict(robust_sigma=-1e-3)):
+        with pytest.raises(ValueError, match=r"task\.robust_"):
+            Task("walk", **bad)
+
+
 @pytest.mark.parametrize("loop", [False, True], ids=["walk", "walk-loop"])
 def test_auto_falls_back_to_fused_when_the_tiled_kernel_fails(monkeypatch, caplog, loop):
     """CUDA "auto" runs small batches on the tiled kernel; if that kernel fails on its first launch (say, it

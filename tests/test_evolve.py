@@ -603,6 +603,29 @@ def test_replay_reproduces_the_logged_fitness_exactly(tmp_path, capsys):
     assert traj.creature.name == "quadruped-2d" and traj.frame_count == 101
 
 
+def test_a_robust_run_says_so_resumes_to_the_same_end_and_replays_its_median_exactly(tmp_path, capsys):
+    """``--robust K``: the task table holds it (config.toml, best.json), the start and summary lines name it,
+    a resumed run ends as the uninterrupted one, and replay reproduces the logged median fitness."""
+    args = ["evolve", "--creature", "worm-2d", "--robust", "2", "--robust-sigma", "0.01", "--population", "6",
+            "--seconds", "0.5", "--device", "cpu"]
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    assert main([*args, "--generations", "3", "--out", str(whole)]) == 0
+    captured = capsys.readouterr()
+    assert "worm-2d / walk (median of 3 nudged by 0.01) / opcodes (ga)" in captured.err
+    assert "worm-2d / walk (median of 3 nudged by 0.01) / opcodes: best fitness" in captured.out
+    assert "the genome itself:" in captured.out
+    cfg = build_config(read_config_file(whole / "config.toml"), source="config.toml", base_dir=whole)
+    assert (cfg.task.robust_copies, cfg.task.robust_sigma) == (2, 0.01)
+    assert main([*args, "--generations", "1", "--out", str(part), "--quiet"]) == 0
+    assert main(["evolve", "--resume", "--out", str(part), "--generations", "3", "--quiet"]) == 0
+    assert _best(part) == _best(whole)
+    assert _log_without_wall(part / "log.csv") == _log_without_wall(whole / "log.csv")
+    best = _best(whole)
+    assert best["task"]["robust_copies"] == 2
+    result = crawlies.replay(whole)
+    assert result.matches and result.fitness == best["fitness"]
+
+
 def test_replay_that_does_not_reproduce_exits_1_unless_the_file_names_other_versions(tmp_path, capsys):
     """best.json records the crawlies and Warp versions. A CPU replay that misses the logged fitness with the
     same versions exits 1 and says the run does not reproduce; with other versions recorded it names them

@@ -24,6 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="walk only: metres of distance traded per metre of loop mismatch, so the gait repeats itself "
         "(loopable clips; 0 or unset: plain walk)",
     )
+    p.add_argument("--robust", type=int, metavar="K", default=None,
+                   help="score each genome as the median fitness of itself and K copies with every continuous "
+                        "parameter nudged (see --robust-sigma), so evolution favours gaits that survive small "
+                        "changes; each evaluation then simulates 1 + K worlds (0 or unset: the genome alone)")
+    p.add_argument("--robust-sigma", type=float, metavar="S", default=None,
+                   help="relative size of those nudges (default 0.001)")
     p.add_argument("--controller", help="opcodes, trees or cpg (default opcodes)")
     p.add_argument("--optimizer", help="ga (default), hybrid; with --controller cpg also cmaes, grad or "
                                        "nlopt:ALGORITHM (e.g. nlopt:LN_BOBYQA)")
@@ -91,6 +97,18 @@ def _default_out(args) -> str:
     return str(Path("runs") / f"{stem}-{args.controller or 'opcodes'}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
+def _task(args):
+    """The task as the flags give it: its name (or ``None``), or a table with the options set."""
+    from crawlies.cli import UserError
+
+    table = {"loop_weight": args.loop_weight or None, "robust_copies": args.robust or None,
+             "robust_sigma": args.robust_sigma}
+    table = {k: v for k, v in table.items() if v is not None}
+    if args.robust_sigma is not None and not args.robust:
+        raise UserError("--robust-sigma: applies only with --robust K (K > 0)")
+    return {"name": args.task or "walk", **table} if table else args.task
+
+
 def _run(args) -> int:
     from crawlies.cli import UserError
     from crawlies.evolve import evolve
@@ -106,8 +124,7 @@ def _run(args) -> int:
     settings = {k: getattr(args, k) for k in ("controller", "optimizer", "population", "generations", "seed",
                                                "device", "resume", "config", "seconds", "islands",
                                                "migration_interval", "migrants", "ray")}
-    settings["task"] = args.task if not args.loop_weight else {"name": args.task or "walk",
-                                                               "loop_weight": args.loop_weight}
+    settings["task"] = _task(args)
     settings["out"] = out
     if args.dry_run:
         from crawlies.evolve import check_config
@@ -140,9 +157,10 @@ def _run(args) -> int:
     m = result.metrics
     done = len(result.trace) - 1
     unit = "generation" if _in_generations(cfg) else "iteration"
+    own = "the genome itself: " if cfg.task.robust_copies else ""  # the fitness is its nudged copies' median
     print(
-        f"{result.creature_name} / {cfg.task.name} / {cfg.controller}: best fitness {result.fitness!r} {cfg.task.unit}"
-        f" ({m.get('body_lengths', float('nan')):.3f} body lengths) after {done} {unit}{'' if done == 1 else 's'},"
+        f"{result.creature_name} / {cfg.task.label} / {cfg.controller}: best fitness {result.fitness!r} {cfg.task.unit}"
+        f" ({own}{m.get('body_lengths', float('nan')):.3f} body lengths) after {done} {unit}{'' if done == 1 else 's'},"
         f" {result.rollouts} rollouts, {result.wall_seconds:.1f} s"
     )
     for name, path in result.files.items():
