@@ -8,6 +8,10 @@ table can be rebuilt without evolving again.
     python scripts/bench_robustness.py --out benchmarks/robustness
     python scripts/bench_robustness.py --creatures hexapod-3d,crab-3d --loop-weights 0,40 --out DIR
     python scripts/bench_robustness.py --smoke --out DIR     # seconds: tiny budget, one creature
+    python scripts/bench_robustness.py --creatures starfish-3d --loop-weights 0 --seeds 30,31 --robust 0,4 --out DIR
+
+``--robust 0,4`` also evolves each creature with the robust walk (``crawlies evolve --robust 4``: fitness is
+the median over the genome and 4 nudged copies), so the table compares how robust the two tasks' gaits are.
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ def _floats(text: str) -> tuple[float, ...]:
     return tuple(float(x) for x in text.split(",") if x)
 
 
+def _ints(text: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in text.split(",") if x)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", required=True, help="folder for the run directories and summary.md")
@@ -36,7 +44,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controller", default="opcodes", help="opcodes, trees or cpg (default opcodes)")
     parser.add_argument("--loop-weights", type=_floats, default=(0.0, 40.0),
                         help="walk tasks to evolve: 0 is plain walk, > 0 the loop-aware walk (default 0,40)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=_ints, default=(0,), help="comma-separated evolution seeds (default 0)")
+    parser.add_argument("--robust", type=_ints, default=(0,),
+                        help="nudged copies each genome is scored with while evolving (crawlies evolve --robust): "
+                             "comma-separated, 0 is the plain task (default 0)")
+    parser.add_argument("--robust-sigma", type=float, default=1e-3,
+                        help="relative nudge of those copies (default 0.001)")
     parser.add_argument("--copies", type=int, default=31, help="nudged copies per best genome (default 31)")
     parser.add_argument("--sigma", type=float, default=1e-6, help="relative nudge (default 1e-6)")
     parser.add_argument("--smoke", action="store_true", help="tiny budget and one creature, for the tests")
@@ -48,32 +61,41 @@ def main(argv: list[str] | None = None) -> int:
     budget: dict = {}
     if args.smoke:
         creatures, budget = creatures[:1], {"population": 6, "generations": 2, "seconds": 0.5}
-    if args.copies < 1 or args.sigma < 0 or not creatures or any(w < 0 for w in args.loop_weights):
-        print("bench_robustness: expected --copies >= 1, --sigma >= 0, creatures and loop weights >= 0",
-              file=sys.stderr)
+    if (args.copies < 1 or args.sigma < 0 or not creatures or any(w < 0 for w in args.loop_weights)
+            or not args.seeds or not args.robust or any(k < 0 for k in args.robust) or not args.robust_sigma > 0):
+        print("bench_robustness: expected --copies >= 1, --sigma >= 0, creatures, loop weights >= 0, seeds, "
+              "--robust counts >= 0 and --robust-sigma > 0", file=sys.stderr)
         return 2
     out = Path(args.out)
-    rows = []
+    rows, medians = [], {}
     t0 = time.perf_counter()
     for weight in args.loop_weights:
-        task = {"name": "walk", "loop_weight": weight} if weight else "walk"
-        label = f"walk, loop weight {weight:g}" if weight else "walk"
-        for name in creatures:
-            run = out / "runs" / f"{name}-{args.controller}-loop{weight:g}-seed{args.seed}"
-            if not (run / "best.json").exists():
-                crawlies.evolve(name, task=task, controller=args.controller, seed=args.seed, device="cpu",
-                                out=run, **budget)
-            result = crawlies.replay(run, perturb=args.copies, sigma=args.sigma, device="cpu")
-            bl = np.asarray(result.perturbed.body_lengths, dtype=np.float64)
-            lo, mid, hi = np.percentile(bl, [10, 50, 90])
-            row = (f"| {name} | {label} | {float(result.score.body_lengths[0]):.2f} | {mid:.2f} | {lo:.2f} – {hi:.2f} "
-                   f"| {bl.min():.2f} |")
-            print(row, flush=True)
-            rows.append(row)
+        for k in args.robust:
+            task = {"name": "walk", **({"loop_weight": weight} if weight else {}),
+                    **({"robust_copies": k, "robust_sigma": args.robust_sigma} if k else {})}
+            label = ", ".join(["walk"] + ([f"loop weight {weight:g}"] if weight else [])
+                              + ([f"robust {k} × {args.robust_sigma:g}"] if k else []))
+            for name in creatures:
+                for seed in args.seeds:
+                    robust = f"-robust{k}x{args.robust_sigma:g}" if k else ""
+                    run = out / "runs" / f"{name}-{args.controller}-loop{weight:g}{robust}-seed{seed}"
+                    if not (run / "best.json").exists():
+                        crawlies.evolve(name, task=task, controller=args.controller, seed=seed, device="cpu",
+                                        out=run, resume=(run / "checkpoints").is_dir(), **budget)
+                    result = crawlies.replay(run, perturb=args.copies, sigma=args.sigma, device="cpu")
+                    bl = np.asarray(result.perturbed.body_lengths, dtype=np.float64)
+                    lo, mid, hi = np.percentile(bl, [10, 50, 90])
+                    medians.setdefault(label, []).append(mid)
+                    row = (f"| {name} | {label} | {seed} | {float(result.score.body_lengths[0]):.2f} | {mid:.2f} "
+                           f"| {lo:.2f} – {hi:.2f} | {bl.min():.2f} |")
+                    print(row, flush=True)
+                    rows.append(row)
+    seeds = ", ".join(str(s) for s in args.seeds)
     head = [
         "# Robustness of evolved gaits",
         "",
-        f"- {args.controller}, seed {args.seed}, default GA budget{' (smoke budget)' if args.smoke else ''}, CPU; "
+        f"- {args.controller}, seed{'s' if len(args.seeds) > 1 else ''} {seeds}, default GA budget"
+        f"{' (smoke budget)' if args.smoke else ''}, CPU; "
         f"{args.copies} copies of each best genome with every continuous parameter × (1 + N(0, {args.sigma:g}²))",
         f"- date {datetime.date.today()}, python {platform.python_version()}, "
         f"command `python scripts/bench_robustness.py {' '.join(argv if argv is not None else sys.argv[1:])}`, "
@@ -81,11 +103,13 @@ def main(argv: list[str] | None = None) -> int:
         "- cells: body lengths walked in 10 s — the evolved genome's, then the nudged copies' median, 10–90 % "
         "range and minimum",
         "",
-        "| creature | task | evolved | nudged: median | 10–90 % | min |",
-        "|---|---|---:|---:|---:|---:|",
+        "| creature | task | seed | evolved | nudged: median | 10–90 % | min |",
+        "|---|---|---:|---:|---:|---:|---:|",
     ]
+    means = ["", "Mean of the nudged medians per task (over every creature and seed above):", ""]
+    means += [f"- {label}: {np.mean(m):.2f} ({len(m)} runs)" for label, m in medians.items()]
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.md").write_text("\n".join(head + rows) + "\n", encoding="utf-8")
+    (out / "summary.md").write_text("\n".join(head + rows + means) + "\n", encoding="utf-8")
     print(f"wrote {out / 'summary.md'}")
     return 0
 

@@ -17,12 +17,17 @@ def test_smoke_mode(script, tmp_path):
     args = [sys.executable, str(ROOT / "scripts" / script), "--smoke"]
     if script in ("bench_evolve.py", "bench_robustness.py"):
         args += ["--out", str(tmp_path)]
+    if script == "bench_robustness.py":
+        args += ["--robust", "0,2"]
     res = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip()
-    if script == "bench_robustness.py":  # both walk tasks tabulated for the first creature
+    if script == "bench_robustness.py":  # both walk tasks, plain and robust, tabulated for the first creature
         summary = (tmp_path / "summary.md").read_text()
-        assert "| worm-2d | walk |" in summary and "| worm-2d | walk, loop weight 40 |" in summary, summary
+        robust = "robust 2 × 0.001"
+        for task in ("walk", "walk, loop weight 40", f"walk, {robust}", f"walk, loop weight 40, {robust}"):
+            assert f"| worm-2d | {task} | 0 |" in summary and f"- {task}: " in summary, summary
+        assert (tmp_path / "runs" / "worm-2d-opcodes-loop0-robust2x0.001-seed0" / "best.json").exists()
 
 
 @pytest.mark.parametrize("controller", ["opcodes", "trees"])
