@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -133,6 +134,28 @@ class Task:
         if d.get("target") is not None:
             d["target"] = tuple(float(v) for v in d["target"])
         return cls(**d)
+
+    @classmethod
+    def parse(cls, text: str) -> Task:
+        """A task from one string: its name, then ``:key=value`` options, e.g. ``walk:robust_copies=4`` or
+        ``walk:loop_weight=40:loop_window=1.5`` (every field but ``target``, whose value is a point).
+
+        Raises:
+            ValueError: an unknown name or key, or a value that is not a number, naming it.
+        """
+        name, *options = str(text).split(":")
+        table: dict[str, Any] = {"name": name}
+        numeric = {f.name for f in fields(cls)} - {"name", "target"}
+        for option in options:
+            key, sep, value = option.partition("=")
+            if not sep or key not in numeric:
+                raise ValueError(f"task {text!r}: expected NAME[:KEY=VALUE...] with KEY among {sorted(numeric)}, "
+                                 f"got {option!r}")
+            try:
+                table[key] = int(value) if key == "robust_copies" else float(value)
+            except ValueError:
+                raise ValueError(f"task {text!r}: {key}: expected a number, got {value!r}") from None
+        return cls.from_dict(table)
 
     def sim_options(self, spec: CreatureSpec, options: SimOptions) -> SimOptions:
         """The options this task simulates with (``climb`` puts a step in front of the creature)."""

@@ -140,7 +140,7 @@ def plan_runs(config: CompareConfig, out: str | os.PathLike[str]) -> list[RunSpe
             for optimizer in config.optimizers:
                 section = optimizer_table(config, optimizer)
                 for seed in config.seeds:
-                    path = out / "runs" / _slug(creature) / task / _slug(optimizer) / f"seed_{seed}.json"
+                    path = out / "runs" / _slug(creature) / _slug(task) / _slug(optimizer) / f"seed_{seed}.json"
                     specs.append(RunSpec(optimizer, creature, task, int(seed), config.controller_of(optimizer),
                                          config.budget, float(config.seconds), config.device, section, str(path),
                                          threads, float(config.checkpoint_seconds), config.robustness_copies,
@@ -257,12 +257,13 @@ def _finite_or_none(v: float) -> float | None:
 def make_problem(spec: RunSpec):
     """The problem of one run: the creature, task and controller on its own evaluator."""
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.kernels.tasks import Task
     from crawlies.optim.problem import ControllerProblem
 
     creature = load_creature(spec.creature)
-    evaluator = Evaluator(creature, Task(spec.task), seconds=spec.seconds, device=spec.device, threads=spec.threads)
+    evaluator = make_evaluator(creature, Task.parse(spec.task), seconds=spec.seconds, device=spec.device,
+                               threads=spec.threads)
     if spec.controller == "cpg":
         try:
             from crawlies.optim.parameter_problem import CpgParameterProblem

@@ -33,7 +33,9 @@ class CompareConfig:
     Attributes:
         optimizers: Registry names (``crawlies.optim.OPTIMIZERS``), e.g. ``"ga"``, ``"nlopt:LN_BOBYQA"``.
         creatures: Built-in names or creature files.
-        tasks: Task names (``walk``, ``walk-efficient``, ``jump``, ``climb``, ``reach``).
+        tasks: Task names (``walk``, ``walk-efficient``, ``jump``, ``climb``, ``reach``), each with optional
+            ``:key=value`` options (:meth:`crawlies.kernels.tasks.Task.parse`: ``walk:robust_copies=4``,
+            ``walk:loop_weight=40``).
         seeds: One run per seed of every optimizer × creature × task. ``summary.md`` tests each lead by ranks
             (:func:`~crawlies.optim.compare_report.rank_test`); below 4 seeds none can reach p < 0.05.
         budget: Rollouts per run (a backward pass counts as one).
@@ -74,7 +76,7 @@ class CompareConfig:
 
     def __post_init__(self) -> None:
         from crawlies.kernels.controllers import CONTROLLER_KINDS
-        from crawlies.kernels.tasks import TASK_NAMES
+        from crawlies.kernels.tasks import TASK_NAMES, Task
         from crawlies.optim import OPTIMIZERS, check_controller
 
         def fail(name: str, expected: str) -> None:
@@ -89,8 +91,12 @@ class CompareConfig:
             raise ValueError(f"compare: optimizers: unknown {unknown}; allowed: {sorted(OPTIMIZERS)}")
         if not all(isinstance(c, str) and c for c in self.creatures):
             fail("creatures", "built-in names or creature file paths")
-        if not all(t in TASK_NAMES for t in self.tasks):
-            fail("tasks", f"names among {TASK_NAMES}")
+        for t in self.tasks:
+            try:
+                Task.parse(t)
+            except ValueError as exc:
+                raise ValueError(f"compare: tasks: expected names among {TASK_NAMES}, each with optional "
+                                 f":key=value options (e.g. walk:robust_copies=4): {exc}") from None
         if not all(_is_int(s) and s >= 0 for s in self.seeds):
             fail("seeds", "integers >= 0")
         for name, low in (("budget", 1), ("checkpoints", 1), ("workers", 1)):

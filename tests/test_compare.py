@@ -153,6 +153,37 @@ def test_configuration_errors_name_the_key_and_the_allowed_ones(tmp_path, capsys
     assert err.count("\n") == 1 and "bad.toml" in err and "allowed" in err
 
 
+def test_tasks_take_options_and_a_robust_run_is_scored_as_its_median(tmp_path, capsys):
+    """``tasks`` entries take ``:key=value`` options: a robust walk's runs live in their own folder, and each
+    best fitness is the median over its genome and nudged copies, recomputed here with a plain evaluator;
+    the plain walk keeps its folder name. A malformed option is a one-line error naming the allowed keys."""
+    import numpy as np
+
+    from crawlies.creatures.format import load_creature
+    from crawlies.kernels.controllers import perturbed_copies
+    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.tasks import ROBUST_SEED, Task
+    from crawlies.optim.problem import ControllerProblem
+
+    config = replace(TINY, optimizers=("ga",), seeds=(0,), tasks=("walk", "walk:robust_copies=2"))
+    compare(config, out=tmp_path)
+    runs = {s.task: s for s in plan_runs(config, tmp_path)}
+    assert Path(runs["walk"].result_path).parent.parent.name == "walk"
+    assert Path(runs["walk:robust_copies=2"].result_path).parent.parent.name == "walk_robust_copies_2"
+    doc = cmp.read_result(runs["walk:robust_copies=2"])
+    assert doc["status"] == "ok"
+    plain = Evaluator(load_creature("quadruped-2d"), Task("walk"), seconds=config.seconds, device="cpu")
+    problem = ControllerProblem(plain, "opcodes")
+    best = problem.decode(problem.genome_from_json(doc["best_genome"]))
+    copies = plain.evaluate([best, *perturbed_copies(best, 2, 1e-3, seed=ROBUST_SEED)]).fitness
+    assert doc["best_fitness"] == float(np.median(copies)) != copies[0]  # not the genome's own fitness
+    with pytest.raises(ValueError, match=r"tasks: .*'robust_copies'"):
+        config_from_table({"tasks": ["walk:robust=2"]})
+    assert cli.main(["compare", "--tasks", "walk:robust_copies=x", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "robust_copies: expected a number" in err
+
+
 def test_sections_fill_counts_with_the_budget():
     """Counts a section leaves out become the budget; [nlopt] applies to every NLopt algorithm, its own section wins."""
     from crawlies.optim.compare import optimizer_config

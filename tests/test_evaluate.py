@@ -140,6 +140,11 @@ def test_robust_task_fields_are_checked_and_written_only_when_used():
     assert "robust_copies" not in plain.to_dict() and plain.label == "walk"
     robust = Task("walk", robust_copies=8, robust_sigma=0.01)
     assert Task.from_dict(robust.to_dict()) == robust
+    assert Task.parse("walk:robust_copies=8:robust_sigma=0.01") == robust and Task.parse("jump") == Task("jump")
+    assert Task.parse("walk:loop_weight=40") == Task("walk", loop_weight=40.0)
+    for bad in ("walk:robust_copies=2.5", "walk:target=1", "walk:loop_weight", "walk:bogus=1", "hop"):
+        with pytest.raises(ValueError):
+            Task.parse(bad)
     assert robust.label == "walk (median of 9 nudged by 0.01)"
     assert Task("walk", loop_weight=40.0, robust_copies=2).label == "walk (loop weight 40, median of 3 nudged by 0.001)"
     for bad in (dict(robust_copies=-1), dict(robust_copies=65), dict(robust_copies=2.0), dict(robust_copies=True),

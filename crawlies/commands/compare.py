@@ -27,7 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--optimizers", metavar="A,B,...", help="registry names, e.g. ga,cmaes,nlopt:LN_BOBYQA "
                    "(crawlies compare --list-optimizers shows them)")
     p.add_argument("--creatures", metavar="X,Y,...", help="built-in names or creature files")
-    p.add_argument("--tasks", metavar="T,...", help="walk, walk-efficient, jump, climb, reach (default walk)")
+    p.add_argument("--tasks", metavar="T,...", help="walk, walk-efficient, jump, climb, reach, each with optional "
+                   ":key=value options, e.g. walk:robust_copies=4 or walk:loop_weight=40 (default walk)")
     p.add_argument("--seeds", metavar="LIST", help="seeds: 0,1,2 or a range 0-4 (default 0,1,2; with fewer than 4, "
                    "no rank test of two optimizers can reach p < 0.05)")
     p.add_argument("--budget", type=int, help="rollouts per run (default 2000; a backward pass counts as one)")
