@@ -103,6 +103,17 @@ def test_failing_run_is_recorded_and_the_rest_go_on(tmp_path, monkeypatch):
     assert compare(config, out=tmp_path, retry_failed=True).ran == 1
 
 
+def test_a_budget_below_the_first_batch_is_a_failed_run_that_says_why(tmp_path):
+    """A run whose budget cannot pay for the optimizer's first batch evaluates nothing: it is recorded as
+    failed with the reason (not as an empty "ok"), and the report lists it among the failed runs."""
+    config = replace(TINY, optimizers=("ga",), seeds=(0,), budget=5, checkpoints=1)  # population 6
+    result = compare(config, out=tmp_path)
+    (doc,) = result.runs
+    assert doc["status"] == "failed" and doc["best_genome"] is None and doc["rollouts"] == 0
+    assert "budget of 5 rollouts is smaller than the optimizer's first batch" in doc["message"]
+    assert "## Failed runs" in (tmp_path / "summary.md").read_text()
+
+
 def test_a_controller_the_optimizer_cannot_evolve_is_refused_before_any_run():
     """NLopt, CMA-ES and the gradient optimizer need the CPG's vector genome: the config says so up front."""
     with pytest.raises(ValueError, match=r"controllers: nlopt:LN_BOBYQA = 'opcodes': optimizer 'nlopt:LN_BOBYQA' "
