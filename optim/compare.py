@@ -189,12 +189,11 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         doc["error"] = traceback.format_exc(limit=8)
     else:
         best = None if result.best_genome is None else problem.genome_to_json(result.best_genome)
-        # A budget below the first batch evaluates nothing: a failed run that says why, not an empty "ok".
-        status = "ok" if result.rollouts > 0 else "failed"
-        message = result.message if result.rollouts > 0 else (
-            f"the budget of {spec.budget} rollouts is smaller than the optimizer's first batch ({result.message}): "
-            f"raise the budget or lower the optimizer's population")
-        if status == "failed":
+        status, message = "ok", result.message
+        if result.rollouts == 0:  # a budget below the first batch evaluates nothing: say so, not an empty "ok"
+            status = "failed"
+            message = (f"the budget of {spec.budget} rollouts is smaller than the optimizer's first batch "
+                       f"({result.message}): raise the budget or lower the optimizer's population")
             log.warning("%s failed: %s", spec.label, message)
         doc = _document(spec, status, message, trace, wall_seconds=result.wall_seconds)
         doc.update(stop=result.status.value, best_fitness=_finite_or_none(result.best_fitness), best_genome=best,

@@ -522,7 +522,7 @@ def render_best_grid(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequ
 
 def _best_trajectory(config: CompareConfig, members):
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.loop_fitness import make_evaluator
+    from crawlies.kernels.evaluate import Evaluator
     from crawlies.kernels.tasks import Task
     from crawlies.optim.problem import ControllerProblem
 
@@ -532,8 +532,8 @@ def _best_trajectory(config: CompareConfig, members):
     spec, doc = max(ok, key=lambda sd: best_at(sd[1], config.budget)[0] if math.isfinite(
         best_at(sd[1], config.budget)[0]) else -math.inf)
     seconds = config.video_seconds or spec.seconds
-    evaluator = make_evaluator(load_creature(spec.creature), Task.parse(spec.task), seconds=seconds,
-                               device=spec.device)
+    # A plain evaluator: the video needs the task's terrain, not its loop scoring.
+    evaluator = Evaluator(load_creature(spec.creature), Task.parse(spec.task), seconds=seconds, device=spec.device)
     problem = ControllerProblem(evaluator, spec.controller)
     program = problem.decode(problem.genome_from_json(doc["best_genome"]))
     record_every = max(1, round(1.0 / (VIDEO_FPS * evaluator.options.dt)))

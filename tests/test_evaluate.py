@@ -85,12 +85,20 @@ def test_climb_task_builds_a_step_in_front():
     assert opts.terrain.position > spec.rest_positions[:, 0].max()
 
 
-def test_reach_scores_a_world_that_ends_where_it_started_exactly_zero():
+def test_reach_scores_a_world_that_ends_where_it_started_exactly_zero(monkeypatch):
     """Reach fitness is the distance to the target closed: exactly 0 for a COM that ends at rest, and the
     closed distance for one that ends on the target, for targets in every direction. Both lengths are
-    summed the same way (a BLAS ``dot`` for one of them can round differently from a reduction)."""
+    summed the same way, so a BLAS whose ``dot`` rounds otherwise cannot change it: here one that rounds
+    every single-vector ``np.linalg.norm`` up by an ulp (this machine's rounds like the reduction)."""
     from crawlies.kernels.tasks import score
 
+    exact = np.linalg.norm
+
+    def other_blas(x, ord=None, axis=None, keepdims=False):
+        value = exact(x, ord=ord, axis=axis, keepdims=keepdims)
+        return np.nextafter(value, np.inf) if axis is None and np.ndim(x) == 1 else value
+
+    monkeypatch.setattr(np.linalg, "norm", other_blas)
     spec = _walker()
     rest = spec.rest_com
     offsets = np.random.default_rng(3).normal(scale=0.7, size=(200, 3))
