@@ -31,6 +31,13 @@ MUSCLE_STIFFNESS_FRACTION = 0.1
 DAMPING_RATIO = 0.3
 
 
+def _limit(value):
+    """A force or torque cap as a float; anything else is passed on for validation to name."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
 def _fma(a: float, b: float, c: float) -> float:
     """``a * b + c`` rounded once (``math.fma`` arrives only with Python 3.13); plain arithmetic for an infinite
     or NaN operand, which a Fraction cannot hold (validate_spec then names the node)."""
@@ -132,10 +139,15 @@ class CreatureBuilder:
         *,
         time_constant: float = 0.05,
         name: str | None = None,
+        max_force: float = math.inf,
     ) -> int:
-        """Add an actuated spring between nodes i and j; return its muscle index (= its channel)."""
+        """Add an actuated spring between nodes i and j; return its muscle index (= its channel).
+
+        ``max_force`` [N] caps the magnitude of the muscle's force (see :class:`Muscle`).
+        """
         k, c, length = self._spring_defaults(i, j, stiffness, damping, rest_length, MUSCLE_STIFFNESS_FRACTION)
-        self._muscles.append(Muscle(i, j, length, k, c, float(min_ratio), float(max_ratio), float(time_constant), name))
+        ratios = float(min_ratio), float(max_ratio)
+        self._muscles.append(Muscle(i, j, length, k, c, *ratios, float(time_constant), name, _limit(max_force)))
         return len(self._muscles) - 1
 
     def angular_spring(
@@ -149,11 +161,13 @@ class CreatureBuilder:
         *,
         damping: float | None = None,
         range: float = 0.6,  # the physical name, though it shadows the builtin
+        max_torque: float = math.inf,
     ) -> int:
         """Add a torsional spring on the angle at node j between j→i and j→k; return its index.
 
         ``target=None`` uses the rest-pose angle. Default stiffness gives the joint a linear stiffness
-        at its shorter arm of a tenth of a default bone's.
+        at its shorter arm of a tenth of a default bone's. ``max_torque`` [N m] caps the magnitude of its
+        torque (see :class:`AngularSpring`).
         """
         self._check_index(i, j, k)
         rest = np.array([n.position for n in self._nodes])
@@ -166,7 +180,10 @@ class CreatureBuilder:
         if damping is None:
             damping = _default_damping(stiffness, m * arm * arm)
         self._angular.append(
-            AngularSpring(i, j, k, float(target), float(stiffness), float(damping), bool(actuated), float(range))
+            AngularSpring(
+                i, j, k, float(target), float(stiffness), float(damping), bool(actuated), float(range),
+                _limit(max_torque),
+            )
         )
         return len(self._angular) - 1
 

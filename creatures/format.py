@@ -4,7 +4,8 @@ A file is a table with ``format_version`` (= :data:`FORMAT_VERSION`), ``name``, 
 ``description`` and the arrays of tables ``nodes`` (required), ``bones``, ``muscles``, ``angular_springs``
 and ``claws``. Element fields are those of the spec dataclasses. Only ``position`` (nodes), ``a``/``b``
 (/``c``) (springs) and ``node``/``strength`` (claws) are required: omitted optional fields take the
-dataclass defaults, and omitted ``rest_length``, ``stiffness``, ``damping`` and angular ``target`` take
+dataclass defaults (``max_force`` of muscles and ``max_torque`` of angular springs: ``inf``, no limit, and
+left out when written), and omitted ``rest_length``, ``stiffness``, ``damping`` and angular ``target`` take
 the same defaults as :class:`CreatureBuilder`, because a file is loaded *through* the builder.
 
 Example (TOML)::
@@ -66,6 +67,8 @@ _ELEMENTS: dict[str, tuple[str, type, tuple[str, ...]]] = {
 _INDEX_FIELDS = frozenset({"a", "b", "c", "node"})
 _NAME_FIELDS = frozenset({"name"})
 _BOOL_FIELDS = frozenset({"actuated"})
+#: Caps whose default, ``inf`` (no limit), is left out of written files (JSON has no infinity).
+_LIMIT_FIELDS = frozenset({"max_force", "max_torque"})
 
 
 class CreatureInfo(NamedTuple):
@@ -109,6 +112,9 @@ def _element_to_dict(item: Any) -> dict[str, Any]:
             row[f.name] = int(value)
         elif f.name in _BOOL_FIELDS:
             row[f.name] = bool(value)
+        elif f.name in _LIMIT_FIELDS:
+            if value != float("inf"):
+                row[f.name] = float(value)
         else:
             row[f.name] = float(value)
     return row
@@ -222,12 +228,12 @@ def _build(tables: dict[str, list[dict[str, Any]]], *, dims: int, name: str, des
     for row in tables["muscles"]:
         b.muscle(
             row["a"], row["b"], row.get("stiffness"), row.get("damping"), row.get("rest_length"),
-            **{k: v for k, v in row.items() if k in ("min_ratio", "max_ratio", "time_constant", "name")},
+            **{k: v for k, v in row.items() if k in ("min_ratio", "max_ratio", "time_constant", "name", "max_force")},
         )
     for row in tables["angular_springs"]:
         b.angular_spring(
             row["a"], row["b"], row["c"], row.get("stiffness"), row.get("target"),
-            **{k: v for k, v in row.items() if k in ("actuated", "damping", "range")},
+            **{k: v for k, v in row.items() if k in ("actuated", "damping", "range", "max_torque")},
         )
     for row in tables["claws"]:
         b.claw(row["node"], row["strength"], stiffness=row.get("stiffness"), damping=row.get("damping"))

@@ -79,6 +79,9 @@ class Muscle:
         max_ratio: Fully extended natural length / rest_length [-].
         time_constant: Activation time constant [s].
         name: Optional unique name.
+        max_force: Largest tension or push the muscle exerts [N]: the spring's force (elastic plus damping)
+            is capped at this magnitude, so a stretched muscle pulls no harder than it can. ``inf``
+            (the default) leaves the spring law unlimited.
     """
 
     a: int
@@ -90,6 +93,7 @@ class Muscle:
     max_ratio: float = 1.4
     time_constant: float = 0.05
     name: str | None = None
+    max_force: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,8 @@ class AngularSpring:
         damping: Torsional damping [N m s/rad].
         actuated: Whether a controller channel drives the target.
         range: Maximum target offset of an actuated spring [rad].
+        max_torque: Largest torque the spring exerts [N m]: its torque (elastic plus damping) is capped
+            at this magnitude. ``inf`` (the default) leaves it unlimited.
     """
 
     a: int
@@ -117,6 +123,7 @@ class AngularSpring:
     damping: float
     actuated: bool = False
     range: float = 0.6
+    max_torque: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -241,6 +248,11 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
         if value < 0 or (value == 0 and not allow_zero):  # type: ignore[operator]
             fail(element, fld, "a number >= 0" if allow_zero else "a positive number", value)
 
+    def limit(element: str, fld: str, value: object) -> None:
+        """A force or torque cap: positive, and ``inf`` for none."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
+            fail(element, fld, "a positive number (inf for no limit)", value)
+
     def index(element: str, fld: str, value: object) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < n:
             fail(element, fld, f"a node index in [0, {n - 1}]", value)
@@ -290,6 +302,7 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
                 if spring.max_ratio < 1.0:
                     fail(el, "max_ratio", "a ratio >= 1 (extended natural length / rest_length)", spring.max_ratio)
                 positive(el, "time_constant", spring.time_constant)
+                limit(el, "max_force", spring.max_force)
                 check_name(el, spring.name)
 
     for k, s in enumerate(spec.angular_springs):
@@ -303,6 +316,7 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
         positive(el, "stiffness", s.stiffness)
         positive(el, "damping", s.damping, allow_zero=True)
         positive(el, "range", s.range, allow_zero=True)
+        limit(el, "max_torque", s.max_torque)
         edges.extend([(s.a, s.b), (s.b, s.c)])
 
     claw_nodes: set[int] = set()

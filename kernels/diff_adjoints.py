@@ -24,7 +24,7 @@ import warp as wp
 
 from crawlies.kernels.control import loop_phase, slot_at
 from crawlies.kernels.diff_kernels import slot_neighbours
-from crawlies.kernels.physics import TWO_PI, SimParams, integrate_node, muscle_natural_next
+from crawlies.kernels.physics import TWO_PI, SimParams, integrate_node, muscle_natural_next, saturate
 
 
 @wp.func
@@ -36,6 +36,7 @@ def spring_force_adjoint(
     natural: float,
     stiffness: float,
     damping: float,
+    max_force: float,
     adj_force: wp.vec3,
     adj_rel_v: float,
 ):
@@ -43,6 +44,7 @@ def spring_force_adjoint(
 
     Given d L / d (force on a [1/N], rate of length change [s/m]), return d L / d (qb − qa) [1/m],
     d L / d (vb − va) [s/m] and d L / d natural [1/m]; node a gets minus the first two, node b plus.
+    A force held at ``max_force`` has no gradient through its magnitude, only through its direction.
     """
     d = qb - qa
     length = wp.length(d)
@@ -50,8 +52,11 @@ def spring_force_adjoint(
     direction = d / clamped
     dv = vb - va
     rel_v = wp.dot(dv, direction)
-    magnitude = stiffness * (length - natural) + damping * rel_v
+    raw = stiffness * (length - natural) + damping * rel_v
+    magnitude = saturate(raw, max_force)
     adj_magnitude = wp.dot(adj_force, direction)
+    if wp.abs(raw) > max_force:
+        adj_magnitude = 0.0
     adj_rv = adj_rel_v + damping * adj_magnitude
     adj_direction = adj_force * magnitude + dv * adj_rv
     adj_d = adj_direction / clamped
@@ -90,6 +95,7 @@ def springs_adjoint_kernel(
     spring_min_ratio: wp.array(dtype=wp.float32),
     spring_max_ratio: wp.array(dtype=wp.float32),
     spring_time_constant: wp.array(dtype=wp.float32),
+    spring_max_force: wp.array(dtype=wp.float32),
     world_channel_start: wp.array(dtype=wp.int32),
     spring_world: wp.array(dtype=wp.int32),
     dt: float,
@@ -130,6 +136,7 @@ def springs_adjoint_kernel(
     vb = qd[row, b]
     k = spring_stiffness[i]
     c = spring_damping[i]
+    cap = spring_max_force[i]
     adj_f = adj_force[row, a] - adj_force[row, b]
     adj_rv = float(0.0)
     if ch >= 0:
@@ -138,7 +145,7 @@ def springs_adjoint_kernel(
         dist = wp.length(d)
         direction = d / wp.max(dist, 1.0e-9)
         rel_v = wp.dot(vb - va, direction)
-        f = direction * (k * (dist - length) + c * rel_v)
+        f = direction * saturate(k * (dist - length) + c * rel_v, cap)
         f_norm = wp.length(f)
         adj_p = adj_power[row, w]
         if f_norm * rel_v < 0.0:
@@ -146,7 +153,7 @@ def springs_adjoint_kernel(
         adj_rv = adj_p * f_norm
         if f_norm > 0.0:
             adj_f = adj_f + f * (adj_p * rel_v / f_norm)
-    adj_d, adj_dv, adj_len = spring_force_adjoint(xa, xb, va, vb, length, k, c, adj_f, adj_rv)
+    adj_d, adj_dv, adj_len = spring_force_adjoint(xa, xb, va, vb, length, k, c, cap, adj_f, adj_rv)
     wp.atomic_sub(adj_q, row, a, adj_d)
     wp.atomic_add(adj_q, row, b, adj_d)
     wp.atomic_sub(adj_qd, row, a, adj_dv)

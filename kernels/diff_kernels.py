@@ -193,7 +193,7 @@ def springs_kernel(
         )
     natural[row + 1, i] = length
     fa, rel_v = spring_force(q[row, a], q[row, b], qd[row, a], qd[row, b], length, m.spring_stiffness[i],
-                             m.spring_damping[i])
+                             m.spring_damping[i], m.spring_max_force[i])
     wp.atomic_add(force, row, a, fa)
     wp.atomic_sub(force, row, b, fa)
     if ch >= 0:
@@ -224,7 +224,8 @@ def angular_kernel(
     if ch >= 0:
         target = target + wp.clamp(command[row, m.world_channel_start[w] + ch], -1.0, 1.0) * m.angular_range[i]
     fa, fc, torque_power = angular_force(q[row, a], q[row, b], q[row, c], qd[row, a], qd[row, b], qd[row, c], target,
-                                         m.angular_stiffness[i], m.angular_damping[i], m.world_dims[w])
+                                         m.angular_stiffness[i], m.angular_damping[i], m.angular_max_torque[i],
+                                         m.world_dims[w])
     wp.atomic_add(force, row, a, fa)
     wp.atomic_add(force, row, c, fc)
     wp.atomic_sub(force, row, b, fa + fc)

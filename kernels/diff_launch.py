@@ -210,7 +210,8 @@ class SegmentLaunches:
     def _springs_adjoint(b: DiffBuffers, params: SimParams) -> tuple:
         m = b.cm.model
         inputs = [m.spring_a, m.spring_b, m.spring_channel, m.spring_rest_length, m.spring_stiffness, m.spring_damping,
-                  m.spring_min_ratio, m.spring_max_ratio, m.spring_time_constant, m.world_channel_start,
+                  m.spring_min_ratio, m.spring_max_ratio, m.spring_time_constant, m.spring_max_force,
+                  m.world_channel_start,
                   b.spring_world, float(params.dt), b.q, b.qd, b.command, b.natural, 0, b.force.grad, b.power.grad,
                   b.natural.grad, b.q.grad, b.qd.grad, b.command.grad]
         return da.springs_adjoint_kernel, (b.cm.spring_count,), inputs

@@ -47,6 +47,7 @@ class Model:
     spring_min_ratio: wp.array(dtype=wp.float32)  # [-]
     spring_max_ratio: wp.array(dtype=wp.float32)  # [-]
     spring_time_constant: wp.array(dtype=wp.float32)  # [s]
+    spring_max_force: wp.array(dtype=wp.float32)  # [N], inf: no cap (every bone)
 
     angular_a: wp.array(dtype=wp.int32)
     angular_b: wp.array(dtype=wp.int32)  # vertex
@@ -56,6 +57,7 @@ class Model:
     angular_damping: wp.array(dtype=wp.float32)  # [N m s/rad]
     angular_range: wp.array(dtype=wp.float32)  # [rad]
     angular_channel: wp.array(dtype=wp.int32)  # local channel, -1 if passive
+    angular_max_torque: wp.array(dtype=wp.float32)  # [N m], inf: no cap
 
     claw_node: wp.array(dtype=wp.int32)
     claw_strength: wp.array(dtype=wp.float32)  # [N]
@@ -91,9 +93,9 @@ def _spec_arrays(spec: CreatureSpec) -> dict[str, np.ndarray]:
     """Per-creature element arrays with local indices (cached per distinct spec by compile_model)."""
     rest = spec.rest_positions
     n_muscle = len(spec.muscles)
-    springs = [(s.a, s.b, s.rest_length, s.stiffness, s.damping, -1, 1.0, 1.0, 1.0) for s in spec.bones]
+    springs = [(s.a, s.b, s.rest_length, s.stiffness, s.damping, -1, 1.0, 1.0, 1.0, np.inf) for s in spec.bones]
     springs += [
-        (m.a, m.b, m.rest_length, m.stiffness, m.damping, k, m.min_ratio, m.max_ratio, m.time_constant)
+        (m.a, m.b, m.rest_length, m.stiffness, m.damping, k, m.min_ratio, m.max_ratio, m.time_constant, m.max_force)
         for k, m in enumerate(spec.muscles)
     ]
     channel = n_muscle
@@ -102,10 +104,10 @@ def _spec_arrays(spec: CreatureSpec) -> dict[str, np.ndarray]:
         ch = -1
         if s.actuated:
             ch, channel = channel, channel + 1
-        angular.append((s.a, s.b, s.c, s.target, s.stiffness, s.damping, s.range, ch))
+        angular.append((s.a, s.b, s.c, s.target, s.stiffness, s.damping, s.range, ch, s.max_torque))
     claws = [(c.node, c.strength, c.stiffness, c.damping, spec.actuator_count + k) for k, c in enumerate(spec.claws)]
-    sp = np.array(springs, dtype=np.float64).reshape(-1, 9)
-    an = np.array(angular, dtype=np.float64).reshape(-1, 8)
+    sp = np.array(springs, dtype=np.float64).reshape(-1, 10)
+    an = np.array(angular, dtype=np.float64).reshape(-1, 9)
     cl = np.array(claws, dtype=np.float64).reshape(-1, 5)
     head, tail = int(np.argmax(rest[:, 0])), int(np.argmin(rest[:, 0]))
     d = rest[head] - rest[tail]
@@ -197,6 +199,7 @@ def compile_model(creatures: CreatureSpec | Sequence[CreatureSpec], device: str)
     m.spring_min_ratio = f32(spring[:, 6])
     m.spring_max_ratio = f32(spring[:, 7])
     m.spring_time_constant = f32(spring[:, 8])
+    m.spring_max_force = f32(spring[:, 9])
     an, an_off = family("angular")
     m.angular_a = i32(an[:, 0] + an_off)
     m.angular_b = i32(an[:, 1] + an_off)
@@ -206,6 +209,7 @@ def compile_model(creatures: CreatureSpec | Sequence[CreatureSpec], device: str)
     m.angular_damping = f32(an[:, 5])
     m.angular_range = f32(an[:, 6])
     m.angular_channel = i32(an[:, 7])
+    m.angular_max_torque = f32(an[:, 8])
     cl, cl_off = family("claw")
     m.claw_node = i32(cl[:, 0] + cl_off)
     m.claw_strength = f32(cl[:, 1])

@@ -141,13 +141,28 @@ def muscle_natural_next(
 
 
 @wp.func
-def spring_force(qa: wp.vec3, qb: wp.vec3, va: wp.vec3, vb: wp.vec3, natural: float, stiffness: float, damping: float):
-    """Force on node a [N] (node b gets the opposite) and the rate of length change [m/s]."""
+def saturate(x: float, limit: float):
+    """``x`` with its magnitude capped at ``limit`` > 0. ``limit = inf`` returns ``x`` bit for bit, and a NaN
+    passes through (so a blown-up world is still flagged), which ``clamp`` would not guarantee."""
+    if wp.abs(x) > limit:
+        return wp.sign(x) * limit
+    return x
+
+
+@wp.func
+def spring_force(
+    qa: wp.vec3, qb: wp.vec3, va: wp.vec3, vb: wp.vec3, natural: float, stiffness: float, damping: float,
+    max_force: float,
+):
+    """Force on node a [N] (node b gets the opposite) and the rate of length change [m/s].
+
+    The force's magnitude (elastic plus damping) is capped at ``max_force`` (``inf``: no cap).
+    """
     d = qb - qa
     length = wp.length(d)
     direction = d / wp.max(length, 1.0e-9)
     rel_v = wp.dot(vb - va, direction)
-    f = stiffness * (length - natural) + damping * rel_v
+    f = saturate(stiffness * (length - natural) + damping * rel_v, max_force)
     return direction * f, rel_v
 
 
@@ -190,12 +205,16 @@ def angular_force(
     target: float,
     stiffness: float,
     damping: float,
+    max_torque: float,
     dims: int,
 ):
-    """Forces [N] on the arm ends a and c (the vertex b gets minus their sum) and the torque power [W]."""
+    """Forces [N] on the arm ends a and c (the vertex b gets minus their sum) and the torque power [W].
+
+    The torque's magnitude (elastic plus damping) is capped at ``max_torque`` (``inf``: no cap).
+    """
     theta, gu, gv = joint_angle(qa - qb, qc - qb, dims)
     theta_dot = wp.dot(gu, va - vb) + wp.dot(gv, vc - vb)
-    torque = -stiffness * (theta - target) - damping * theta_dot
+    torque = saturate(-stiffness * (theta - target) - damping * theta_dot, max_torque)
     return gu * torque, gv * torque, torque * theta_dot
 
 
@@ -218,7 +237,8 @@ def spring_forces(m: Model, s: State, p: SimParams, i: int, chan0: int):
         )
         s.spring_natural[i] = natural
     fa, rel_v = spring_force(
-        s.node_q[a], s.node_q[b], s.node_qd[a], s.node_qd[b], natural, m.spring_stiffness[i], m.spring_damping[i]
+        s.node_q[a], s.node_q[b], s.node_qd[a], s.node_qd[b], natural, m.spring_stiffness[i], m.spring_damping[i],
+        m.spring_max_force[i],
     )
     wp.atomic_add(s.node_f, a, fa)
     wp.atomic_sub(s.node_f, b, fa)
@@ -247,6 +267,7 @@ def angular_forces(m: Model, s: State, i: int, dims: int, chan0: int):
         target,
         m.angular_stiffness[i],
         m.angular_damping[i],
+        m.angular_max_torque[i],
         dims,
     )
     wp.atomic_add(s.node_f, a, fa)

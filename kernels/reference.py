@@ -1,8 +1,8 @@
 """A vectorised NumPy reference of the physics step (float64), written independently of the kernels.
 
-It covers bones, muscles (with activation dynamics), angular springs, ground contact with regularised
-friction, gravity, air drag and the planar constraint — everything but claws — for a batch of
-identical worlds. Tests check the Warp step against it; ``scripts/bench_sim.py`` times it.
+It covers bones, muscles (with activation dynamics and force caps), angular springs (with torque caps),
+ground contact with regularised friction, gravity, air drag and the planar constraint — everything but
+claws — for a batch of identical worlds. Tests check the Warp step against it; ``scripts/bench_sim.py`` times it.
 """
 
 from __future__ import annotations
@@ -23,6 +23,11 @@ class ReferenceState:
     natural: NDArray[np.float64]  # (W, S) muscle natural lengths [m]
 
 
+def _cap(x: NDArray[np.float64], limit: float | NDArray[np.float64]) -> NDArray[np.float64]:
+    """x with its magnitude limited to ``limit`` (muscle force / angular torque caps)."""
+    return np.clip(x, -limit, limit)
+
+
 class ReferenceSim:
     """Batch of ``world_count`` copies of ``spec`` stepped with NumPy."""
 
@@ -41,6 +46,7 @@ class ReferenceSim:
         self.min_ratio = np.array([1.0] * nb + [m.min_ratio for m in spec.muscles])
         self.max_ratio = np.array([1.0] * nb + [m.max_ratio for m in spec.muscles])
         self.tau = np.array([1.0] * nb + [m.time_constant for m in spec.muscles])
+        self.max_force = np.array([np.inf] * nb + [m.max_force for m in spec.muscles])
         self.mass = spec.masses
         self.radius = np.array([n.radius for n in spec.nodes])
         self.mu = np.array([n.friction for n in spec.nodes])
@@ -67,7 +73,7 @@ class ReferenceSim:
         length = np.linalg.norm(d, axis=-1)
         direction = d / np.maximum(length, 1e-9)[..., None]
         rel_v = np.einsum("wsk,wsk->ws", st.qd[:, self.b] - st.qd[:, self.a], direction)
-        mag = self.k * (length - natural) + self.c * rel_v
+        mag = _cap(self.k * (length - natural) + self.c * rel_v, self.max_force)
         # NumPy's stubs type ufunc.at's indices as integer arrays only; a tuple of index objects (every world,
         # each spring's end node) is ufunc.at's documented form for a multi-dimensional first operand.
         np.add.at(f, (slice(None), self.a), mag[..., None] * direction)  # type: ignore[arg-type]
@@ -107,7 +113,7 @@ class ReferenceSim:
                 target = s.target + np.clip(commands[:, channel], -1, 1) * s.range
                 channel += 1
             theta_dot = (gu * (st.qd[:, s.a] - st.qd[:, s.b])).sum(-1) + (gv * (st.qd[:, s.c] - st.qd[:, s.b])).sum(-1)
-            torque = -s.stiffness * (theta - target) - s.damping * theta_dot
+            torque = _cap(-s.stiffness * (theta - target) - s.damping * theta_dot, s.max_torque)
             f[:, s.a] += gu * torque[:, None]
             f[:, s.c] += gv * torque[:, None]
             f[:, s.b] -= (gu + gv) * torque[:, None]

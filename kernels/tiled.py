@@ -230,6 +230,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
         own_tc = float(1.0)
         own_k = float(0.0)
         own_d = float(0.0)
+        own_cap = float(0.0)
         own_la = int(0)
         own_lb = int(0)
         if own_spring:
@@ -241,6 +242,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
             own_tc = m.spring_time_constant[si]
             own_k = m.spring_stiffness[si]
             own_d = m.spring_damping[si]
+            own_cap = m.spring_max_force[si]
             own_la = base + m.spring_a[si] - pn0
             own_lb = base + m.spring_b[si] - pn0
         ang_ch = int(-1)
@@ -248,6 +250,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
         ang_range = float(0.0)
         ang_k = float(0.0)
         ang_d = float(0.0)
+        ang_cap = float(0.0)
         ang_la = int(0)
         ang_lb = int(0)
         ang_lc = int(0)
@@ -257,6 +260,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
             ang_range = m.angular_range[ai]
             ang_k = m.angular_stiffness[ai]
             ang_d = m.angular_damping[ai]
+            ang_cap = m.angular_max_torque[ai]
             ang_la = base + m.angular_a[ai] - pn0
             ang_lb = base + m.angular_b[ai] - pn0
             ang_lc = base + m.angular_c[ai] - pn0
@@ -337,7 +341,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
                             own_natural, tcmd[base + own_ch], own_rest, own_min, own_max, own_tc, p.dt
                         )
                     fs, rel_v = spring_force(
-                        tq[own_la], tq[own_lb], tqd[own_la], tqd[own_lb], own_natural, own_k, own_d
+                        tq[own_la], tq[own_lb], tqd[own_la], tqd[own_lb], own_natural, own_k, own_d, own_cap
                     )
                     if own_ch >= 0:
                         power += wp.abs(wp.length(fs) * rel_v)
@@ -362,6 +366,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
                             target,
                             ang_k,
                             ang_d,
+                            ang_cap,
                             dims,
                         )
                         if ang_ch >= 0:
@@ -391,7 +396,8 @@ def _make_rollout_tiled(split: bool, angular: bool):
                     la = base + m.spring_a[i] - pn0
                     lb = base + m.spring_b[i] - pn0
                     fa, rel_v = spring_force(
-                        tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i]
+                        tq[la], tq[lb], tqd[la], tqd[lb], natural, m.spring_stiffness[i], m.spring_damping[i],
+                        m.spring_max_force[i],
                     )
                     f = f + fa * inc.spring_sign[k]
                     if ch >= 0:
@@ -417,6 +423,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
                             target,
                             m.angular_stiffness[i],
                             m.angular_damping[i],
+                            m.angular_max_torque[i],
                             dims,
                         )
                         f = angular_add(f, role, fa, fc)

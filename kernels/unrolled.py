@@ -68,6 +68,11 @@ def _f(x: float) -> str:
     return repr(float(v))
 
 
+def _cap(x: float) -> str:
+    """A force or torque cap: a float32 literal, or ``wp.inf`` for none."""
+    return "wp.inf" if np.float32(x) == np.inf else _f(x)
+
+
 def _v(x) -> str:
     return f"wp.vec3({_f(x[0])}, {_f(x[1])}, {_f(x[2])})"
 
@@ -175,7 +180,7 @@ def kernel_source(spec: CreatureSpec, name: str, kind: int = CONTROL_CPG) -> str
         loop += ["    " + line for line in _controller_lines(kind, nch, n, len(claws))]
     loop += [f"f{i} = wp.vec3(0.0)" for i in nodes]
     loop.append("power = float(0.0)")
-    for i, (ia, ib, rest, k, d, ch, lo, hi, tau) in enumerate(springs):
+    for i, (ia, ib, rest, k, d, ch, lo, hi, tau, cap) in enumerate(springs):
         ia, ib, ch = int(ia), int(ib), int(ch)
         natural = _f(rest)
         if ch >= 0:
@@ -184,19 +189,20 @@ def kernel_source(spec: CreatureSpec, name: str, kind: int = CONTROL_CPG) -> str
             )
             natural = f"nat{i}"
         loop += [
-            f"fa, rv = spring_force(q{ia}, q{ib}, v{ia}, v{ib}, {natural}, {_f(k)}, {_f(d)})",
+            f"fa, rv = spring_force(q{ia}, q{ib}, v{ia}, v{ib}, {natural}, {_f(k)}, {_f(d)}, {_cap(cap)})",
             f"f{ia} = f{ia} + fa",
             f"f{ib} = f{ib} - fa",
         ]
         if ch >= 0:
             loop.append("power += wp.abs(wp.length(fa) * rv)")
-    for ia, ib, ic, target, k, d, rng, ch in angulars:
+    for ia, ib, ic, target, k, d, rng, ch, cap in angulars:
         ia, ib, ic, ch = int(ia), int(ib), int(ic), int(ch)
         tgt = _f(target)
         if ch >= 0:
             tgt = f"{_f(target)} + wp.clamp(cmd{ch}, -1.0, 1.0) * {_f(rng)}"
         loop += [
-            f"fa, fc, pw = angular_force(q{ia}, q{ib}, q{ic}, v{ia}, v{ib}, v{ic}, {tgt}, {_f(k)}, {_f(d)}, {dims})",
+            f"fa, fc, pw = angular_force(q{ia}, q{ib}, q{ic}, v{ia}, v{ib}, v{ic}, {tgt}, {_f(k)}, {_f(d)}, "
+            f"{_cap(cap)}, {dims})",
             f"f{ia} = f{ia} + fa",
             f"f{ic} = f{ic} + fc",
             f"f{ib} = f{ib} - (fa + fc)",

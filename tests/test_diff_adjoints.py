@@ -26,13 +26,13 @@ W_NATURAL = wp.constant(0.8)
 
 @wp.kernel
 def _spring_loss(x: wp.array2d(dtype=wp.float32), loss: wp.array(dtype=wp.float32)):
-    """Row i of x: qa, qb, va, vb (3 each), natural, stiffness, damping."""
+    """Row i of x: qa, qb, va, vb (3 each), natural, stiffness, damping, max_force."""
     i = wp.tid()
     qa = wp.vec3(x[i, 0], x[i, 1], x[i, 2])
     qb = wp.vec3(x[i, 3], x[i, 4], x[i, 5])
     va = wp.vec3(x[i, 6], x[i, 7], x[i, 8])
     vb = wp.vec3(x[i, 9], x[i, 10], x[i, 11])
-    f, rel_v = spring_force(qa, qb, va, vb, x[i, 12], x[i, 13], x[i, 14])
+    f, rel_v = spring_force(qa, qb, va, vb, x[i, 12], x[i, 13], x[i, 14], x[i, 15])
     loss[i] = wp.dot(f, W_FORCE) + W_REL_V * rel_v
 
 
@@ -43,7 +43,9 @@ def _spring_loss_adjoint(x: wp.array2d(dtype=wp.float32), grad: wp.array2d(dtype
     qb = wp.vec3(x[i, 3], x[i, 4], x[i, 5])
     va = wp.vec3(x[i, 6], x[i, 7], x[i, 8])
     vb = wp.vec3(x[i, 9], x[i, 10], x[i, 11])
-    adj_d, adj_dv, adj_natural = spring_force_adjoint(qa, qb, va, vb, x[i, 12], x[i, 13], x[i, 14], W_FORCE, W_REL_V)
+    adj_d, adj_dv, adj_natural = spring_force_adjoint(
+        qa, qb, va, vb, x[i, 12], x[i, 13], x[i, 14], x[i, 15], W_FORCE, W_REL_V
+    )
     for k in range(3):
         grad[i, k] = -adj_d[k]
         grad[i, 3 + k] = adj_d[k]
@@ -121,7 +123,11 @@ def _hand(kernel, x: np.ndarray, columns: int, *extra) -> np.ndarray:
     return grad.numpy().astype(np.float64)
 
 
-def _spring_inputs(count: int = 16) -> np.ndarray:
+def _spring_inputs(count: int = 16, *, capped: bool = False) -> np.ndarray:
+    """Rows for :func:`_spring_loss`. ``capped``: every other row is held at its cap (its spring squeezed
+    0.25 m, the cap half its force's magnitude), the others free (the cap 10 N above their force);
+    otherwise no cap (inf). Every row is far from the kink and from a zero force, next to which the
+    differences' steps would cross it."""
     rng = np.random.default_rng(0)
     x = np.concatenate(
         [
@@ -129,26 +135,50 @@ def _spring_inputs(count: int = 16) -> np.ndarray:
             rng.uniform(0.1, 0.5, (count, 1)),
             rng.uniform(50, 200, (count, 1)),
             rng.uniform(0.5, 2, (count, 1)),
+            np.full((count, 1), np.inf),
         ],
         axis=1,
     )
+    if capped:
+        d = x[:, 3:6] - x[:, 0:3]
+        length = np.linalg.norm(d, axis=1)
+        held = np.arange(count) % 2 == 0
+        x[held, 12] = length[held] + 0.25
+        rel_v = ((x[:, 9:12] - x[:, 6:9]) * d).sum(1) / length
+        raw = np.abs(x[:, 13] * (length - x[:, 12]) + x[:, 14] * rel_v)
+        x[:, 15] = np.where(held, 0.5 * raw, raw + 10.0)
     return x.astype(np.float32)
 
 
-def test_spring_force_adjoint_matches_central_differences():
-    """spring_force_adjoint is d/d (positions, velocities, natural length) of the spring law (finite differences)."""
-    x = _spring_inputs()
+SPRING_CAPS = pytest.mark.parametrize("capped", [False, True], ids=["unlimited", "capped"])
+
+
+@SPRING_CAPS
+def test_spring_force_adjoint_matches_central_differences(capped):
+    """spring_force_adjoint is d/d (positions, velocities, natural length) of the spring law (finite differences),
+    with and without a force cap."""
+    x = _spring_inputs(capped=capped)
     hand = _hand(_spring_loss_adjoint, x, 13)
     fd = _central_differences(_spring_loss, x, 13)
     np.testing.assert_allclose(hand, fd, rtol=FD_RTOL, atol=FD_RTOL * np.abs(fd).max())
 
 
-def test_spring_force_adjoint_equals_warps_generated_adjoint():
+@SPRING_CAPS
+def test_spring_force_adjoint_equals_warps_generated_adjoint(capped):
     """spring_force_adjoint agrees with Warp's generated adjoint of physics.spring_force to float32 round-off."""
-    x = _spring_inputs()
+    x = _spring_inputs(capped=capped)
     hand = _hand(_spring_loss_adjoint, x, 13)
     generated = _generated(_spring_loss, x)[:, :13]
     np.testing.assert_allclose(hand, generated, rtol=GENERATED_RTOL, atol=GENERATED_RTOL * np.abs(generated).max())
+
+
+def test_a_capped_spring_has_no_gradient_through_its_stiffness_or_natural_length():
+    """Held at the cap, the force does not depend on the natural length (d/d natural = 0); free, it does."""
+    x = _spring_inputs(capped=True)
+    hand = _hand(_spring_loss_adjoint, x, 13)
+    held, free = hand[0::2, 12], hand[1::2, 12]
+    assert np.all(held == 0.0)
+    assert np.all(np.abs(free) > 1.0)
 
 
 @pytest.mark.parametrize(
