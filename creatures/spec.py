@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NoReturn
 
 import numpy as np
@@ -94,6 +94,12 @@ class Muscle:
     time_constant: float = 0.05
     name: str | None = None
     max_force: float = math.inf
+
+    @property
+    def isometric_force(self) -> float:
+        """The pull of the fully contracted muscle held at its rest length [N]: stiffness × (1 − min_ratio) ×
+        rest_length, its strength's natural scale (see :meth:`CreatureSpec.with_muscle_caps`)."""
+        return self.stiffness * (1.0 - self.min_ratio) * self.rest_length
 
 
 @dataclass(frozen=True)
@@ -202,6 +208,18 @@ class CreatureSpec:
         p = self.rest_positions
         extent = p.max(axis=0) - p.min(axis=0)
         return float(max(extent[0], extent[2], 1e-3))
+
+    def with_muscle_caps(self, fraction: float) -> CreatureSpec:
+        """This creature with every muscle's ``max_force`` set to ``fraction`` × its
+        :attr:`~Muscle.isometric_force` (``inf``: no caps).
+
+        Raises:
+            CreatureFormatError: ``fraction`` is not a positive number.
+        """
+        if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not fraction > 0:
+            raise CreatureFormatError(f"with_muscle_caps: fraction: expected a positive number, got {fraction!r}")
+        muscles = tuple(replace(m, max_force=float(fraction) * m.isometric_force) for m in self.muscles)
+        return validate_spec(replace(self, muscles=muscles), source=self.name)
 
     @property
     def rest_com(self) -> np.ndarray:

@@ -51,6 +51,21 @@ def test_creatures_show_and_validate(capsys, tmp_path):
     assert code == 2 and err.count("\n") == 1 and "bad.toml" in err and "mass" in err
 
 
+def test_creatures_show_reports_force_and_torque_caps(capsys, tmp_path):
+    """A file with capped muscles shows how many and how strong; one without says nothing of caps."""
+    from dataclasses import replace
+
+    from crawlies.creatures.format import load_creature, save_creature
+
+    worm = load_creature("worm-2d")
+    muscles = tuple(replace(m, max_force=40.0 if k % 2 else 25.0) for k, m in enumerate(worm.muscles[:3]))
+    path = save_creature(replace(worm, muscles=muscles + worm.muscles[3:]), tmp_path / "weak.toml")
+    code, out, _ = _run(capsys, "creatures", "show", str(path))
+    assert code == 0 and f"muscle force caps: 3 of {len(worm.muscles)}, 25–40 N" in out
+    assert "torque caps" not in out
+    assert "caps" not in _run(capsys, "creatures", "show", "worm-2d")[1]
+
+
 def test_creatures_validate_and_show_give_the_stable_time_step(capsys, tmp_path):
     """`validate` exits 1 for a valid file whose stiffest bone the 1 ms step cannot integrate, naming the bone,
     and accepts it at a step small enough (`--dt`); `show` prints the stable step of a built-in creature."""

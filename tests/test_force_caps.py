@@ -251,3 +251,35 @@ def test_toml_inf_means_no_cap():
 
     spec = spec_from_dict(tomllib.loads(text))
     assert all(m.max_force == math.inf for m in spec.muscles)
+
+
+def test_with_muscle_caps_scales_each_muscles_isometric_strength():
+    worm = load_creature("worm-2d")
+    weak = worm.with_muscle_caps(0.5)
+    for m, w in zip(worm.muscles, weak.muscles, strict=True):
+        assert m.isometric_force == pytest.approx(m.stiffness * (1 - m.min_ratio) * m.rest_length)
+        assert w.max_force == 0.5 * m.isometric_force and replace(w, max_force=math.inf) == m
+    assert weak.bones == worm.bones and worm.with_muscle_caps(math.inf) == worm
+    for bad in (0.0, -1.0, float("nan"), "half", True):
+        with pytest.raises(CreatureFormatError, match="fraction"):
+            worm.with_muscle_caps(bad)
+
+
+def test_an_evolved_run_of_a_capped_creature_replays_exactly(tmp_path):
+    """best.json carries the caps (in its creature), so replay re-simulates the capped body: the logged fitness,
+    bit for bit, and not the uncapped body's."""
+    import crawlies
+
+    spec = load_creature("worm-2d").with_muscle_caps(0.3)
+    result = crawlies.evolve(spec, population=6, generations=2, seconds=0.5, seed=2, device="cpu", out=tmp_path)
+    doc = json.loads((tmp_path / "best.json").read_text())
+    assert all(m["max_force"] == pytest.approx(0.3 * w.isometric_force)
+               for m, w in zip(doc["creature"]["muscles"], load_creature("worm-2d").muscles, strict=True))
+    again = crawlies.replay(tmp_path, device="cpu")
+    assert again.fitness == again.logged_fitness == result.fitness
+    assert again.creature == spec
+    from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.tasks import Task
+
+    uncapped = Evaluator(load_creature("worm-2d"), Task("walk"), seconds=0.5, device="cpu").evaluate([result.program])
+    assert uncapped.fitness[0] != result.fitness

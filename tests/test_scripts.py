@@ -6,16 +6,17 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py", "bench_robustness.py"])
+@pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py", "bench_robustness.py", "bench_caps.py"])
 def test_smoke_mode(script, tmp_path):
     """`python scripts/<script> --smoke` exits 0 and prints a result line."""
     args = [sys.executable, str(ROOT / "scripts" / script), "--smoke"]
-    if script in ("bench_evolve.py", "bench_robustness.py"):
+    if script in ("bench_evolve.py", "bench_robustness.py", "bench_caps.py"):
         args += ["--out", str(tmp_path)]
     if script == "bench_robustness.py":
         args += ["--robust", "0,2"]
@@ -28,6 +29,27 @@ def test_smoke_mode(script, tmp_path):
         for task in ("walk", "walk, loop weight 40", f"walk, {robust}", f"walk, loop weight 40, {robust}"):
             assert f"| worm-2d | {task} | 0 |" in summary and f"- {task}: " in summary, summary
         assert (tmp_path / "runs" / "worm-2d-opcodes-loop0-robust2x0.001-seed0" / "best.json").exists()
+    if script == "bench_caps.py":  # every cap and seed of the first creature, and a mean per cap
+        summary = (tmp_path / "summary.md").read_text()
+        for cap in ("none", "1 ×", "0.5 ×", "0.25 ×"):
+            assert f"| quadruped-2d | {cap} | 0 |" in summary and f"| quadruped-2d | {cap} | 1 |" in summary, summary
+        assert summary.count("| quadruped-2d |") == 12, summary
+
+
+def test_bench_caps_violence_is_the_acceleration_percentile():
+    """bench_caps' violence: a node in free fall accelerates at g at every step; one jolt leaves the 99th
+    percentile alone."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        from bench_caps import violence
+    finally:
+        sys.path.pop(0)
+    dt, g = 1e-3, 9.81
+    t = np.arange(1000) * dt
+    fall = np.stack([np.zeros_like(t), -0.5 * g * t**2, np.zeros_like(t)], -1)[:, None, :]
+    assert violence(fall, dt) == pytest.approx(g, rel=1e-6)
+    fall[500, 0, 0] += 1e-3  # one 1000 m/s² jolt (and its two neighbours): under 1 % of the samples
+    assert violence(fall, dt) == pytest.approx(g, rel=1e-6)
 
 
 @pytest.mark.parametrize("controller", ["opcodes", "trees"])

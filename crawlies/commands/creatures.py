@@ -53,6 +53,14 @@ def describe(spec) -> str:
         f"body length {spec.body_length:.3g} m",
         f"  time step: {step_stability(spec).message()}",
     ]
+    for kind, unit, caps, total in (
+        ("muscle force", "N", [m.max_force for m in spec.muscles], len(spec.muscles)),
+        ("angular torque", "N m", [a.max_torque for a in spec.angular_springs], len(spec.angular_springs)),
+    ):
+        finite = [c for c in caps if c != float("inf")]
+        if finite:
+            span = f"{min(finite):.3g}" if min(finite) == max(finite) else f"{min(finite):.3g}–{max(finite):.3g}"
+            lines.insert(-1, f"  {kind} caps: {len(finite)} of {total}, {span} {unit}")
     return "\n".join(lines)
 
 
