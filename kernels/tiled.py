@@ -34,10 +34,21 @@ from crawlies.kernels.physics import (
 
 wp.set_module_options({"enable_backward": False})
 
-#: Default layout of :func:`build_incidence` (its ``split`` argument). Split, since it first ran on a GPU
-#: (NVIDIA H200, 2026-12-18, benchmarks/sim-gpu.md): 256 quadruped-3d worlds × 10 s took 25.7 ms of kernel
-#: against the gather layout's 69.2 ms, and a GA generation 35 ms against 81 ms.
-SPLIT = True
+#: Default layout of :func:`build_incidence` (its ``split`` argument): ``True`` split, ``False`` gather,
+#: ``None`` chosen per population by :func:`auto_split`. The split layout first ran on a GPU on 2026-12-18
+#: (NVIDIA H200: 256 quadruped-3d worlds × 10 s in 25.7 ms of kernel against the gather layout's 69.2 ms);
+#: the automatic choice comes from the H100 sweep of 2026-12-22 (benchmarks/sim-gpu.md).
+SPLIT: bool | None = None
+#: Split lanes (worlds × lanes per split world) past which a population whose split worlds take at least
+#: :data:`SPLIT_GATHER_RATIO` × the gather layout's lanes runs faster gathered, for a GPU of 132 SMs (an H100);
+#: scaled by the device's SM count. Measured on an H100 (quadruped-2d and -3d, 64 split and 16 gather lanes):
+#: split faster at 1,024 worlds (65,536 lanes: 54–56 ms against 70–74 ms), gather at 2,048 (75–78 against
+#: 108–111 ms) and 4,096 (150 against 215–222 ms). With at most twice the lanes (every other built-in), split
+#: was faster or within 4 % up to 4,096 worlds.
+SPLIT_MAX_LANES = 1 << 17
+SPLIT_GATHER_RATIO = 4
+#: SMs of the GPU :data:`SPLIT_MAX_LANES` was measured on; also what a CPU (blocks emulated) is taken to have.
+REFERENCE_SM_COUNT = 132
 #: Most lanes a world may take: CUDA's limit on threads per block.
 MAX_LANES = 1024
 
@@ -45,6 +56,19 @@ MAX_LANES = 1024
 def _lanes(width: int) -> int:
     """Lanes per world for a world whose widest per-lane list has ``width`` entries: the next power of two."""
     return 1 << max(width - 1, 1).bit_length()
+
+
+def auto_split(world_count: int, split_lanes: int, gather_lanes: int, sm_count: int = REFERENCE_SM_COUNT) -> bool:
+    """Whether the split layout is the faster for ``world_count`` worlds of ``split_lanes`` lanes each (split)
+    or ``gather_lanes`` (gather) on a GPU of ``sm_count`` SMs: yes unless split worlds are at least
+    :data:`SPLIT_GATHER_RATIO` times as wide and the population fills :data:`SPLIT_MAX_LANES` (scaled)."""
+    if split_lanes < SPLIT_GATHER_RATIO * gather_lanes:
+        return True
+    return world_count * split_lanes < SPLIT_MAX_LANES * sm_count / REFERENCE_SM_COUNT
+
+
+def _sm_count(device) -> int:
+    return int(getattr(wp.get_device(device), "sm_count", 0) or REFERENCE_SM_COUNT)
 
 
 def tiled_suits(spec) -> bool:
@@ -87,8 +111,9 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
     for its widest element list) and keeps that muscle's natural length in a register; each node
     lane then sums its elements' forces from shared memory instead of evaluating every incident
     spring itself, so a step's critical path is one spring and one angular spring, not a node's
-    whole neighbourhood. ``None``: :data:`SPLIT`. A world with more springs than :data:`MAX_LANES`
-    takes the gather layout.
+    whole neighbourhood. ``None``: :data:`SPLIT`, and where that is ``None`` too, :func:`auto_split` for
+    this population on this device. A world with more springs than :data:`MAX_LANES` takes the gather
+    layout.
 
     Raises:
         ValueError: a world has more nodes or channels than :data:`MAX_LANES` (see :func:`tiled_suits`).
@@ -139,6 +164,8 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
                          f"got {widest} (use the fused or unrolled path)")
     split = SPLIT if split is None else bool(split)
     elements = max(max(s.spring_count, len(s.angular_springs)) for s in cm.specs)
+    if split is None:
+        split = auto_split(cm.world_count, _lanes(max(widest, elements)), _lanes(widest), _sm_count(d))
     if split and _lanes(max(widest, elements)) > MAX_LANES:
         split = False  # more springs than a block has lanes: every node gathers its own springs instead
     if split:

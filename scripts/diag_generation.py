@@ -241,11 +241,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"phases n={n:6d} {label:12s} bd={bd:3d}  {parts}  sum {total * 1e3:8.2f} ms", flush=True)
         layouts = (False, True) if gpu else (False,)
         for path in ("auto", *paths) if gpu else ("auto",):
-            for split in layouts if path != "unrolled" else (False,):
+            for split in (None, *layouts) if path != "unrolled" and gpu else (False,):
                 tiled.SPLIT = split
                 t = evaluator(spec, n, args.device, path, args.repeats, args.seconds)
-                label = path + (" (tiled split)" if split else "")
-                print(f"evaluate n={n:6d} path={label:20s} {t * 1e3:8.2f} ms", flush=True)
+                label = path + {None: " (auto layout)", True: " (tiled split)", False: ""}[split]
+                print(f"evaluate n={n:6d} path={label:21s} {t * 1e3:8.2f} ms", flush=True)
         checkpoint_policies = [None] if args.checkpoint_seconds is None else [None, args.checkpoint_seconds]
         for split in layouts if args.generations else ():
             tiled.SPLIT = split

@@ -280,8 +280,10 @@ def test_checkpointed_gradient_equals_single_segment(inchworm):
 @pytest.mark.parametrize("kind", ["cpg", "opcodes"])
 def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
     """Captured graphs (CUDA graphs on the GPU) give the launch-by-launch engine's gradients and scores
-    bit for bit, also for a second batch of the same layout replayed through the first batch's graphs,
-    after a batch of another layout, and back again."""
+    bit for bit on the CPU, also for a second batch of the same layout replayed through the first batch's
+    graphs, after a batch of another layout, and back again. On a GPU the atomic adds that sum forces and
+    adjoints do so in no fixed order, so two runs of the same engine already differ in the last bits (an
+    H100, 2026-12-22: up to 6e-7 relative, graphs or not): there they agree to float32 round-off."""
     make = _cpg if kind == "cpg" else _opcodes
     a = [make(inchworm, s) for s in range(3)]
     b = [make(inchworm, s) for s in range(3, 6)] if kind == "cpg" else [
@@ -291,12 +293,18 @@ def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
     graphed = DiffSimulator(inchworm, Task("walk"), graphs=True, **kwargs)
     plain = DiffSimulator(inchworm, Task("walk"), graphs=False, **kwargs)
     assert DiffSimulator(inchworm, Task("walk"), **kwargs).graphs == device.startswith("cuda")  # the default
+    def same(x, y):
+        if device == "cpu":
+            np.testing.assert_array_equal(x, y)
+        else:
+            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-5 * float(np.abs(y).max()))
+
     for batch in (a, b, other, a):
         got, want = graphed.gradient(batch), plain.gradient(batch)
         for g, w in zip(got.gradients, want.gradients, strict=True):
-            np.testing.assert_array_equal(g, w)
-        np.testing.assert_array_equal(got.score.fitness, want.score.fitness)
-        np.testing.assert_array_equal(graphed.rollout(batch).score.fitness, want.score.fitness)
+            same(g, w)
+        same(got.score.fitness, want.score.fitness)
+        same(graphed.rollout(batch).score.fitness, want.score.fitness)
     assert not np.array_equal(graphed.gradient(a).gradients[0], graphed.gradient(b).gradients[0])
     layouts = {(launches.b.cm.world_count, launches.b.segment_steps, key[1])
                for key, (_, _, launches) in graphed._held.items()}
