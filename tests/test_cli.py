@@ -66,6 +66,29 @@ def test_creatures_show_reports_force_and_torque_caps(capsys, tmp_path):
     assert "caps" not in _run(capsys, "creatures", "show", "worm-2d")[1]
 
 
+def test_evolve_with_muscle_caps_stores_the_capped_creature_and_resumes_and_replays(capsys, tmp_path):
+    """--muscle-caps F evolves NAME-capsF, every muscle capped at F × its isometric strength; the run directory
+    holds that creature, so a plain --resume continues it and replay matches; bad uses are one-line errors."""
+    from crawlies.creatures.format import load_creature, read_creature_file
+
+    out = tmp_path / "run"
+    base = ["evolve", "--creature", "worm-2d", "--population", "6", "--seconds", "0.3", "--device", "cpu"]
+    code, stdout, _ = _run(capsys, *base, "--generations", "1", "--muscle-caps", "0.5", "--out", str(out))
+    assert code == 0 and "worm-2d-caps0.5 / walk / opcodes" in stdout
+    stored = read_creature_file(out / "creature.toml")
+    worm = load_creature("worm-2d")
+    assert stored.name == "worm-2d-caps0.5"
+    assert [m.max_force for m in stored.muscles] == [0.5 * m.isometric_force for m in worm.muscles]
+    assert _run(capsys, "evolve", "--resume", "--out", str(out), "--generations", "2")[0] == 0
+    code, stdout, _ = _run(capsys, "replay", str(out))
+    assert code == 0 and "matches the logged fitness" in stdout
+    for bad, says in ((["--muscle-caps", "0"], "positive fraction"), (["--muscle-caps", "nan"], "positive fraction")):
+        code, _, err = _run(capsys, *base, *bad, "--out", str(tmp_path / "bad"))
+        assert code == 2 and err.count("\n") == 1 and says in err
+    code, _, err = _run(capsys, "evolve", "--muscle-caps", "1", "--out", str(tmp_path / "bad"))
+    assert code == 2 and "expected --creature" in err
+
+
 def test_creatures_validate_and_show_give_the_stable_time_step(capsys, tmp_path):
     """`validate` exits 1 for a valid file whose stiffest bone the 1 ms step cannot integrate, naming the bone,
     and accepts it at a step small enough (`--dt`); `show` prints the stable step of a built-in creature."""

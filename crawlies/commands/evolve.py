@@ -30,6 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "changes; each evaluation then simulates 1 + K worlds (0 or unset: the genome alone)")
     p.add_argument("--robust-sigma", type=float, metavar="S", default=None,
                    help="relative size of those nudges (default 0.001)")
+    p.add_argument("--muscle-caps", type=float, metavar="F", default=None,
+                   help="cap every muscle's force at F × its isometric strength (stiffness × (1 − min_ratio) × "
+                        "rest length), for gentler motion; the capped creature, named NAME-capsF, is stored in "
+                        "the run directory (unset: the creature's own caps, none for the built-ins)")
     p.add_argument("--controller", help="opcodes, trees or cpg (default opcodes)")
     p.add_argument("--optimizer", help="ga (default), hybrid; with --controller cpg also cmaes, grad or "
                                        "nlopt:ALGORITHM (e.g. nlopt:LN_BOBYQA)")
@@ -109,12 +113,32 @@ def _task(args):
     return {"name": args.task or "walk", **table} if table else args.task
 
 
+def _creature(args):
+    """The creature as the flags give it: its name or file, or with --muscle-caps the capped spec."""
+    from crawlies.cli import UserError
+
+    if args.muscle_caps is None:
+        return args.creature
+    if not args.muscle_caps > 0:
+        raise UserError(f"--muscle-caps: expected a positive fraction of the isometric strength, "
+                        f"got {args.muscle_caps!r}")
+    if not args.creature:
+        raise UserError("--muscle-caps: expected --creature NAME|FILE, the creature to cap")
+    from dataclasses import replace
+
+    from crawlies.creatures.format import load_creature
+
+    spec = load_creature(args.creature).with_muscle_caps(args.muscle_caps)
+    return replace(spec, name=f"{spec.name}-caps{args.muscle_caps:g}")
+
+
 def _run(args) -> int:
     from crawlies.cli import UserError
     from crawlies.evolve import evolve
 
     if args.resume and not args.out:
         raise UserError("--resume: expected --out DIR naming the run to continue")
+    creature = _creature(args)
     from crawlies.distributed import check_ray_flag
 
     check_ray_flag(args.ray)
@@ -129,10 +153,10 @@ def _run(args) -> int:
     if args.dry_run:
         from crawlies.evolve import check_config
 
-        sys.stdout.write(check_config(args.creature, **settings).to_toml())
+        sys.stdout.write(check_config(creature, **settings).to_toml())
         return 0
     try:
-        result = evolve(args.creature, **settings, callbacks=callbacks,
+        result = evolve(creature, **settings, callbacks=callbacks,
                         on_start=None if args.quiet else progress.start)
     except KeyboardInterrupt:
         progress.close()
