@@ -44,6 +44,25 @@ def unstable_creature():
     return b.build()
 
 
+def arm_creature(dims: int, height: float = 0.2):
+    """Six nodes in a zig-zag chain of bones, two muscles and four angular springs (two actuated), the lowest
+    nodes ``height`` above the ground (their radius is 0.05 m: 0.052 rests them on it)."""
+    from crawlies.creatures import CreatureBuilder
+
+    b = CreatureBuilder(dims, "arm")
+    z = 0.0 if dims == 2 else 0.05
+    p = [b.node((0.1 * i, height + 0.04 * (i % 2), z * (i % 3 - 1)), mass=0.1 + 0.02 * i) for i in range(6)]
+    for i in range(5):
+        b.bone(p[i], p[i + 1])
+    b.muscle(p[0], p[2])
+    b.muscle(p[3], p[5])
+    b.angular_spring(p[0], p[1], p[2], stiffness=0.5)
+    b.angular_spring(p[1], p[2], p[3], stiffness=0.5, actuated=True)
+    b.angular_spring(p[2], p[3], p[4], stiffness=0.4, actuated=True, range=0.8)
+    b.angular_spring(p[3], p[4], p[5], stiffness=0.3)
+    return b.build()
+
+
 @pytest.fixture
 def unstable_spec():
     """See :func:`unstable_creature`."""

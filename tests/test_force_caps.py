@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import warp as wp
+from conftest import arm_creature
 
 from crawlies.creatures import CreatureBuilder
 from crawlies.creatures.format import creature_file_text, load_creature, spec_from_dict, spec_to_dict
@@ -34,19 +35,8 @@ def capped(spec, max_force: float = math.inf, max_torque: float = math.inf):
 
 
 def _arm(dims: int):
-    """Bones, two muscles and four angular springs (two actuated), resting on the ground."""
-    b = CreatureBuilder(dims, "arm")
-    z = 0.0 if dims == 2 else 0.05
-    p = [b.node((0.1 * i, 0.052 + 0.04 * (i % 2), z * (i % 3 - 1)), mass=0.1 + 0.02 * i) for i in range(6)]
-    for i in range(5):
-        b.bone(p[i], p[i + 1])
-    b.muscle(p[0], p[2])
-    b.muscle(p[3], p[5])
-    b.angular_spring(p[0], p[1], p[2], stiffness=0.5)
-    b.angular_spring(p[1], p[2], p[3], stiffness=0.5, actuated=True)
-    b.angular_spring(p[2], p[3], p[4], stiffness=0.4, actuated=True, range=0.8)
-    b.angular_spring(p[3], p[4], p[5], stiffness=0.3)
-    return b.build()
+    """The arm of conftest, resting on the ground."""
+    return arm_creature(dims, height=0.052)
 
 
 # Caps that bind while the arm's actuators drive it: its muscles' forces reach tens of newtons and its

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
+from conftest import arm_creature
 
 from crawlies.creatures.format import load_creature
 from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeProgram, TreeNode, TreeProgram
@@ -132,7 +133,6 @@ def test_tiled_opcode_slots_across_many_loops_match_fused(device):
 @pytest.mark.parametrize("dims", [2, 3])
 def test_tiled_angular_springs_match_fused(device, dims):
     """Passive and actuated angular springs (no built-in creature has any) give the fused kernel's motion."""
-    from crawlies.creatures.builder import CreatureBuilder
     from crawlies.kernels.control import compile_control
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
@@ -140,18 +140,7 @@ def test_tiled_angular_springs_match_fused(device, dims):
     from crawlies.kernels.rollout import new_state, rollout
     from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
-    b = CreatureBuilder(dims, "arm")
-    z = 0.0 if dims == 2 else 0.05
-    p = [b.node((0.1 * i, 0.2 + 0.04 * (i % 2), z * (i % 3 - 1)), mass=0.1 + 0.02 * i) for i in range(6)]
-    for i in range(5):
-        b.bone(p[i], p[i + 1])
-    b.muscle(p[0], p[2])
-    b.muscle(p[3], p[5])
-    b.angular_spring(p[0], p[1], p[2], stiffness=0.5)
-    b.angular_spring(p[1], p[2], p[3], stiffness=0.5, actuated=True)
-    b.angular_spring(p[2], p[3], p[4], stiffness=0.4, actuated=True, range=0.8)
-    b.angular_spring(p[3], p[4], p[5], stiffness=0.3)
-    spec = b.build()
+    spec = arm_creature(dims)
     rng = np.random.default_rng(7)
     tables = [rng.uniform(-1, 1, (8, spec.channel_count)) for _ in range(3)]
     cm = compile_model([spec] * 3, device)
