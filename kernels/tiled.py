@@ -39,13 +39,13 @@ wp.set_module_options({"enable_backward": False})
 #: (NVIDIA H200: 256 quadruped-3d worlds × 10 s in 25.7 ms of kernel against the gather layout's 69.2 ms);
 #: the automatic choice comes from the H100 sweep of 2026-12-22 (benchmarks/sim-gpu.md).
 SPLIT: bool | None = None
-#: Split lanes (worlds × lanes per split world) past which a population whose split worlds take at least
+#: Split lanes (worlds × lanes per split world) from which a population whose split worlds take at least
 #: :data:`SPLIT_GATHER_RATIO` × the gather layout's lanes runs faster gathered, for a GPU of 132 SMs (an H100);
-#: scaled by the device's SM count. Measured on an H100 (quadruped-2d and -3d, 64 split and 16 gather lanes):
-#: split faster at 1,024 worlds (65,536 lanes: 54–56 ms against 70–74 ms), gather at 2,048 (75–78 against
-#: 108–111 ms) and 4,096 (150 against 215–222 ms). With at most twice the lanes (every other built-in), split
-#: was faster or within 4 % up to 4,096 worlds.
-SPLIT_MAX_LANES = 1 << 17
+#: scaled by the device's SM count. Measured on an H100 (quadruped-2d and -3d, 64 split and 16 gather lanes,
+#: kernel of a 10 s rollout): split faster at 1,024 worlds (65,536 lanes: 55–56 ms against 70–72 ms), gather
+#: from 1,280 (81,920 lanes: 75–76 against 80–83 ms) to 4,096 (150 against 215–222 ms); the threshold sits
+#: between. With at most twice the lanes (every other built-in), split was faster or within 4 % up to 4,096.
+SPLIT_MAX_LANES = 73_728
 SPLIT_GATHER_RATIO = 4
 #: SMs of the GPU :data:`SPLIT_MAX_LANES` was measured on; also what a CPU (blocks emulated) is taken to have.
 REFERENCE_SM_COUNT = 132

@@ -234,19 +234,19 @@ def test_tiled_layout_limits():
 
 def test_the_automatic_layout_follows_the_measured_crossover(monkeypatch):
     """tiled.SPLIT = None picks per population: split, unless its worlds take 4 × the gather layout's lanes
-    and the population fills 2^17 split lanes on a 132-SM GPU (scaled by SM count) — the H100 sweep's
-    crossover for the quadrupeds (benchmarks/sim-gpu.md)."""
+    and the population fills 73,728 split lanes on a 132-SM GPU (scaled by SM count) — between the H100
+    sweep's 1,024 and 1,280 quadrupeds, where it crossed over (benchmarks/sim-gpu.md)."""
     import crawlies.kernels.tiled as tiled
     from crawlies.kernels.model import compile_model
 
-    assert tiled.auto_split(1024, 64, 16) and not tiled.auto_split(2048, 64, 16)
+    assert tiled.auto_split(1024, 64, 16) and not tiled.auto_split(1280, 64, 16)
     assert tiled.auto_split(2048, 64, 16, sm_count=264) and not tiled.auto_split(1024, 64, 16, sm_count=66)
     assert tiled.auto_split(1 << 20, 64, 32) and tiled.auto_split(1 << 20, 128, 64)  # half as wide: always split
     monkeypatch.setattr(tiled, "SPLIT", None)
     quadruped, hexapod = load_creature("quadruped-3d"), load_creature("hexapod-3d")
     picks = {(spec.name, n): tiled.build_incidence(compile_model([spec] * n, "cpu")).split
-             for spec, n in ((quadruped, 256), (quadruped, 1024), (quadruped, 2048), (hexapod, 4096))}
-    assert picks == {("quadruped-3d", 256): True, ("quadruped-3d", 1024): True, ("quadruped-3d", 2048): False,
+             for spec, n in ((quadruped, 256), (quadruped, 1024), (quadruped, 1280), (hexapod, 4096))}
+    assert picks == {("quadruped-3d", 256): True, ("quadruped-3d", 1024): True, ("quadruped-3d", 1280): False,
                      ("hexapod-3d", 4096): True}
     monkeypatch.setattr(tiled, "SPLIT", True)  # a fixed default still wins
     assert tiled.build_incidence(compile_model([quadruped] * 2048, "cpu")).split
