@@ -23,11 +23,6 @@ class ReferenceState:
     natural: NDArray[np.float64]  # (W, S) muscle natural lengths [m]
 
 
-def _cap(x: NDArray[np.float64], limit: float | NDArray[np.float64]) -> NDArray[np.float64]:
-    """x with its magnitude limited to ``limit`` (muscle force / angular torque caps)."""
-    return np.clip(x, -limit, limit)
-
-
 class ReferenceSim:
     """Batch of ``world_count`` copies of ``spec`` stepped with NumPy."""
 
@@ -73,7 +68,7 @@ class ReferenceSim:
         length = np.linalg.norm(d, axis=-1)
         direction = d / np.maximum(length, 1e-9)[..., None]
         rel_v = np.einsum("wsk,wsk->ws", st.qd[:, self.b] - st.qd[:, self.a], direction)
-        mag = _cap(self.k * (length - natural) + self.c * rel_v, self.max_force)
+        mag = np.clip(self.k * (length - natural) + self.c * rel_v, -self.max_force, self.max_force)
         # NumPy's stubs type ufunc.at's indices as integer arrays only; a tuple of index objects (every world,
         # each spring's end node) is ufunc.at's documented form for a multi-dimensional first operand.
         np.add.at(f, (slice(None), self.a), mag[..., None] * direction)  # type: ignore[arg-type]
@@ -113,7 +108,7 @@ class ReferenceSim:
                 target = s.target + np.clip(commands[:, channel], -1, 1) * s.range
                 channel += 1
             theta_dot = (gu * (st.qd[:, s.a] - st.qd[:, s.b])).sum(-1) + (gv * (st.qd[:, s.c] - st.qd[:, s.b])).sum(-1)
-            torque = _cap(-s.stiffness * (theta - target) - s.damping * theta_dot, s.max_torque)
+            torque = np.clip(-s.stiffness * (theta - target) - s.damping * theta_dot, -s.max_torque, s.max_torque)
             f[:, s.a] += gu * torque[:, None]
             f[:, s.c] += gv * torque[:, None]
             f[:, s.b] -= (gu + gv) * torque[:, None]

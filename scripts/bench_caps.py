@@ -26,16 +26,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_args import creatures_and_budget, floats, ints
 
 DEFAULT_CREATURES = ("quadruped-2d", "quadruped-3d", "hexapod-3d")
-
-
-def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in text.split(",") if x)
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    return tuple(int(x) for x in text.split(",") if x)
 
 
 def violence(positions: np.ndarray, dt: float) -> float:
@@ -49,20 +42,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="folder for the run directories and summary.md")
     parser.add_argument("--creatures", default=",".join(DEFAULT_CREATURES), help="comma-separated names")
     parser.add_argument("--controller", default="opcodes", help="opcodes, trees or cpg (default opcodes)")
-    parser.add_argument("--fractions", type=_floats, default=(math.inf, 1.0, 0.5, 0.25),
+    parser.add_argument("--fractions", type=floats, default=(math.inf, 1.0, 0.5, 0.25),
                         help="caps as fractions of each muscle's isometric strength, inf for none "
                              "(default inf,1,0.5,0.25)")
-    parser.add_argument("--seeds", type=_ints, default=(0, 1), help="comma-separated evolution seeds (default 0,1)")
+    parser.add_argument("--seeds", type=ints, default=(0, 1), help="comma-separated evolution seeds (default 0,1)")
     parser.add_argument("--smoke", action="store_true", help="tiny budget and one creature, for the tests")
     args = parser.parse_args(argv)
 
     import crawlies
     from crawlies.creatures.format import load_creature
 
-    creatures = [c for c in args.creatures.split(",") if c]
-    budget: dict = {}
-    if args.smoke:
-        creatures, budget = creatures[:1], {"population": 6, "generations": 2, "seconds": 0.5}
+    creatures, budget = creatures_and_budget(args.creatures, args.smoke)
     if not creatures or not args.seeds or not args.fractions or not all(f > 0 for f in args.fractions):
         print("bench_caps: expected creatures, seeds and fractions > 0 (inf for no cap)", file=sys.stderr)
         return 2

@@ -24,17 +24,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_args import creatures_and_budget, floats, ints
 
 DEFAULT_CREATURES = ("worm-2d", "inchworm-2d", "quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d",
                      "hexapod-3d", "crab-3d", "snake-3d", "starfish-3d")
-
-
-def _floats(text: str) -> tuple[float, ...]:
-    return tuple(float(x) for x in text.split(",") if x)
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    return tuple(int(x) for x in text.split(",") if x)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,10 +35,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="folder for the run directories and summary.md")
     parser.add_argument("--creatures", default=",".join(DEFAULT_CREATURES), help="comma-separated names")
     parser.add_argument("--controller", default="opcodes", help="opcodes, trees or cpg (default opcodes)")
-    parser.add_argument("--loop-weights", type=_floats, default=(0.0, 40.0),
+    parser.add_argument("--loop-weights", type=floats, default=(0.0, 40.0),
                         help="walk tasks to evolve: 0 is plain walk, > 0 the loop-aware walk (default 0,40)")
-    parser.add_argument("--seeds", type=_ints, default=(0,), help="comma-separated evolution seeds (default 0)")
-    parser.add_argument("--robust", type=_ints, default=(0,),
+    parser.add_argument("--seeds", type=ints, default=(0,), help="comma-separated evolution seeds (default 0)")
+    parser.add_argument("--robust", type=ints, default=(0,),
                         help="nudged copies each genome is scored with while evolving (crawlies evolve --robust): "
                              "comma-separated, 0 is the plain task (default 0)")
     parser.add_argument("--robust-sigma", type=float, default=1e-3,
@@ -57,10 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import crawlies
 
-    creatures = [c for c in args.creatures.split(",") if c]
-    budget: dict = {}
-    if args.smoke:
-        creatures, budget = creatures[:1], {"population": 6, "generations": 2, "seconds": 0.5}
+    creatures, budget = creatures_and_budget(args.creatures, args.smoke)
     if (args.copies < 1 or args.sigma < 0 or not creatures or any(w < 0 for w in args.loop_weights)
             or not args.seeds or not args.robust or any(k < 0 for k in args.robust) or not args.robust_sigma > 0):
         print("bench_robustness: expected --copies >= 1, --sigma >= 0, creatures, loop weights >= 0, seeds, "

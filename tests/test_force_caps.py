@@ -39,8 +39,8 @@ def _arm(dims: int):
     return arm_creature(dims, height=0.052)
 
 
-# Caps that bind while the arm's actuators drive it: its muscles' forces reach tens of newtons and its
-# joints' torques a few tenths of a newton metre uncapped (checked by the tests, which need a change).
+# Caps low enough to bind while the arm's actuators drive it: the tests that use them check that capping
+# changes the motion.
 ARM_FORCE, ARM_TORQUE = 2.0, 0.05
 
 

@@ -1,0 +1,23 @@
+"""Command-line pieces the evolve-and-tabulate benchmark scripts share (bench_robustness.py, bench_caps.py)."""
+
+from __future__ import annotations
+
+#: The budget of a script's ``--smoke`` run: seconds, for the tests.
+SMOKE_BUDGET = {"population": 6, "generations": 2, "seconds": 0.5}
+
+
+def floats(text: str) -> tuple[float, ...]:
+    """``"0,40"`` -> ``(0.0, 40.0)``."""
+    return tuple(float(x) for x in text.split(",") if x)
+
+
+def ints(text: str) -> tuple[int, ...]:
+    """``"0,1"`` -> ``(0, 1)``."""
+    return tuple(int(x) for x in text.split(",") if x)
+
+
+def creatures_and_budget(creatures: str, smoke: bool) -> tuple[list[str], dict]:
+    """The comma-separated creature names and the evolve budget overrides: with ``smoke``, the first
+    creature alone and :data:`SMOKE_BUDGET`; else all of them and the defaults."""
+    names = [c for c in creatures.split(",") if c]
+    return (names[:1], dict(SMOKE_BUDGET)) if smoke else (names, {})
