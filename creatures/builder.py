@@ -140,12 +140,18 @@ class CreatureBuilder:
         time_constant: float = 0.05,
         name: str | None = None,
         max_force: float = math.inf,
+        strength: float = 1.0,
     ) -> int:
         """Add an actuated spring between nodes i and j; return its muscle index (= its channel).
 
-        ``max_force`` [N] caps the magnitude of the muscle's force (see :class:`Muscle`).
+        ``max_force`` [N] caps the magnitude of the muscle's force (see :class:`Muscle`). Without an explicit
+        ``stiffness``, the muscle is ``strength`` times as stiff as the default for these masses (the
+        default damping stays the same fraction of critical).
         """
-        k, c, length = self._spring_defaults(i, j, stiffness, damping, rest_length, MUSCLE_STIFFNESS_FRACTION)
+        if isinstance(strength, bool) or not isinstance(strength, (int, float)) or not 0.0 < strength < math.inf:
+            raise ValueError(f"{self.name}: muscle {i}-{j}: strength: expected a finite number > 0, got {strength!r}")
+        k, c, length = self._spring_defaults(i, j, stiffness, damping, rest_length,
+                                             MUSCLE_STIFFNESS_FRACTION * float(strength))
         ratios = float(min_ratio), float(max_ratio)
         self._muscles.append(Muscle(i, j, length, k, c, *ratios, float(time_constant), name, _limit(max_force)))
         return len(self._muscles) - 1

@@ -64,16 +64,19 @@ def _add_section(
 
 
 def _join_sections(b: CreatureBuilder, prev: Sequence[int], section: Sequence[int], *, parity: int,
-                   muscle_rails: bool) -> None:
+                   muscle_rails: bool, muscle_strength: float = 1.0) -> None:
     """Connect two sections: corresponding nodes by rails, each lengthwise face by one diagonal bone.
 
     Diagonals alternate direction with ``parity`` so that a chain has no built-in twist. With the
     section bones this closes a triangulated (hence rigid) cell; muscle rails then set its shape. A cell
-    with bone rails gets both diagonals of each face, for torsional stiffness.
+    with bone rails gets both diagonals of each face, for torsional stiffness. ``muscle_strength`` scales
+    the rail muscles' default stiffness.
     """
-    rail = b.muscle if muscle_rails else b.bone
     for p, q in zip(prev, section, strict=True):
-        rail(p, q)
+        if muscle_rails:
+            b.muscle(p, q, strength=muscle_strength)
+        else:
+            b.bone(p, q)
     m = len(section)
     for f in range(m if m > 2 else 1):
         p, q = f, (f + 1) % m
@@ -86,7 +89,7 @@ def _join_sections(b: CreatureBuilder, prev: Sequence[int], section: Sequence[in
 
 def _section_chain(
     b: CreatureBuilder, xs: Sequence[float], *, y: float, width: float, height: float, mass: float, radius: float,
-    muscle_rails: bool,
+    muscle_rails: bool, muscle_strength: float = 1.0,
 ) -> tuple[list[tuple[int, ...]], list[np.ndarray]]:
     """Add joined cross-sections at ``xs`` [m] along x, bottom at height ``y`` [m]; return nodes and positions."""
     sections: list[tuple[int, ...]] = []
@@ -95,7 +98,8 @@ def _section_chain(
         section, section_points = _add_section(b, (x, y, 0.0), (0.0, 0.0, 1.0), width=width, height=height,
                                                mass=mass, radius=radius)
         if sections:
-            _join_sections(b, sections[-1], section, parity=i, muscle_rails=muscle_rails)
+            _join_sections(b, sections[-1], section, parity=i, muscle_rails=muscle_rails,
+                           muscle_strength=muscle_strength)
         sections.append(section)
         points.append(section_points)
     return sections, points
@@ -111,11 +115,16 @@ def _require(ok: bool, family: str, fld: str, expected: str, actual: object) -> 
         raise ValueError(f"{family}: {fld}: expected {expected}, got {actual!r}")
 
 
+def _require_strength(family: str, strength: object) -> None:
+    ok = not isinstance(strength, bool) and isinstance(strength, (int, float)) and 0.0 < strength < math.inf
+    _require(ok, family, "muscle_strength", "a finite number > 0", strength)
+
+
 # -- families -------------------------------------------------------------------------------------------
 def chain(
     links: int = 8, *, dims: int = 2, link_length: float = 0.08, height: float = 0.06, width: float = 0.06,
-    node_mass: float = 0.05, radius: float = 0.02, claws: bool = False, claw_strength: float = 3.0,
-    name: str | None = None, description: str = "",
+    node_mass: float = 0.05, radius: float = 0.02, muscle_strength: float = 1.0, claws: bool = False,
+    claw_strength: float = 3.0, name: str | None = None, description: str = "",
 ) -> CreatureSpec:
     """A segmented body of ``links`` cells lying on the ground along x.
 
@@ -132,6 +141,7 @@ def chain(
         width: Cross-section width [m] (3D only).
         node_mass: Mass of every node [kg].
         radius: Contact radius of every node [m].
+        muscle_strength: Rail muscle stiffness as a multiple of the builder's default muscle stiffness [-].
         claws: Put a claw on the first and last bottom node (2D) or bottom-left node (3D).
         claw_strength: Grip strength of each claw as a multiple of the creature's weight [-].
         name: Creature name; default ``chain<links>-<dims>d``.
@@ -141,9 +151,11 @@ def chain(
         The validated spec.
     """
     _require(isinstance(links, int) and links >= 1, "chain", "links", "an integer >= 1", links)
+    _require_strength("chain", muscle_strength)
     b = CreatureBuilder(dims=dims, name=name or f"chain{links}-{dims}d", description=description)
     sections, _ = _section_chain(b, _centered(links + 1, links * link_length), y=radius, width=width,
-                                 height=height, mass=node_mass, radius=radius, muscle_rails=True)
+                                 height=height, mass=node_mass, radius=radius, muscle_rails=True,
+                                 muscle_strength=muscle_strength)
     if claws:
         node_count = (links + 1) * len(sections[0])
         strength = claw_strength * node_count * node_mass * GRAVITY
@@ -204,6 +216,7 @@ def legged(
     _require(isinstance(segments, int) and segments >= 1, "legged", "segments", "an integer >= 1", segments)
     _require(segments == 1 or knee_bend != 0.0, "legged", "knee_bend", "a non-zero offset for segments > 1",
              knee_bend)
+    _require_strength("legged", muscle_strength)
 
     b = CreatureBuilder(dims=dims, name=name or f"legged{legs}x{segments}-{dims}d", description=description)
     columns = legs if dims == 2 else legs // 2
@@ -284,7 +297,7 @@ class _Leg:
 def radial(
     arms: int = 5, segments: int = 2, *, hub_radius: float = 0.1, hub_height: float = 0.08, arm_length: float = 0.3,
     arm_width: float = 0.08, arm_height: float = 0.05, taper: float = 0.5, node_mass: float = 0.05,
-    radius: float = 0.02, name: str | None = None, description: str = "",
+    radius: float = 0.02, muscle_strength: float = 1.0, name: str | None = None, description: str = "",
 ) -> CreatureSpec:
     """A 3D hub with ``arms`` tapering arms lying on the ground, radiating in the x–z plane.
 
@@ -303,6 +316,7 @@ def radial(
         taper: Fraction by which the cross-section shrinks from hub to tip [-], in [0, 1).
         node_mass: Mass of every node [kg].
         radius: Contact radius of every node [m].
+        muscle_strength: Arm muscle stiffness as a multiple of the builder's default muscle stiffness [-].
         name: Creature name; default ``radial<arms>x<segments>-3d``.
         description: One line for humans.
 
@@ -312,6 +326,7 @@ def radial(
     _require(isinstance(arms, int) and arms >= 3, "radial", "arms", "an integer >= 3", arms)
     _require(isinstance(segments, int) and segments >= 1, "radial", "segments", "an integer >= 1", segments)
     _require(0.0 <= taper < 1.0, "radial", "taper", "a fraction in [0, 1)", taper)
+    _require_strength("radial", muscle_strength)
     b = CreatureBuilder(dims=3, name=name or f"radial{arms}x{segments}-3d", description=description)
     centre = b.node((0.0, radius, 0.0), mass=node_mass, radius=radius)
     apex = b.node((0.0, radius + hub_height, 0.0), mass=node_mass, radius=radius)
@@ -335,7 +350,7 @@ def radial(
             base[1] = radius
             section, _ = _add_section(b, base, across, width=arm_width * shrink, height=arm_height * shrink,
                                       mass=node_mass, radius=radius)
-            _join_sections(b, prev, section, parity=s, muscle_rails=True)
+            _join_sections(b, prev, section, parity=s, muscle_rails=True, muscle_strength=muscle_strength)
             prev = section
     return b.build()
 

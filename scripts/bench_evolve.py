@@ -4,6 +4,7 @@ default GA budget (64 individuals × 30 generations × 10 s), written to a resul
     python scripts/bench_evolve.py                       # every built-in walker, 3 controllers, seeds 0 1
     python scripts/bench_evolve.py --smoke               # seconds-long sanity run (used by the tests)
     python scripts/bench_evolve.py --out benchmarks/evolve
+    python scripts/bench_evolve.py --creatures my-starfish.toml --controllers opcodes --out DIR  # creature files too
 
 Finished runs are skipped on a rerun (each lands in its own run directory under OUT/runs/), so an
 interrupted benchmark continues where it stopped.
@@ -27,7 +28,8 @@ FIELDS = ("creature", "controller", "seed", "fitness_m", "body_lengths", "rollou
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--creatures", default=",".join(WALKERS))
+    parser.add_argument("--creatures", default=",".join(WALKERS),
+                        help="comma-separated built-in names or creature files (.toml/.json; labelled by file stem)")
     parser.add_argument("--controllers", default=",".join(CONTROLLERS))
     parser.add_argument("--seeds", default="0,1")
     parser.add_argument("--population", type=int, default=64)
@@ -47,9 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for creature in args.creatures.split(","):
+        label = Path(creature).stem if Path(creature).suffix in (".toml", ".json") else creature
         for controller in args.controllers.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
-                run_dir = out / "runs" / f"{creature}-{controller}-s{seed}"
+                run_dir = out / "runs" / f"{label}-{controller}-s{seed}"
                 t0 = time.perf_counter()
                 if (run_dir / "best.json").exists() and not args.smoke:
                     result = crawlies.evolve(out=run_dir, resume=True, generations=args.generations)
@@ -57,11 +60,11 @@ def main(argv: list[str] | None = None) -> int:
                     result = crawlies.evolve(creature, task="walk", controller=controller, population=args.population,
                                              generations=args.generations, seed=seed, seconds=args.seconds,
                                              device=args.device, out=run_dir)
-                row = {"creature": creature, "controller": controller, "seed": seed, "fitness_m": result.fitness,
+                row = {"creature": label, "controller": controller, "seed": seed, "fitness_m": result.fitness,
                        "body_lengths": result.metrics.get("body_lengths", float("nan")), "rollouts": result.rollouts,
                        "wall_seconds": result.wall_seconds}
                 rows.append(row)
-                print(f"{creature:14s} {controller:8s} seed {seed}: {row['body_lengths']:6.2f} body lengths "
+                print(f"{label:14s} {controller:8s} seed {seed}: {row['body_lengths']:6.2f} body lengths "
                       f"({row['fitness_m']:.3f} m, {time.perf_counter() - t0:.0f} s)", flush=True)
     with open(out / "results.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, FIELDS)

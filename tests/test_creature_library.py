@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from crawlies.creatures import BUILTIN_CREATURES, CreatureSpec, chain, legged, list_creatures, load_creature, radial
-from crawlies.creatures.builder import dot, norm
+from crawlies.creatures.builder import CreatureBuilder, dot, norm
 from crawlies.creatures.library import DATA_DIR, GRAVITY, builtin_creature, main, write_library_files
 from crawlies.creatures.spec import validate_spec
 
@@ -268,9 +268,47 @@ def test_family_builds_valid_standing_rigid_creatures(family, kwargs) -> None:
         (radial, dict(arms=2), "arms"),
         (radial, dict(segments=0), "segments"),
         (radial, dict(taper=1.0), "taper"),
+        (chain, dict(muscle_strength=0.0), "muscle_strength"),
+        (legged, dict(muscle_strength=-1.0), "muscle_strength"),
+        (radial, dict(muscle_strength=math.nan), "muscle_strength"),
+        (radial, dict(muscle_strength=math.inf), "muscle_strength"),
+        (chain, dict(muscle_strength=True), "muscle_strength"),
+        (radial, dict(muscle_strength="5"), "muscle_strength"),
     ],
 )
 def test_family_rejects_bad_parameters(family, kwargs, field) -> None:
     """Out-of-range family parameters raise ValueError naming the family and the parameter."""
     with pytest.raises(ValueError, match=rf"{family.__name__}: {field}: expected"):
         family(**kwargs)
+
+
+@pytest.mark.parametrize(("family", "kwargs"), [
+    pytest.param(chain, dict(links=4, dims=2), id="chain-2d"),
+    pytest.param(chain, dict(links=4, dims=3, claws=True), id="chain-3d"),
+    pytest.param(radial, dict(arms=4, segments=2), id="radial"),
+])
+def test_muscle_strength_scales_stiffness_and_keeps_the_damping_ratio(family, kwargs) -> None:
+    """``muscle_strength`` f multiplies every rail muscle's stiffness by f and, the damping ratio being fixed, its
+    damping by √f; geometry, bones, claws and activation ranges are untouched, and f = 1 is the default."""
+    base, strong = family(**kwargs), family(**kwargs, muscle_strength=4.0)
+    assert family(**kwargs, muscle_strength=1.0) == base
+    assert strong.nodes == base.nodes and strong.bones == base.bones and strong.claws == base.claws
+    assert len(strong.muscles) == len(base.muscles) > 0
+    for s, m in zip(strong.muscles, base.muscles, strict=True):
+        assert (s.a, s.b, s.rest_length, s.min_ratio, s.max_ratio) == (m.a, m.b, m.rest_length, m.min_ratio,
+                                                                       m.max_ratio)
+        assert s.stiffness == pytest.approx(4.0 * m.stiffness, rel=1e-12)
+        assert s.damping == pytest.approx(2.0 * m.damping, rel=1e-12)
+    assert validate_spec(strong) is strong
+
+
+def test_builder_muscle_strength_applies_only_to_the_default_stiffness() -> None:
+    """An explicit stiffness wins over ``strength``; a bad strength names the muscle."""
+    b = CreatureBuilder(dims=2, name="pair")
+    i, j = b.node((0.0, 0.02)), b.node((0.1, 0.02))
+    default, strong, explicit = b.muscle(i, j), b.muscle(i, j, strength=3.0), b.muscle(i, j, 7.0, strength=3.0)
+    muscles = b.build().muscles
+    assert muscles[strong].stiffness == pytest.approx(3.0 * muscles[default].stiffness, rel=1e-12)
+    assert muscles[explicit].stiffness == 7.0
+    with pytest.raises(ValueError, match=r"pair: muscle 0-1: strength: expected a finite number > 0"):
+        b.muscle(i, j, strength=0.0)
