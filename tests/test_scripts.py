@@ -151,3 +151,20 @@ def test_constraints_pin_every_requirement_inside_its_range(tmp_path):
         (tmp_path / "scripts" / "constraints.txt").write_text(body)
         with pytest.raises(ValueError, match=needle):
             tested_versions(tmp_path)
+
+
+def test_sanitize_cuda_paths_agree_with_the_fused_kernel(device):
+    """scripts/sanitize_cuda.py (the driver compute-sanitizer runs) finds every forward path of the device
+    agreeing with the fused kernel, op-codes, trees and CPG, with finite gradients; on a GPU this includes
+    both tiled layouts on a batch that leaves a block partly empty."""
+    res = subprocess.run([sys.executable, str(ROOT / "scripts" / "sanitize_cuda.py"), "--device", device, "--quick"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    lines = [line for line in res.stdout.splitlines() if " worlds " in line]
+    paths = ["unrolled", "per-step"] + (["tiled split", "tiled gather"] if device.startswith("cuda") else [])
+    for controller in ("opcodes", "trees", "cpg"):
+        for path in paths:
+            assert any(f" {controller} " in line and f" {path} " in line and line.rstrip().endswith("m)")
+                       and " ok " in line for line in lines), (controller, path, res.stdout)
+    assert any(" gradient " in line and line.rstrip().endswith("ok") for line in lines), res.stdout
+    assert "every path agrees" in res.stdout
