@@ -309,12 +309,25 @@ def _make_rollout_tiled(split: bool, angular: bool):
         an_hi = inc.angular_start[pnode + 1]
         if rec_every > 0 and active:
             rec_q[0, node] = q
+        # The trees' height sensor before the first step, from the state and summed as the step's reduction
+        # sums it (node by node, as the fused kernel's body_sensors): at rest it is a rounding error, not 0,
+        # and a tree branching on its sign must branch as on the CPU.
+        my0 = float(0.0)
+        if active:
+            my0 = mass * q[1]
+        tsum0 = wp.tile(my0)
+        com0 = float(0.0)
+        for j in range(nn):
+            com0 = com0 + tsum0[base + j]
+        height = com0 / m.world_mass[w] - m.world_rest_com[w][1]
         for step in range(steps):
             tq = wp.tile(q, preserve_type=True)
             tqd = wp.tile(qd, preserve_type=True)
             tgrip = wp.tile(grip)
-            # Channels: lane `local` owns channel chan0 + local.
-            if step % p.control_every == 0 and c.kind != 0 and local < nch:
+            # Channels: lane `local` owns channel chan0 + local. A block's empty world slots (past the last
+            # world) stand in for the last world, so they must not run its trees: the interpreter's stack is in
+            # global memory, one per channel, and two lanes pushing to it at once corrupt each other.
+            if step % p.control_every == 0 and c.kind != 0 and live and local < nch:
                 t = float(step) * p.dt
                 ratio = float(1.0)
                 contact = float(0.0)

@@ -60,6 +60,50 @@ def test_tiled_matches_fused(device, name, kind):
     np.testing.assert_array_equal(tiled.failed, fused.failed)
 
 
+def test_tiled_trees_on_a_ragged_batch_are_repeatable(device):
+    """Random trees with sensors on batches that leave a block's last world slots empty give the same scores
+    twice. The empty slots stand in for the last world; they used to run its trees too, pushing to the same
+    global-memory interpreter stack as the world's own lanes, so on a GPU the scores changed from run to run
+    (up to 1e-3 m in 0.05 s on an H100; scripts/sanitize_cuda.py found it)."""
+    from crawlies.optim.problem import ControllerProblem
+
+    spec = load_creature("quadruped-3d")
+    ev = Evaluator(spec, Task("walk"), seconds=0.1, device=device, path="tiled")
+    problem = ControllerProblem(ev, "trees")
+    rng = np.random.default_rng(5)
+    for count in (5, 7, 37):
+        progs = [problem.decode(problem.random_genome(rng)) for _ in range(count)]
+        first = ev.evaluate(progs).fitness
+        for _ in range(3):
+            np.testing.assert_array_equal(ev.evaluate(progs).fitness, first, err_msg=f"{count} worlds")
+
+
+@pytest.mark.parametrize("name", ["quadruped-3d", "crab-3d", "worm-2d"])
+def test_tiled_height_sensor_starts_from_the_state(device, name):
+    """A tree branching on the sign of the height sensor at rest, where the height is a rounding error, branches
+    as the fused kernel's: the tiled kernel used to start the sensor at exactly 0 instead of computing it, and
+    random trees scored up to 2.4e-4 m apart from the CPU's in 0.05 s."""
+    spec = load_creature(name)
+    bang = TreeProgram(tuple(TreeNode.from_list(["ifpos", "height", float(s), float(-s)])
+                             for s in np.resize([1.0, -1.0, 0.5], spec.channel_count)))
+    fused = Evaluator(spec, Task("walk"), seconds=0.05, device=device, path="fused", threads=1).evaluate([bang] * 3)
+    tiled = Evaluator(spec, Task("walk"), seconds=0.05, device=device, path="tiled").evaluate([bang] * 3)
+    np.testing.assert_allclose(tiled.fitness, fused.fitness, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(tiled.work, fused.work, rtol=1e-5, atol=1e-9)
+
+
+def test_tiled_path_on_the_cpu_needs_block_emulation(monkeypatch):
+    """Without warp.config.enable_cpu_blocks the CPU runs one thread per block, which gave wrong scores
+    (world 0 flagged failed, the others not moving): the evaluator refuses instead, naming the paths that work.
+    With it, the path runs unsharded (two concurrent CPU tiled launches crashed the process)."""
+    spec = load_creature("quadruped-3d")
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", False)
+    with pytest.raises(ValueError, match=r"path 'tiled': .* needs a CUDA device .* use 'unrolled' or 'fused'"):
+        Evaluator(spec, Task("walk"), device="cpu", path="tiled")
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    assert Evaluator(spec, Task("walk"), device="cpu", path="tiled", threads=2).threads == 1
+
+
 def test_tiled_repeat_evaluations_are_identical(device):
     """Muscle state is reset between rollouts: evaluating twice gives the same scores."""
     spec = load_creature("quadruped-3d")
