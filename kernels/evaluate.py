@@ -61,7 +61,8 @@ class Evaluator:
             block cannot hold a lane per node; should the tiled kernel fail to compile or launch on its
             first batch, a warning is logged and "auto" takes the fused kernel from then on), ``"unrolled"``
             (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic thread-per-world kernel),
-            ``"tiled"`` or ``"per-step"`` (the one-launch-per-step reference).
+            ``"tiled"`` (CUDA; on the CPU only under ``warp.config.enable_cpu_blocks``, unsharded, for tests)
+            or ``"per-step"`` (the one-launch-per-step reference).
             On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
         threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
             on one core; launches release the GIL). ``None``: one per core. Results are identical
@@ -93,6 +94,12 @@ class Evaluator:
         # the morphology is too big to be worth generating and compiling straight-line code for.
         if path == "auto" and not self.device.startswith("cuda"):
             path = "unrolled" if unrolled_suits(creature) else "fused"
+        cpu_tiled = path == "tiled" and not self.device.startswith("cuda")
+        if cpu_tiled and not wp.config.enable_cpu_blocks:
+            # Without block emulation Warp's CPU backend runs one thread per block: the tiled kernel's scores
+            # would be wrong, not slow.
+            raise ValueError("path 'tiled': the block-per-world kernel needs a CUDA device (on the CPU only with "
+                             "warp.config.enable_cpu_blocks, as the tests set it); use 'unrolled' or 'fused'")
         self.path = path
         self.tree_config = tree_config
         self._models: dict[int, CompiledModel] = {}
@@ -112,7 +119,9 @@ class Evaluator:
             threads = os.cpu_count() or 1
         if not isinstance(threads, int) or threads < 1:
             raise ValueError(f"threads: expected an integer >= 1, got {threads!r}")
-        self.threads = 1 if self.device.startswith("cuda") else threads
+        # Warp's CPU block emulation is not safe for two tiled launches at once (16 or more worlds over two
+        # threads crashed the process), so the CPU tiled path runs unsharded.
+        self.threads = 1 if self.device.startswith("cuda") or cpu_tiled else threads
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
 
     def path_for(self, count: int) -> str:

@@ -197,12 +197,13 @@ def test_auto_falls_back_to_fused_when_the_tiled_kernel_fails(monkeypatch, caplo
     np.testing.assert_array_equal(first.fitness, fused.fitness)
     np.testing.assert_array_equal(second.fitness, fused.fitness[:3])
 
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)  # the tiled kernel's blocks on the CPU
     explicit = make_evaluator(spec, task, seconds=0.5, device="cpu", path="tiled", threads=1)
     with pytest.raises(RuntimeError, match="nvrtc"):
         explicit.evaluate(progs)
 
     monkeypatch.undo()
-    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)  # the tiled kernel's blocks on the CPU
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     works_then_fails = cuda_auto()
     works_then_fails.evaluate(progs)  # the tiled kernel runs for this batch size ...
     monkeypatch.setattr(tiled, "rollout_tiled", broken)
