@@ -7,8 +7,9 @@
 Paths: the tiled kernel in both layouts (split and gather), with and without angular springs; the unrolled
 kernel; the fused and per-step kernels; the differentiable rollout and its gradient; op-code, tree and CPG
 controllers. Batch sizes are ragged (not a multiple of the worlds a block holds) so that the guards on a
-block's last, partly empty, worlds run. Each check compares the path's fitness with the fused kernel's, so
-a path that reads the wrong memory without faulting is caught too. Prints one line per check and exits 1
+block's last, partly empty, worlds run. Each check compares the path's fitness with the fused kernel's and
+with its own second run, so a path that reads the wrong memory without faulting, or races in global memory
+(which racecheck, a shared-memory checker, does not see), is caught too. Prints one line per check and exits 1
 when one differs (the sanitizer reports its own findings and sets its own exit code with --error-exitcode).
 ``--device cpu`` checks the paths the CPU has (unrolled, per-step, gradient) against the fused kernel.
 """
@@ -88,14 +89,17 @@ def main(argv: list[str] | None = None) -> int:
                 for label, path, split in runs:
                     tiled.SPLIT = split
                     try:
-                        got = Evaluator(spec, task, seconds=args.seconds, device=args.device, path=path).evaluate(
-                            programs).fitness
+                        ev = Evaluator(spec, task, seconds=args.seconds, device=args.device, path=path)
+                        got, again = ev.evaluate(programs).fitness, ev.evaluate(programs).fitness
                     finally:
                         tiled.SPLIT = None
                     ok = np.allclose(got, want, rtol=1e-4, atol=1e-5)
-                    failures += not ok
-                    print(f"{spec.name:16s} {controller:8s} {count:3d} worlds {label:13s} "
-                          f"{'ok' if ok else 'DIFFERS'} (max |diff| {np.max(np.abs(got - want)):.2e} m)", flush=True)
+                    same = np.array_equal(got, again)
+                    failures += not (ok and same)
+                    verdict = ("ok" if ok else "DIFFERS") + ("" if same else " NOT-REPEATABLE")
+                    print(f"{spec.name:16s} {controller:8s} {count:3d} worlds {label:13s} {verdict} "
+                          f"(max |diff| {np.max(np.abs(got - want)):.2e} m, repeat {np.max(np.abs(got - again)):.2e})",
+                          flush=True)
             if controller == "cpg":
                 sim = DiffSimulator(spec, task, seconds=args.seconds, device=args.device)
                 programs = [problem.decode(problem.random_genome(np.random.default_rng(1))) for _ in range(3)]

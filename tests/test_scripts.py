@@ -164,7 +164,7 @@ def test_sanitize_cuda_paths_agree_with_the_fused_kernel(device):
     paths = ["unrolled", "per-step"] + (["tiled split", "tiled gather"] if device.startswith("cuda") else [])
     for controller in ("opcodes", "trees", "cpg"):
         for path in paths:
-            assert any(f" {controller} " in line and f" {path} " in line and line.rstrip().endswith("m)")
-                       and " ok " in line for line in lines), (controller, path, res.stdout)
+            assert any(f" {controller} " in line and f" {path} " in line and " ok (" in line and "repeat" in line
+                       for line in lines), (controller, path, res.stdout)
     assert any(" gradient " in line and line.rstrip().endswith("ok") for line in lines), res.stdout
     assert "every path agrees" in res.stdout
