@@ -309,16 +309,13 @@ def _make_rollout_tiled(split: bool, angular: bool):
         an_hi = inc.angular_start[pnode + 1]
         if rec_every > 0 and active:
             rec_q[0, node] = q
-        # The trees' height sensor before the first step, from the state and summed as the step's reduction
-        # sums it (node by node, as the fused kernel's body_sensors): at rest it is a rounding error, not 0,
-        # and a tree branching on its sign must branch as on the CPU.
-        my0 = float(0.0)
-        if active:
-            my0 = mass * q[1]
-        tsum0 = wp.tile(my0)
+        # The trees' height sensor before the first step, from the state and written as the fused kernel's
+        # body_sensors writes it (a node-by-node multiply-add, which the compiler fuses the same way): at rest
+        # it is a rounding error, not 0, and a tree branching on its sign must branch as the fused kernel does.
+        tq0 = wp.tile(q, preserve_type=True)
         com0 = float(0.0)
         for j in range(nn):
-            com0 = com0 + tsum0[base + j]
+            com0 += m.node_mass[pn0 + j] * tq0[base + j][1]
         height = com0 / m.world_mass[w] - m.world_rest_com[w][1]
         for step in range(steps):
             tq = wp.tile(q, preserve_type=True)
