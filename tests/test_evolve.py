@@ -833,3 +833,17 @@ def test_the_summary_names_a_file_creature_by_its_own_name(tmp_path, capsys, mon
     assert code == 0 and 'creature = "creature.toml"' in (tmp_path / "run" / "config.toml").read_text()
     assert any(line.startswith("my-worm / walk / opcodes: best fitness") for line in out.splitlines()), out
     assert " after 1 generation, 6 rollouts, " in out, out
+
+
+@pytest.mark.parametrize("controller", ["opcodes", "trees", "cpg"])
+def test_a_gpu_run_repeats_itself(tmp_path, cuda_device, controller):
+    """The same seed on the GPU twice gives the same log and best genome, generation for generation. The
+    population of 13 leaves blocks of the tiled kernel partly empty, where tree runs used to race."""
+    runs = [crawlies.evolve("quadruped-3d", controller=controller, population=13, generations=3, seconds=0.5,
+                            seed=4, device=cuda_device, out=tmp_path / f"run{k}") for k in range(2)]
+    logs = [read_log(r.run_dir / "log.csv") for r in runs]
+    keys = ("best", "median", "mean", "std")
+    assert [[row[k] for k in keys] for row in logs[0]] == [[row[k] for k in keys] for row in logs[1]]
+    assert runs[0].fitness == runs[1].fitness
+    assert json.loads((runs[0].run_dir / "best.json").read_text())["genome"] == json.loads(
+        (runs[1].run_dir / "best.json").read_text())["genome"]
