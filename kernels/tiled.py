@@ -39,15 +39,20 @@ wp.set_module_options({"enable_backward": False})
 #: (NVIDIA H200: 256 quadruped-3d worlds × 10 s in 25.7 ms of kernel against the gather layout's 69.2 ms);
 #: the automatic choice comes from the H100 sweep of 2026-12-22 (benchmarks/sim-gpu.md).
 SPLIT: bool | None = None
-#: Split lanes (worlds × lanes per split world) from which a population whose split worlds take at least
-#: :data:`SPLIT_GATHER_RATIO` × the gather layout's lanes runs faster gathered, for a GPU of 132 SMs (an H100);
-#: scaled by the device's SM count. Measured on an H100 (quadruped-2d and -3d, 64 split and 16 gather lanes,
-#: kernel of a 10 s rollout): split faster at 1,024 worlds (65,536 lanes: 55–56 ms against 70–72 ms), gather
-#: from 1,280 (81,920 lanes: 75–76 against 80–83 ms) to 4,096 (150 against 215–222 ms); the threshold sits
-#: between. With at most twice the lanes (every other built-in), split was faster or within 4 % up to 4,096.
-SPLIT_MAX_LANES = 73_728
+#: Wave model of the automatic layout (:func:`auto_split`), from the H100 sweeps of 2026-12-22
+#: (benchmarks/sim-gpu.md; quadruped-2d and -3d, 64 split and 16 gather lanes, 64-thread blocks, kernel of a
+#: 10 s rollout). Both kernels take 209–221 registers a thread, so an SM holds 256 of their threads (4 blocks of
+#: 64): the blocks run in waves of ``RESIDENT_LANES_PER_SM / block threads × SMs`` blocks, and each wave takes
+#: about as long as the first (split 27.5 ms: 55/80/107/136/165 ms for 2–6 waves; gather 73 ms: 70–76 ms for
+#: one wave, 142–150 ms for two). A split world takes a block to itself, four gather worlds share one, so with
+#: :data:`GATHER_WAVE_RATIO` = 73 / 27.5 the split layout wins while it needs fewer than 2.65 waves per gather
+#: wave: up to 1,024 worlds (2 waves against 1), from 2,113 to 2,640 (5 against 2), not at 1,280–2,112 or from
+#: 2,641. Populations whose split worlds take under :data:`SPLIT_GATHER_RATIO` × the gather lanes ran split
+#: faster or within 4 % at every size up to 4,096 and always take it.
+RESIDENT_LANES_PER_SM = 256
+GATHER_WAVE_RATIO = 2.65
 SPLIT_GATHER_RATIO = 4
-#: SMs of the GPU :data:`SPLIT_MAX_LANES` was measured on; also what a CPU (blocks emulated) is taken to have.
+#: SMs of the GPU the wave model was measured on; also what a CPU (blocks emulated) is taken to have.
 REFERENCE_SM_COUNT = 132
 #: Most lanes a world may take: CUDA's limit on threads per block.
 MAX_LANES = 1024
@@ -58,13 +63,25 @@ def _lanes(width: int) -> int:
     return 1 << max(width - 1, 1).bit_length()
 
 
-def auto_split(world_count: int, split_lanes: int, gather_lanes: int, sm_count: int = REFERENCE_SM_COUNT) -> bool:
+def waves(world_count: int, lanes: int, sm_count: int = REFERENCE_SM_COUNT, block_dim: int = 64) -> int:
+    """How many waves of resident blocks ``world_count`` worlds of ``lanes`` lanes take on ``sm_count`` SMs
+    (blocks of ``max(lanes, block_dim)`` threads, as :func:`build_incidence` lays them out)."""
+    threads = max(lanes, block_dim)
+    blocks = -(-world_count // (threads // lanes))
+    per_wave = max(RESIDENT_LANES_PER_SM // threads, 1) * max(sm_count, 1)
+    return -(-blocks // per_wave)
+
+
+def auto_split(world_count: int, split_lanes: int, gather_lanes: int, sm_count: int = REFERENCE_SM_COUNT,
+               block_dim: int = 64) -> bool:
     """Whether the split layout is the faster for ``world_count`` worlds of ``split_lanes`` lanes each (split)
     or ``gather_lanes`` (gather) on a GPU of ``sm_count`` SMs: yes unless split worlds are at least
-    :data:`SPLIT_GATHER_RATIO` times as wide and the population fills :data:`SPLIT_MAX_LANES` (scaled)."""
+    :data:`SPLIT_GATHER_RATIO` times as wide and take :data:`GATHER_WAVE_RATIO` times as many :func:`waves`
+    or more."""
     if split_lanes < SPLIT_GATHER_RATIO * gather_lanes:
         return True
-    return world_count * split_lanes < SPLIT_MAX_LANES * sm_count / REFERENCE_SM_COUNT
+    split_waves = waves(world_count, split_lanes, sm_count, block_dim)
+    return split_waves < GATHER_WAVE_RATIO * waves(world_count, gather_lanes, sm_count, block_dim)
 
 
 def _sm_count(device) -> int:
@@ -165,7 +182,7 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
     split = SPLIT if split is None else bool(split)
     elements = max(max(s.spring_count, len(s.angular_springs)) for s in cm.specs)
     if split is None:
-        split = auto_split(cm.world_count, _lanes(max(widest, elements)), _lanes(widest), _sm_count(d))
+        split = auto_split(cm.world_count, _lanes(max(widest, elements)), _lanes(widest), _sm_count(d), block_dim)
     if split and _lanes(max(widest, elements)) > MAX_LANES:
         split = False  # more springs than a block has lanes: every node gathers its own springs instead
     if split:

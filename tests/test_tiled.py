@@ -278,19 +278,28 @@ def test_tiled_layout_limits():
 
 def test_the_automatic_layout_follows_the_measured_crossover(monkeypatch):
     """tiled.SPLIT = None picks per population: split, unless its worlds take 4 × the gather layout's lanes
-    and the population fills 73,728 split lanes on a 132-SM GPU (scaled by SM count) — between the H100
-    sweep's 1,024 and 1,280 quadrupeds, where it crossed over (benchmarks/sim-gpu.md)."""
+    and 2.65 × as many waves of resident blocks (528 a wave on a 132-SM H100, scaled by SM count). On the
+    H100 sweeps (benchmarks/sim-gpu.md) split won at 256 and 1,024 quadrupeds and at 2,176–2,640, gather at
+    1,280–2,048, 3,000 and 4,096."""
     import crawlies.kernels.tiled as tiled
     from crawlies.kernels.model import compile_model
 
-    assert tiled.auto_split(1024, 64, 16) and not tiled.auto_split(1280, 64, 16)
+    assert [tiled.waves(n, 64) for n in (528, 529, 1024, 2112, 2113)] == [1, 2, 2, 4, 5]
+    assert [tiled.waves(n, 16) for n in (2112, 2113, 4096)] == [1, 2, 2]
+    assert tiled.waves(1, 256) == 1 and tiled.waves(133, 256) == 2  # one 256-thread block per SM
+    measured = {256: True, 1024: True, 1280: False, 1536: False, 1792: False, 2048: False,
+                2176: True, 2432: True, 2640: True, 3000: False, 4096: False}
+    assert {n: tiled.auto_split(n, 64, 16) for n in measured} == measured
+    assert not tiled.auto_split(2112, 64, 16) and tiled.auto_split(2113, 64, 16)  # the edges of the 5-against-2
+    assert tiled.auto_split(2640, 64, 16) and not tiled.auto_split(2641, 64, 16)  # band
     assert tiled.auto_split(2048, 64, 16, sm_count=264) and not tiled.auto_split(1024, 64, 16, sm_count=66)
     assert tiled.auto_split(1 << 20, 64, 32) and tiled.auto_split(1 << 20, 128, 64)  # half as wide: always split
     monkeypatch.setattr(tiled, "SPLIT", None)
     quadruped, hexapod = load_creature("quadruped-3d"), load_creature("hexapod-3d")
     picks = {(spec.name, n): tiled.build_incidence(compile_model([spec] * n, "cpu")).split
-             for spec, n in ((quadruped, 256), (quadruped, 1024), (quadruped, 1280), (hexapod, 4096))}
+             for spec, n in ((quadruped, 256), (quadruped, 1024), (quadruped, 1280), (quadruped, 2432),
+                             (hexapod, 4096))}
     assert picks == {("quadruped-3d", 256): True, ("quadruped-3d", 1024): True, ("quadruped-3d", 1280): False,
-                     ("hexapod-3d", 4096): True}
+                     ("quadruped-3d", 2432): True, ("hexapod-3d", 4096): True}
     monkeypatch.setattr(tiled, "SPLIT", True)  # a fixed default still wins
     assert tiled.build_incidence(compile_model([quadruped] * 2048, "cpu")).split
