@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Sequence
+import os
+import sys
+import tempfile
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import warp as wp
@@ -19,13 +23,51 @@ from crawlies.kernels.rollout import RolloutResult, new_state, rollout
 log = logging.getLogger(__name__)
 _initialized = False
 
+#: Lines Warp's native library writes to stderr while it initialises that say only what
+#: :func:`resolve_device` and ``crawlies doctor`` report anyway: on a machine without an NVIDIA driver, every
+#: command used to open with this one. They go to the debug log (``crawlies -v``) instead.
+NATIVE_NOTICES = ("Warp CUDA warning: Could not find or load the NVIDIA CUDA driver.",)
+
+
+@contextlib.contextmanager
+def filtered_native_stderr(drop: Sequence[str] = NATIVE_NOTICES) -> Iterator[None]:
+    """Capture what native code writes to file descriptor 2 inside the block, then write it back, less the
+    lines that start with one of ``drop`` (logged at debug level). Where descriptor 2 cannot be duplicated
+    (no console), the block runs uncaptured."""
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    with tempfile.TemporaryFile() as captured:
+        try:
+            os.dup2(captured.fileno(), 2)
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            text = captured.read().decode("utf-8", "replace")
+            kept = []
+            for line in text.splitlines(keepends=True):
+                if line.startswith(tuple(drop)):
+                    log.debug("warp: %s", line.rstrip())
+                else:
+                    kept.append(line)
+            if kept:
+                sys.stderr.write("".join(kept))
+                sys.stderr.flush()
+
 
 def init_warp() -> None:
-    """Initialise Warp once, quietly (library code never prints)."""
+    """Initialise Warp once, quietly (library code never prints; see :data:`NATIVE_NOTICES`)."""
     global _initialized
     if not _initialized:
         wp.config.log_level = wp.LOG_WARNING
-        wp.init()
+        with filtered_native_stderr():
+            wp.init()
         _initialized = True
 
 
@@ -41,7 +83,9 @@ def resolve_device(device: str | None) -> str:
         wp.get_device(device)
     except (RuntimeError, ValueError) as exc:
         available = [str(d) for d in wp.get_devices()]
-        raise ValueError(f"device: expected one of {available}, got {device!r}") from exc
+        hint = ("; no CUDA device is available (Warp found no NVIDIA driver or GPU: `crawlies doctor` reports "
+                "what it sees)" if device.startswith("cuda") and not wp.is_cuda_available() else "")
+        raise ValueError(f"device: expected one of {available}, got {device!r}{hint}") from exc
     return device
 
 

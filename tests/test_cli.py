@@ -237,3 +237,42 @@ def test_doctor_takes_setups_pyopengl_on_python_3_12_as_tested():
 
     assert doctor._replaced_pyopengl("3.1.10", (3, 12)) and not doctor._replaced_pyopengl("3.1.0", (3, 12))
     assert not doctor._replaced_pyopengl("3.1.10", (3, 11))
+
+
+def test_native_stderr_is_written_back_less_the_known_notices(capfd, caplog):
+    """What native code writes to descriptor 2 inside ``filtered_native_stderr`` reaches stderr, except the
+    lines it names, which go to the debug log."""
+    import logging
+    import os
+
+    from crawlies.kernels.simulate import NATIVE_NOTICES, filtered_native_stderr
+
+    caplog.set_level(logging.DEBUG, logger="crawlies.kernels.simulate")
+    with filtered_native_stderr():
+        os.write(2, f"{NATIVE_NOTICES[0]} GPU execution will not be available.\nWarp CUDA error: kept\n".encode())
+    err = capfd.readouterr().err
+    assert "Warp CUDA error: kept" in err and NATIVE_NOTICES[0] not in err
+    assert any(NATIVE_NOTICES[0] in r.getMessage() for r in caplog.records)
+    with filtered_native_stderr(drop=()):
+        os.write(2, f"{NATIVE_NOTICES[0]}\n".encode())
+    assert NATIVE_NOTICES[0] in capfd.readouterr().err
+
+
+def test_a_command_opens_without_warp_noise():
+    """Initialising Warp prints nothing, GPU or not (on a machine without an NVIDIA driver Warp's native
+    library used to open every command with a warning line)."""
+    code = "from crawlies.kernels.simulate import resolve_device; print(resolve_device(None))"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() in ("cpu", "cuda:0") and res.stderr == "", res.stderr
+
+
+def test_asking_for_cuda_without_it_says_so():
+    """``--device cuda`` where Warp sees no GPU names the devices there are and says why."""
+    import warp as wp
+
+    from crawlies.kernels.simulate import resolve_device
+
+    if wp.is_cuda_available():
+        pytest.skip("a CUDA device is present")
+    with pytest.raises(ValueError, match=r"expected one of \['cpu'\], got 'cuda:0'; no CUDA device is available"):
+        resolve_device("cuda")
