@@ -71,6 +71,19 @@ def init_warp() -> None:
         _initialized = True
 
 
+def cuda_unavailable_reason(runtime=None) -> str:
+    """Why Warp has no CUDA device, in a few words, from its ``runtime`` (default: the initialised one)."""
+    if runtime is None:
+        init_warp()
+        runtime = wp._src.context.runtime
+    if not getattr(runtime, "is_cuda_enabled", False):
+        return "this Warp build has no CUDA support"
+    driver = getattr(runtime, "driver_version", None)
+    if not driver:
+        return "Warp found no NVIDIA driver"
+    return f"the NVIDIA driver ({'.'.join(str(v) for v in driver)}) reports no GPU"
+
+
 def resolve_device(device: str | None) -> str:
     """``None`` → ``cuda:0`` when CUDA is present, else ``cpu``; otherwise validate the name."""
     init_warp()
@@ -83,8 +96,8 @@ def resolve_device(device: str | None) -> str:
         wp.get_device(device)
     except (RuntimeError, ValueError) as exc:
         available = [str(d) for d in wp.get_devices()]
-        hint = ("; no CUDA device is available (Warp found no NVIDIA driver or GPU: `crawlies doctor` reports "
-                "what it sees)" if device.startswith("cuda") and not wp.is_cuda_available() else "")
+        hint = (f"; no CUDA device is available ({cuda_unavailable_reason()}; `crawlies doctor` reports what it "
+                "sees)" if device.startswith("cuda") and not wp.is_cuda_available() else "")
         raise ValueError(f"device: expected one of {available}, got {device!r}{hint}") from exc
     return device
 

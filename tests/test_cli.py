@@ -200,6 +200,11 @@ def test_doctor_reports_versions_devices_and_a_working_render(capsys):
     for name in PACKAGES:
         assert re.search(rf"^  {re.escape(name)} +{re.escape(metadata.version(name))}", out, re.M), name
     assert re.search(r"^  devices +cpu", out, re.M)
+    import warp as wp
+
+    from crawlies.kernels.simulate import cuda_unavailable_reason
+
+    assert wp.get_cuda_devices() or f"no CUDA device ({cuda_unavailable_reason()})" in out
     assert re.search(r"^  rendering +ok: a 160x120 frame", out, re.M) and re.search(r"^  video +ok: ", out, re.M)
     assert out.rstrip().endswith("everything crawlies needs works here")
 
@@ -276,3 +281,17 @@ def test_asking_for_cuda_without_it_says_so():
         pytest.skip("a CUDA device is present")
     with pytest.raises(ValueError, match=r"expected one of \['cpu'\], got 'cuda:0'; no CUDA device is available"):
         resolve_device("cuda")
+
+
+def test_the_reason_for_no_cuda_is_read_from_warps_runtime():
+    """No CUDA in the build, no driver, or a driver without a GPU: each gets its own words (doctor and the
+    --device error use them)."""
+    from types import SimpleNamespace
+
+    from crawlies.kernels.simulate import cuda_unavailable_reason
+
+    assert cuda_unavailable_reason(SimpleNamespace(is_cuda_enabled=False)) == "this Warp build has no CUDA support"
+    assert cuda_unavailable_reason(SimpleNamespace(is_cuda_enabled=True, driver_version=None)) == (
+        "Warp found no NVIDIA driver")
+    assert cuda_unavailable_reason(SimpleNamespace(is_cuda_enabled=True, driver_version=(13, 0))) == (
+        "the NVIDIA driver (13.0) reports no GPU")

@@ -87,11 +87,11 @@ def _replaced_pyopengl(version: str, python: tuple[int, ...] | None = None) -> b
 def _devices() -> str:
     import warp as wp
 
-    from crawlies.kernels.simulate import init_warp
+    from crawlies.kernels.simulate import cuda_unavailable_reason, init_warp
 
     init_warp()
     cuda = [f"{d} {wp.get_device(d).name} (sm_{wp.get_device(d).arch})" for d in wp.get_cuda_devices()]
-    return "cpu, " + (", ".join(cuda) if cuda else "no CUDA device")
+    return "cpu, " + (", ".join(cuda) if cuda else f"no CUDA device ({cuda_unavailable_reason()})")
 
 
 def _render_check() -> str:
