@@ -13,7 +13,9 @@ import warp as wp
 
 def nvrtc_archs() -> tuple[int, ...]:
     """GPU architectures this Warp build can compile for (empty without NVRTC)."""
-    wp.init()
+    from crawlies.kernels.simulate import init_warp
+
+    init_warp()
     return tuple(getattr(wp._src.context.runtime, "nvrtc_supported_archs", None) or ())
 
 
