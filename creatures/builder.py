@@ -31,6 +31,11 @@ MUSCLE_STIFFNESS_FRACTION = 0.1
 DAMPING_RATIO = 0.3
 
 
+def is_strength(value: object) -> bool:
+    """Whether ``value`` is a muscle strength multiplier: a finite number > 0 (not a bool)."""
+    return not isinstance(value, bool) and isinstance(value, (int, float)) and 0.0 < value < math.inf
+
+
 def _limit(value):
     """A force or torque cap as a float; anything else is passed on for validation to name."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -148,7 +153,7 @@ class CreatureBuilder:
         ``stiffness``, the muscle is ``strength`` times as stiff as the default for these masses (the
         default damping stays the same fraction of critical).
         """
-        if isinstance(strength, bool) or not isinstance(strength, (int, float)) or not 0.0 < strength < math.inf:
+        if not is_strength(strength):
             raise ValueError(f"{self.name}: muscle {i}-{j}: strength: expected a finite number > 0, got {strength!r}")
         k, c, length = self._spring_defaults(i, j, stiffness, damping, rest_length,
                                              MUSCLE_STIFFNESS_FRACTION * float(strength))

@@ -30,7 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from crawlies.creatures.builder import BONE_STIFFNESS_PER_KG, MUSCLE_STIFFNESS_FRACTION, CreatureBuilder, dot, norm
+from crawlies.creatures.builder import (
+    BONE_STIFFNESS_PER_KG,
+    MUSCLE_STIFFNESS_FRACTION,
+    CreatureBuilder,
+    dot,
+    is_strength,
+    norm,
+)
 from crawlies.creatures.format import save_creature
 from crawlies.creatures.spec import CreatureSpec
 
@@ -116,8 +123,7 @@ def _require(ok: bool, family: str, fld: str, expected: str, actual: object) -> 
 
 
 def _require_strength(family: str, strength: object) -> None:
-    ok = not isinstance(strength, bool) and isinstance(strength, (int, float)) and 0.0 < strength < math.inf
-    _require(ok, family, "muscle_strength", "a finite number > 0", strength)
+    _require(is_strength(strength), family, "muscle_strength", "a finite number > 0", strength)
 
 
 # -- families -------------------------------------------------------------------------------------------

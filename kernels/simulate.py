@@ -35,12 +35,12 @@ def filtered_native_stderr(drop: Sequence[str] = NATIVE_NOTICES) -> Iterator[Non
     lines that start with one of ``drop`` (logged at debug level). Where descriptor 2 cannot be duplicated
     (no console), the block runs uncaptured."""
     sys.stderr.flush()
-    try:
-        saved = os.dup(2)
-    except OSError:
-        yield
-        return
     with tempfile.TemporaryFile() as captured:
+        try:
+            saved = os.dup(2)
+        except OSError:
+            yield
+            return
         try:
             os.dup2(captured.fileno(), 2)
             yield

@@ -44,9 +44,10 @@ def unstable_creature():
     return b.build()
 
 
-def arm_creature(dims: int, height: float = 0.2):
+def arm_creature(dims: int, height: float = 0.2, *, claw: bool = False):
     """Six nodes in a zig-zag chain of bones, two muscles and four angular springs (two actuated), the lowest
-    nodes ``height`` above the ground (their radius is 0.05 m: 0.052 rests them on it)."""
+    nodes ``height`` above the ground (their radius is 0.05 m: 0.052 rests them on it); with ``claw``, a claw
+    on the last node too (every element kind)."""
     from crawlies.creatures import CreatureBuilder
 
     b = CreatureBuilder(dims, "arm")
@@ -60,6 +61,8 @@ def arm_creature(dims: int, height: float = 0.2):
     b.angular_spring(p[1], p[2], p[3], stiffness=0.5, actuated=True)
     b.angular_spring(p[2], p[3], p[4], stiffness=0.4, actuated=True, range=0.8)
     b.angular_spring(p[3], p[4], p[5], stiffness=0.3)
+    if claw:
+        b.claw(p[5], strength=5.0)
     return b.build()
 
 

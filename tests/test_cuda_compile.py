@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import pytest
 import warp as wp
+from conftest import arm_creature
 
 from crawlies.kernels.aot import compile_for_arch, cubin_resources, nvrtc_archs
 
@@ -26,23 +27,6 @@ def _compile(kernel, tmp_path, block_dim: int | None = None) -> str:
     return ptx
 
 
-def _arm():
-    """A small 3D creature with every element kind: bones, muscles, angular springs (passive and actuated)
-    and a claw — none of the built-in creatures has angular springs."""
-    from crawlies.creatures.builder import CreatureBuilder
-
-    b = CreatureBuilder(3, "arm")
-    p = [b.node((0.1 * i, 0.2 + 0.04 * (i % 2), 0.05 * (i % 3 - 1)), mass=0.1 + 0.02 * i) for i in range(5)]
-    for i in range(4):
-        b.bone(p[i], p[i + 1])
-    b.muscle(p[0], p[2])
-    b.muscle(p[2], p[4])
-    b.angular_spring(p[0], p[1], p[2], stiffness=0.5)
-    b.angular_spring(p[1], p[2], p[3], stiffness=0.5, actuated=True)
-    b.claw(p[4], strength=5.0)
-    return b.build()
-
-
 @pytest.mark.parametrize("split", [False, True], ids=["gather", "split"])
 @pytest.mark.parametrize("angular", [False, True], ids=["no-angular", "angular"])
 def test_tiled_kernel_compiles_for_cuda(tmp_path, split, angular):
@@ -55,12 +39,13 @@ def test_tiled_kernel_compiles_for_cuda(tmp_path, split, angular):
 
 def test_unrolled_kernels_compile_for_cuda(tmp_path):
     """The specialised kernel generated for a creature: for every controller kind on a small creature with
-    every element kind, and for op-codes (the GA's default) on quadruped-3d."""
+    every element kind (bones, muscles, passive and actuated angular springs, a claw), and for op-codes (the
+    GA's default) on quadruped-3d."""
     from crawlies.creatures.format import load_creature
     from crawlies.kernels.unrolled import CONTROL_KINDS, CONTROL_OPCODES, unrolled_kernel
 
     for kind in CONTROL_KINDS:
-        _compile(unrolled_kernel(_arm(), kind), tmp_path / f"arm-{kind}")
+        _compile(unrolled_kernel(arm_creature(3, claw=True), kind), tmp_path / f"arm-{kind}")
     _compile(unrolled_kernel(load_creature("quadruped-3d"), CONTROL_OPCODES), tmp_path / "quadruped-3d")
 
 
