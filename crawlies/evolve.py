@@ -141,7 +141,7 @@ def evolve(
     """Evolve a controller for ``creature`` on ``task``.
 
     Every argument left ``None`` comes from the ``config`` TOML file when given, else its default:
-    task ``"walk"``, controller ``"opcodes"``, optimizer ``"ga"``, population 64, generations 30,
+    task ``"walk"``, controller ``"opcodes"``, optimizer ``"ga"``, population 64, generations 250,
     seed 0, seconds 10.0, device automatic (CUDA when present).
 
     Args:

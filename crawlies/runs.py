@@ -57,7 +57,7 @@ TOP_LEVEL_DEFAULTS: dict[str, Any] = {
     "controller": "opcodes",
     "optimizer": "ga",
     "population": 64,
-    "generations": 30,
+    "generations": 250,  # GAConfig.generations (a test keeps the two equal)
     "seed": 0,
     "seconds": 10.0,
     "device": None,

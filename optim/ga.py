@@ -32,7 +32,9 @@ class GAConfig:
 
     Attributes:
         population: Individuals per generation (>= 2).
-        generations: Generations after the initial population (>= 0).
+        generations: Generations after the initial population (>= 0). The default, 250, is GAlib's
+            (``gaDefNumGen``), the library the seed's GA ran on; 30 left most runs still improving
+            (benchmarks/evolve).
         elite_count: Best individuals copied unchanged into the next generation (generational only).
         selection: ``"tournament"``, ``"roulette"`` (fitness-shifted) or ``"rank"`` (linear).
         tournament_size: Contestants per tournament.
@@ -52,7 +54,7 @@ class GAConfig:
     """
 
     population: int = 64
-    generations: int = 30
+    generations: int = 250
     elite_count: int = 2
     selection: str = "tournament"
     tournament_size: int = 3

@@ -1,7 +1,8 @@
 """Evolution quality: best walk distance (body lengths) per creature × controller × seed after the
-default GA budget (64 individuals × 30 generations × 10 s), written to a results CSV and a Markdown table.
+default GA budget (64 individuals × 250 generations × 10 s), written to a results CSV and a Markdown table.
 
     python scripts/bench_evolve.py                       # every built-in walker, 3 controllers, seeds 0 1
+    python scripts/bench_evolve.py --report-at 30,100    # also tabulate the best at those generations
     python scripts/bench_evolve.py --smoke               # seconds-long sanity run (used by the tests)
     python scripts/bench_evolve.py --out benchmarks/evolve
     python scripts/bench_evolve.py --creatures my-starfish.toml --controllers opcodes --out DIR  # creature files too
@@ -20,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from crawlies.runs import TOP_LEVEL_DEFAULTS
+
 WALKERS = ("worm-2d", "inchworm-2d", "quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d",
            "crab-3d", "snake-3d", "starfish-3d")
 CONTROLLERS = ("opcodes", "trees", "cpg")
@@ -32,16 +35,25 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma-separated built-in names or creature files (.toml/.json; labelled by file stem)")
     parser.add_argument("--controllers", default=",".join(CONTROLLERS))
     parser.add_argument("--seeds", default="0,1")
-    parser.add_argument("--population", type=int, default=64)
-    parser.add_argument("--generations", type=int, default=30)
-    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--population", type=int, default=TOP_LEVEL_DEFAULTS["population"])
+    parser.add_argument("--generations", type=int, default=TOP_LEVEL_DEFAULTS["generations"])
+    parser.add_argument("--seconds", type=float, default=TOP_LEVEL_DEFAULTS["seconds"])
+    parser.add_argument("--report-at", default="", metavar="GENS",
+                        help="comma-separated earlier generations: one more table each, of the best so far then "
+                             "(read from each run's log.csv, so the same runs give every budget)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--smoke", action="store_true", help="tiny budget, for tests")
     parser.add_argument("--out", default="benchmarks/evolve")
     args = parser.parse_args(argv)
+    try:
+        report_at = [int(g) for g in args.report_at.split(",") if g.strip()]
+    except ValueError:
+        parser.error(f"--report-at: expected comma-separated generations, got {args.report_at!r}")
     if args.smoke:
         args.creatures, args.controllers, args.seeds = "worm-2d", "opcodes,cpg", "0"
         args.population, args.generations, args.seconds = 8, 1, 0.5
+    if any(not 0 <= g <= args.generations for g in report_at):
+        parser.error(f"--report-at: expected generations in [0, {args.generations}], got {args.report_at!r}")
 
     import crawlies
 
@@ -62,19 +74,40 @@ def main(argv: list[str] | None = None) -> int:
                                              device=args.device, out=run_dir)
                 row = {"creature": label, "controller": controller, "seed": seed, "fitness_m": result.fitness,
                        "body_lengths": result.metrics.get("body_lengths", float("nan")), "rollouts": result.rollouts,
-                       "wall_seconds": result.wall_seconds}
+                       "wall_seconds": result.wall_seconds,
+                       "at": {g: best_body_lengths_at(run_dir / "log.csv", g) for g in report_at}}
                 rows.append(row)
                 print(f"{label:14s} {controller:8s} seed {seed}: {row['body_lengths']:6.2f} body lengths "
                       f"({row['fitness_m']:.3f} m, {time.perf_counter() - t0:.0f} s)", flush=True)
     with open(out / "results.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, FIELDS)
+        writer = csv.DictWriter(fh, FIELDS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    _table(out / "summary.md", rows, args)
+    _table(out / "summary.md", rows, args, report_at)
     return 0
 
 
-def _table(path: Path, rows: list[dict], args) -> None:
+def best_body_lengths_at(log_csv: Path, generation: int) -> float:
+    """The best-so-far body lengths that ``log.csv`` records for ``generation``."""
+    with open(log_csv, newline="") as fh:
+        for record in csv.DictReader(fh):
+            if int(record["generation"]) == generation:
+                return float(record["best_body_lengths"])
+    raise ValueError(f"{log_csv}: no row for generation {generation}")
+
+
+def _cells(rows: list[dict], controllers: list[str], value) -> list[str]:
+    lines = []
+    for creature in dict.fromkeys(r["creature"] for r in rows):
+        cells = []
+        for c in controllers:
+            vals = [value(r) for r in rows if r["creature"] == creature and r["controller"] == c]
+            cells.append(" / ".join(f"{v:.2f}" for v in vals) or "-")
+        lines.append(f"| {creature} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _table(path: Path, rows: list[dict], args, report_at: list[int]) -> None:
     controllers = args.controllers.split(",")
     lines = [
         "# Evolved walk distance after the default budget",
@@ -87,13 +120,12 @@ def _table(path: Path, rows: list[dict], args) -> None:
         "",
         "| creature | " + " | ".join(controllers) + " |",
         "|---|" + "---:|" * len(controllers),
+        *_cells(rows, controllers, lambda r: r["body_lengths"]),
     ]
-    for creature in dict.fromkeys(r["creature"] for r in rows):
-        cells = []
-        for c in controllers:
-            vals = [r["body_lengths"] for r in rows if r["creature"] == creature and r["controller"] == c]
-            cells.append(" / ".join(f"{v:.2f}" for v in vals) or "-")
-        lines.append(f"| {creature} | " + " | ".join(cells) + " |")
+    for g in report_at:
+        lines += ["", f"Best so far at generation {g} of the same runs:", "",
+                  "| creature | " + " | ".join(controllers) + " |", "|---|" + "---:|" * len(controllers),
+                  *_cells(rows, controllers, lambda r, g=g: r["at"][g])]
     path.write_text("\n".join(lines) + "\n")
 
 

@@ -74,6 +74,21 @@ def test_config_toml_loads_back_to_the_same_configuration(tmp_path):
     assert _best(tmp_path / "rerun") == _best(out)
 
 
+def test_the_run_defaults_are_the_genetic_algorithms(capsys):
+    """An evolve run left at its defaults has the GA's default budget (GAlib's 250 generations), and the CLI's
+    help says so."""
+    from crawlies.optim.ga import GAConfig
+
+    config = crawlies.check_config("worm-2d", device="cpu")
+    assert (config.population, config.generations) == (GAConfig().population, GAConfig().generations) == (64, 250)
+    assert config.optimizer_config == GAConfig()
+    with pytest.raises(SystemExit):
+        main(["evolve", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "individuals per generation (default 64)" in text
+    assert "generations after the random initial one (default 250)" in text
+
+
 def test_flags_override_the_config_file(tmp_path):
     """Arguments (CLI flags) override the config file, which overrides the defaults."""
     path = tmp_path / "exp.toml"

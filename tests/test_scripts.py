@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,8 @@ def test_smoke_mode(script, tmp_path):
     args = [sys.executable, str(ROOT / "scripts" / script), "--smoke"]
     if script in ("bench_evolve.py", "bench_robustness.py", "bench_caps.py"):
         args += ["--out", str(tmp_path)]
+    if script == "bench_evolve.py":
+        args += ["--report-at", "0,1"]
     if script == "bench_robustness.py":
         args += ["--robust", "0,2"]
     res = subprocess.run(args, capture_output=True, text=True, timeout=600)
@@ -29,6 +32,16 @@ def test_smoke_mode(script, tmp_path):
         for task in ("walk", "walk, loop weight 40", f"walk, {robust}", f"walk, loop weight 40, {robust}"):
             assert f"| worm-2d | {task} | 0 |" in summary and f"- {task}: " in summary, summary
         assert (tmp_path / "runs" / "worm-2d-opcodes-loop0-robust2x0.001-seed0" / "best.json").exists()
+    if script == "bench_evolve.py":  # a table per --report-at generation, read from each run's log.csv
+        summary = (tmp_path / "summary.md").read_text()
+        tables = summary.split("Best so far at generation ")
+        assert [t.split(" ", 1)[0] for t in tables[1:]] == ["0", "1"], summary
+        rows = [line for line in tables[0].splitlines() if line.startswith("| worm-2d |")]
+        assert len(rows) == 1 and rows[0] in tables[2], summary  # generation 1 is the whole (1-generation) run
+        with open(tmp_path / "runs" / "worm-2d-opcodes-s0" / "log.csv", newline="") as fh:
+            first = next(csv.DictReader(fh))
+        assert first["generation"] == "0"
+        assert f"| worm-2d | {float(first['best_body_lengths']):.2f} |" in tables[1], summary
     if script == "bench_caps.py":  # every cap and seed of the first creature, and a mean per cap
         summary = (tmp_path / "summary.md").read_text()
         for cap in ("none", "1 ×", "0.5 ×", "0.25 ×"):

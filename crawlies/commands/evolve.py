@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+from crawlies.runs import TOP_LEVEL_DEFAULTS
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -37,8 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", help="opcodes, trees or cpg (default opcodes)")
     p.add_argument("--optimizer", help="ga (default), hybrid; with --controller cpg also cmaes, grad or "
                                        "nlopt:ALGORITHM (e.g. nlopt:LN_BOBYQA)")
-    p.add_argument("--population", type=int, help="individuals per generation (default 64)")
-    p.add_argument("--generations", type=int, help="generations after the random initial one (default 30)")
+    p.add_argument("--population", type=int,
+                   help=f"individuals per generation (default {TOP_LEVEL_DEFAULTS['population']})")
+    p.add_argument("--generations", type=int,
+                   help=f"generations after the random initial one (default {TOP_LEVEL_DEFAULTS['generations']})")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--device", help="cpu or cuda:0 (default: cuda when present)")
     p.add_argument("--seconds", type=float, help="evaluation duration [s] (default 10)")
