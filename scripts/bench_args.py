@@ -4,6 +4,16 @@ from __future__ import annotations
 
 #: The budget of a script's ``--smoke`` run: seconds, for the tests.
 SMOKE_BUDGET = {"population": 6, "generations": 2, "seconds": 0.5}
+#: Generations per run by default: the budget the results in benchmarks/robustness and benchmarks/caps were
+#: recorded at (the GA's default then), so their commands still reproduce them. The GA's default is now 250.
+RECORDED_GENERATIONS = 30
+
+
+def add_generations_argument(parser) -> None:
+    """``--generations G`` (default :data:`RECORDED_GENERATIONS`)."""
+    parser.add_argument("--generations", type=int, default=RECORDED_GENERATIONS,
+                        help=f"GA generations per run (default {RECORDED_GENERATIONS}: the budget of the recorded "
+                             "results; the GA's own default is 250)")
 
 
 def floats(text: str) -> tuple[float, ...]:
@@ -16,8 +26,8 @@ def ints(text: str) -> tuple[int, ...]:
     return tuple(int(x) for x in text.split(",") if x)
 
 
-def creatures_and_budget(creatures: str, smoke: bool) -> tuple[list[str], dict]:
+def creatures_and_budget(creatures: str, smoke: bool, generations: int) -> tuple[list[str], dict]:
     """The comma-separated creature names and the evolve budget overrides: with ``smoke``, the first
-    creature alone and :data:`SMOKE_BUDGET`; else all of them and the defaults."""
+    creature alone and :data:`SMOKE_BUDGET`; else all of them and ``generations`` (the rest the defaults)."""
     names = [c for c in creatures.split(",") if c]
-    return (names[:1], dict(SMOKE_BUDGET)) if smoke else (names, {})
+    return (names[:1], dict(SMOKE_BUDGET)) if smoke else (names, {"generations": generations})

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_args import creatures_and_budget, floats, ints
+from bench_args import add_generations_argument, creatures_and_budget, floats, ints
 
 DEFAULT_CREATURES = ("quadruped-2d", "quadruped-3d", "hexapod-3d")
 
@@ -46,13 +46,14 @@ def main(argv: list[str] | None = None) -> int:
                         help="caps as fractions of each muscle's isometric strength, inf for none "
                              "(default inf,1,0.5,0.25)")
     parser.add_argument("--seeds", type=ints, default=(0, 1), help="comma-separated evolution seeds (default 0,1)")
+    add_generations_argument(parser)
     parser.add_argument("--smoke", action="store_true", help="tiny budget and one creature, for the tests")
     args = parser.parse_args(argv)
 
     import crawlies
     from crawlies.creatures.format import load_creature
 
-    creatures, budget = creatures_and_budget(args.creatures, args.smoke)
+    creatures, budget = creatures_and_budget(args.creatures, args.smoke, args.generations)
     if not creatures or not args.seeds or not args.fractions or not all(f > 0 for f in args.fractions):
         print("bench_caps: expected creatures, seeds and fractions > 0 (inf for no cap)", file=sys.stderr)
         return 2
@@ -84,9 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     head = [
         "# Muscle force caps and evolved gaits",
         "",
-        f"- {args.controller}, walk, seed{'s' if len(args.seeds) > 1 else ''} {seeds}, default GA budget"
-        f"{' (smoke budget)' if args.smoke else ''}, CPU; every muscle's force capped at a fraction of its "
-        "isometric strength, stiffness × (1 − min_ratio) × rest_length",
+        f"- {args.controller}, walk, seed{'s' if len(args.seeds) > 1 else ''} {seeds}, "
+        f"{'smoke budget' if args.smoke else f'GA defaults, {args.generations} generations'}, CPU; every muscle's "
+        "force capped at a fraction of its isometric strength, stiffness × (1 − min_ratio) × rest_length",
         f"- date {datetime.date.today()}, python {platform.python_version()}, "
         f"command `python scripts/bench_caps.py {command}`, {time.perf_counter() - t0:.0f} s",
         "- cells: body lengths walked in 10 s, positive actuator work [J], and the 99th percentile of node "

@@ -1,5 +1,6 @@
-"""How robust are evolved gaits? Evolve each built-in walker with the default budget, then score copies of
-its best genome nudged by a tiny relative noise (``crawlies replay --perturb``) and tabulate the spread.
+"""How robust are evolved gaits? Evolve each built-in walker (GA defaults, 30 generations unless
+``--generations``), then score copies of its best genome nudged by a tiny relative noise (``crawlies replay
+--perturb``) and tabulate the spread.
 
 A gait that rides on a pattern keeps its distance under a nudge of 1e-6; one that rides on chaotic contact
 dynamics (a lucky tumble) scatters. Run directories are kept under ``--out`` and reused on a rerun, so the
@@ -24,7 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_args import creatures_and_budget, floats, ints
+from bench_args import add_generations_argument, creatures_and_budget, floats, ints
 
 DEFAULT_CREATURES = ("worm-2d", "inchworm-2d", "quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d",
                      "hexapod-3d", "crab-3d", "snake-3d", "starfish-3d")
@@ -45,12 +46,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="relative nudge of those copies (default 0.001)")
     parser.add_argument("--copies", type=int, default=31, help="nudged copies per best genome (default 31)")
     parser.add_argument("--sigma", type=float, default=1e-6, help="relative nudge (default 1e-6)")
+    add_generations_argument(parser)
     parser.add_argument("--smoke", action="store_true", help="tiny budget and one creature, for the tests")
     args = parser.parse_args(argv)
 
     import crawlies
 
-    creatures, budget = creatures_and_budget(args.creatures, args.smoke)
+    creatures, budget = creatures_and_budget(args.creatures, args.smoke, args.generations)
     if (args.copies < 1 or args.sigma < 0 or not creatures or any(w < 0 for w in args.loop_weights)
             or not args.seeds or not args.robust or any(k < 0 for k in args.robust) or not args.robust_sigma > 0):
         print("bench_robustness: expected --copies >= 1, --sigma >= 0, creatures, loop weights >= 0, seeds, "
@@ -84,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     head = [
         "# Robustness of evolved gaits",
         "",
-        f"- {args.controller}, seed{'s' if len(args.seeds) > 1 else ''} {seeds}, default GA budget"
-        f"{' (smoke budget)' if args.smoke else ''}, CPU; "
+        f"- {args.controller}, seed{'s' if len(args.seeds) > 1 else ''} {seeds}, "
+        f"{'smoke budget' if args.smoke else f'GA defaults, {args.generations} generations'}, CPU; "
         f"{args.copies} copies of each best genome with every continuous parameter × (1 + N(0, {args.sigma:g}²))",
         f"- date {datetime.date.today()}, python {platform.python_version()}, "
         f"command `python scripts/bench_robustness.py {' '.join(argv if argv is not None else sys.argv[1:])}`, "

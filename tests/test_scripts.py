@@ -49,6 +49,25 @@ def test_smoke_mode(script, tmp_path):
         assert summary.count("| quadruped-2d |") == 12, summary
 
 
+def test_the_evolving_benchmarks_keep_the_budget_of_their_recorded_results():
+    """bench_robustness and bench_caps evolve for the generations their recorded summaries were made with
+    (the GA's default then), not the GA's current default, so the commands in those files still reproduce them."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import bench_args
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    from crawlies.optim.ga import GAConfig
+
+    g = bench_args.RECORDED_GENERATIONS
+    assert g != GAConfig().generations
+    assert bench_args.creatures_and_budget("a,b", False, g) == (["a", "b"], {"generations": g})
+    assert bench_args.creatures_and_budget("a,b", True, g) == (["a"], bench_args.SMOKE_BUDGET)
+    for summary in ("caps/summary.md", "robustness/summary.md", "robustness/robust/summary.md"):
+        head = (ROOT / "benchmarks" / summary).read_text().splitlines()[2]
+        assert f"(then 64 × {g} generations)" in head, summary
+
+
 def test_bench_caps_violence_is_the_acceleration_percentile():
     """bench_caps' violence: a node in free fall accelerates at g at every step; one jolt leaves the 99th
     percentile alone."""
