@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from crawlies.runs import TOP_LEVEL_DEFAULTS
+
 #: The budget of a script's ``--smoke`` run: seconds, for the tests.
 SMOKE_BUDGET = {"population": 6, "generations": 2, "seconds": 0.5}
 #: Generations per run by default: the budget the results in benchmarks/robustness and benchmarks/caps were
-#: recorded at (the GA's default then), so their commands still reproduce them. The GA's default is now 250.
+#: recorded at (the GA's default then), so their commands still reproduce them.
 RECORDED_GENERATIONS = 30
 
 
@@ -13,7 +15,7 @@ def add_generations_argument(parser) -> None:
     """``--generations G`` (default :data:`RECORDED_GENERATIONS`)."""
     parser.add_argument("--generations", type=int, default=RECORDED_GENERATIONS,
                         help=f"GA generations per run (default {RECORDED_GENERATIONS}: the budget of the recorded "
-                             "results; the GA's own default is 250)")
+                             f"results; the GA's own default is {TOP_LEVEL_DEFAULTS['generations']})")
 
 
 def floats(text: str) -> tuple[float, ...]:

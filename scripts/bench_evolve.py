@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=TOP_LEVEL_DEFAULTS["seconds"])
     parser.add_argument("--report-at", default="", metavar="GENS",
                         help="comma-separated earlier generations: one more table each, of the best so far then "
-                             "(read from each run's log.csv, so the same runs give every budget)")
+                             "(from each run's trace, so the same runs give every budget)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--smoke", action="store_true", help="tiny budget, for tests")
     parser.add_argument("--out", default="benchmarks/evolve")
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
                 row = {"creature": label, "controller": controller, "seed": seed, "fitness_m": result.fitness,
                        "body_lengths": result.metrics.get("body_lengths", float("nan")), "rollouts": result.rollouts,
                        "wall_seconds": result.wall_seconds,
-                       "at": {g: best_body_lengths_at(run_dir / "log.csv", g) for g in report_at}}
+                       "at": {g: best_body_lengths_at(result.trace, g) for g in report_at}}
                 rows.append(row)
                 print(f"{label:14s} {controller:8s} seed {seed}: {row['body_lengths']:6.2f} body lengths "
                       f"({row['fitness_m']:.3f} m, {time.perf_counter() - t0:.0f} s)", flush=True)
@@ -87,13 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def best_body_lengths_at(log_csv: Path, generation: int) -> float:
-    """The best-so-far body lengths that ``log.csv`` records for ``generation``."""
-    with open(log_csv, newline="") as fh:
-        for record in csv.DictReader(fh):
-            if int(record["generation"]) == generation:
-                return float(record["best_body_lengths"])
-    raise ValueError(f"{log_csv}: no row for generation {generation}")
+def best_body_lengths_at(trace, generation: int) -> float:
+    """The best-so-far body lengths of a run's ``trace`` (its ``log.csv`` rows) at ``generation``."""
+    for record in trace:
+        if record.iteration == generation:
+            return float(record.best_metrics.get("body_lengths", float("nan")))
+    raise ValueError(f"no trace record for generation {generation}")
 
 
 def _cells(rows: list[dict], controllers: list[str], value) -> list[str]:

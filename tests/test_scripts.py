@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,15 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str):
+    """Import ``scripts/<name>.py`` (the scripts import their siblings as top-level modules)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
 
 
 @pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py", "bench_robustness.py", "bench_caps.py"])
@@ -52,11 +62,7 @@ def test_smoke_mode(script, tmp_path):
 def test_the_evolving_benchmarks_keep_the_budget_of_their_recorded_results():
     """bench_robustness and bench_caps evolve for the generations their recorded summaries were made with
     (the GA's default then), not the GA's current default, so the commands in those files still reproduce them."""
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        import bench_args
-    finally:
-        sys.path.remove(str(ROOT / "scripts"))
+    bench_args = _script("bench_args")
     from crawlies.optim.ga import GAConfig
 
     g = bench_args.RECORDED_GENERATIONS
@@ -71,11 +77,7 @@ def test_the_evolving_benchmarks_keep_the_budget_of_their_recorded_results():
 def test_bench_caps_violence_is_the_acceleration_percentile():
     """bench_caps' violence: a node in free fall accelerates at g at every step; one jolt leaves the 99th
     percentile alone."""
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        from bench_caps import violence
-    finally:
-        sys.path.pop(0)
+    violence = _script("bench_caps").violence
     dt, g = 1e-3, 9.81
     t = np.arange(1000) * dt
     fall = np.stack([np.zeros_like(t), -0.5 * g * t**2, np.zeros_like(t)], -1)[:, None, :]
