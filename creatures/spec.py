@@ -12,6 +12,7 @@ take a command in [-1, 1]; claw channels are closed when their command is > 0.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import NoReturn
@@ -19,6 +20,13 @@ from typing import NoReturn
 import numpy as np
 
 FORMAT_VERSION = 1
+
+#: The characters a creature or element name may use: ASCII letters, digits, ``_``, ``.`` and ``-``, starting
+#: with a letter or digit, at most 64 long. Names are shared data that end up in file names, captions, glTF node
+#: names and log lines, so they are kept to a set that is inert in every one of them (no path separators, no
+#: quotes, no control or non-ASCII characters).
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+NAME_RULE = "a name of 1-64 ASCII letters, digits, '_', '.' or '-', starting with a letter or digit"
 
 
 class CreatureFormatError(ValueError):
@@ -243,8 +251,8 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
 
     if spec.dims not in (2, 3):
         fail("creature", "dims", "2 or 3", spec.dims)
-    if not isinstance(spec.name, str) or not spec.name:
-        fail("creature", "name", "a non-empty string", spec.name)
+    if not isinstance(spec.name, str) or not NAME_PATTERN.fullmatch(spec.name):
+        fail("creature", "name", NAME_RULE, spec.name)
     n = len(spec.nodes)
     if n < 1:
         fail("creature", "nodes", "at least one node", n)
@@ -254,8 +262,8 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
     def check_name(element: str, name: str | None) -> None:
         if name is None:
             return
-        if not isinstance(name, str) or not name:
-            fail(element, "name", "a non-empty string", name)
+        if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+            fail(element, "name", NAME_RULE, name)
         if name in names:
             fail(element, "name", f"a unique name (already used by {names[name]})", name)
         names[name] = element
