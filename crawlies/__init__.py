@@ -16,6 +16,7 @@ _LAZY = {
     "Task": "crawlies.kernels.tasks",
     "Evaluator": "crawlies.kernels.evaluate",
     "Trajectory": "crawlies.creatures.trajectory",
+    "gait_report": "crawlies.creatures.gait",
     "compare": "crawlies.optim.compare",
     "CompareConfig": "crawlies.optim.compare",
 }

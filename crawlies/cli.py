@@ -15,7 +15,8 @@ import sys
 from crawlies.render.context import RenderError
 
 #: Subcommand modules, in --help order.
-COMMANDS = ("demo", "evolve", "replay", "render", "show", "creatures", "simulate", "compare", "export", "doctor")
+COMMANDS = ("demo", "evolve", "motions", "replay", "render", "show", "creatures", "simulate", "compare", "export",
+            "gait", "doctor")
 
 
 class UserError(Exception):

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeGuard
 
+from crawlies.run_limits import check_replay_limits, check_run_limits
 from crawlies.runs import (
     BEST_FORMAT_VERSION,
     CheckpointError,
@@ -25,6 +26,7 @@ from crawlies.runs import (
     RunDirectory,
     WriteBehind,
     build_config,
+    read_best_file,
     read_config_file,
     resume_config,
     trace_line,
@@ -146,8 +148,10 @@ def evolve(
 
     Args:
         creature: Built-in name, creature file path, or a :class:`CreatureSpec`.
-        task: Task name (``walk``, ``walk-efficient``, ``jump``, ``climb``, ``reach``) or a task table.
-        controller: ``"opcodes"``, ``"trees"`` or ``"cpg"``.
+        task: Task name (``walk``, ``walk-efficient``, ``jump``, ``climb``, ``reach``, or a natural-gait task:
+            ``natural-walk``, ``run``, ``turn-left``, ``turn-right``), ``NAME:KEY=VALUE...``, or a task table.
+        controller: ``"opcodes"``, ``"trees"``, ``"cpg"`` or ``"gait"`` (legged creatures: one stroke shared by
+            every leg, shifted per leg; :mod:`crawlies.optim.gait_genome`).
         optimizer: ``"ga"``.
         population: Individuals per generation (>= 2).
         generations: Generations after the random initial population.
@@ -263,6 +267,8 @@ def _prepare(spec_given, overrides, *, out, resume, config, ray):
         raise ValueError("ray: expected an island run (islands >= 2); one population runs in this process")
     spec = spec_given if spec_given is not None else _load_creature(cfg)
     problem = _make_problem(cfg, spec)
+    source = str(rundir.config_path) if resume and rundir is not None else str(config or "evolve")
+    check_run_limits(cfg, problem.evaluator, source=source)
     from crawlies.kernels.stability import step_stability
 
     stability = step_stability(spec, problem.evaluator.options)
@@ -342,10 +348,10 @@ def _make_problem(cfg: EvolveConfig, spec: CreatureSpec) -> ControllerProblem:
     from crawlies.optim.problem import ControllerProblem
 
     evaluator = make_evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=cfg.device)
-    if cfg.controller == "cpg":  # with gradients from the differentiable rollout, for the optimizers that use them
-        from crawlies.optim.parameter_problem import CpgParameterProblem
+    if cfg.controller in ("cpg", "gait"):  # with gradients from the differentiable rollout, for the optimizers
+        from crawlies.optim.parameter_problem import CpgParameterProblem  # that use them
 
-        return CpgParameterProblem(evaluator, cpg=cfg.cpg)
+        return CpgParameterProblem(evaluator, cpg=cfg.cpg, controller=cfg.controller, gait=cfg.gait)
     return ControllerProblem(evaluator, cfg.controller, opcodes=cfg.opcodes, trees=cfg.trees, cpg=cfg.cpg)
 
 
@@ -634,7 +640,7 @@ def replay(
         path = path / "best.json"
     source = str(path)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = read_best_file(path)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{source}: invalid JSON: {exc}") from exc
     if not isinstance(doc, dict) or doc.get("kind") != "crawlies-best":
@@ -656,6 +662,7 @@ def replay(
         raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
     if not (isinstance(perturb, int) and perturb >= 0):
         raise ValueError(f"perturb: expected a number of copies >= 0, got {perturb!r}")
+    check_replay_limits(source, fps=fps, perturb=perturb, seconds=seconds)
     check_sigma(sigma)  # checked even without perturb: a bad --sigma is an error, not ignored
     evaluator = make_evaluator(creature, task, options=options, seconds=seconds, device=_available(device))
     trajectory, saved = None, None

@@ -1,4 +1,4 @@
-"""Run directories and experiment configuration for ``crawlies evolve``.
+"""Run directories of ``crawlies evolve``.
 
 A run directory holds::
 
@@ -8,14 +8,22 @@ A run directory holds::
     trace.jsonl              the run's trace: one line per generation, the canonical JSON of its record
     best.json                the best genome so far, with everything needed to replay it
     checkpoints/gen_XXXX.json  the newest few checkpoints, written atomically
+    checkpoints/trace.jsonl  a copy of trace.jsonl, for the checkpoints to fall back on
 
 Checkpoint files are ``{"format_version", "kind": "crawlies-checkpoint", "sha256", "payload"}``; the
 SHA-256 is over the canonical JSON of ``payload`` (sorted keys, no spaces), so a truncated or altered
 file is detected. Since format version 2 a checkpoint does not repeat the trace: its ``run`` holds
 ``trace_count`` (generations so far) and ``trace_sha256`` (the SHA-256 of ``trace.jsonl``'s first
 ``trace_count`` lines), so its size stays the same however long the run (a version-1 checkpoint held the
-whole trace and still reads). This module imports only the standard library at import time (``import crawlies``
-stays fast); the kernels and optimizers load when a configuration is resolved.
+whole trace and still reads). Every checkpoint counts the early lines, so one damaged line there would leave
+no checkpoint usable: the checkpoints' own copy of the trace, written alongside, is then used instead, checked
+against the same SHA-256, and ``trace.jsonl`` is written again from it. Everything here is read as
+:mod:`crawlies.creatures.textfile` says (regular files, byte limits, bounded nesting): a damaged or hostile
+file is a one-line error, and a checkpoint that cannot be read falls back to the one before it.
+
+The experiment configuration is :mod:`crawlies.run_config`'s; its public names are re-exported here. This
+module imports only the standard library at import time (``import crawlies`` stays fast); the kernels and
+optimizers load when a configuration is resolved.
 """
 
 from __future__ import annotations
@@ -28,20 +36,54 @@ import logging
 import math
 import os
 import re
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from crawlies.creatures.format import temp_file_beside
+from crawlies.creatures.limits import LIMITS
+from crawlies.creatures.textfile import DataFileError, decode_text, parse_json, read_data_bytes, read_data_text
+from crawlies.run_config import (
+    LOG_COLUMNS,
+    RESUMABLE_CHANGES,
+    SECTIONS,
+    TOP_LEVEL_DEFAULTS,
+    EvolveConfig,
+    RunOptions,
+    build_config,
+    canonical_json,
+    read_config_file,
+    resume_config,
+)
 
 if TYPE_CHECKING:
-    from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
-    from crawlies.kernels.options import SimOptions
-    from crawlies.kernels.tasks import Task
     from crawlies.optim.base import IterationRecord
-    from crawlies.optim.islands import IslandConfig
+
+__all__ = [
+    "BEST_FORMAT_VERSION",
+    "CHECKPOINT_FORMAT_VERSION",
+    "LOG_COLUMNS",
+    "READABLE_CHECKPOINT_VERSIONS",
+    "RESUMABLE_CHANGES",
+    "SECTIONS",
+    "TOP_LEVEL_DEFAULTS",
+    "WRITE_BEHIND",
+    "CheckpointError",
+    "EvolveConfig",
+    "RunDirectory",
+    "RunOptions",
+    "WriteBehind",
+    "atomic_write_text",
+    "build_config",
+    "canonical_json",
+    "checkpoint_text",
+    "read_best_file",
+    "read_config_file",
+    "read_log",
+    "resume_config",
+    "trace_line",
+    "trace_text",
+]
 
 log = logging.getLogger(__name__)
 
@@ -49,157 +91,7 @@ CHECKPOINT_FORMAT_VERSION = 2
 #: Checkpoint format versions :meth:`RunDirectory.read_checkpoint` reads (1: the trace inside the checkpoint).
 READABLE_CHECKPOINT_VERSIONS = (1, 2)
 BEST_FORMAT_VERSION = 1
-LOG_COLUMNS = ("generation", "best", "median", "mean", "std", "rollouts", "wall_seconds", "best_body_lengths")
-#: Top-level keys of an evolve configuration, with their defaults (``None``: required or automatic).
-TOP_LEVEL_DEFAULTS: dict[str, Any] = {
-    "creature": None,
-    "task": "walk",
-    "controller": "opcodes",
-    "optimizer": "ga",
-    "population": 64,
-    "generations": 250,  # GAConfig.generations (a test keeps the two equal)
-    "seed": 0,
-    "seconds": 10.0,
-    "device": None,
-}
-#: Sections of an evolve configuration besides the optimizers' own (one per registered optimizer).
-SECTIONS = ("opcodes", "trees", "cpg", "sim", "run", "islands")
-#: Keys the top level owns, so an optimizer section may not set them. Each goes into the optimizer's config
-#: field of the same name, or where the config class's ``EVOLVE_KEYS`` says (a dotted path: the gradient
-#: optimizer's ``starts`` and ``iterations``, the hybrid's ``ga.population``).
-_SHARED_OPTIMIZER_KEYS = ("population", "generations")
-#: What may change when a run is resumed (everything else must match the run directory's config).
-RESUMABLE_CHANGES = ("generations", "device")
 _CHECKPOINT_NAME = re.compile(r"^gen_(\d{4,})\.json$")
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    """Run-directory settings (the ``[run]`` section).
-
-    Attributes:
-        checkpoint_every: Write a checkpoint every this many generations (and after the last).
-        keep_checkpoints: Checkpoints kept on disk (older ones are deleted).
-        checkpoint_seconds: Also let at least this much wall time [s] pass between two checkpoints (the
-            first generation's and the last's are always written): for generations that take milliseconds,
-            as on a GPU, where writing every one costs a good part of each. A kill then loses about this
-            long at most (and the generation in progress); ``--resume`` still ends exactly as the uninterrupted
-            run. ``None``: no time limit.
-    """
-
-    checkpoint_every: int = 1
-    keep_checkpoints: int = 3
-    checkpoint_seconds: float | None = None  # None is left out of config.toml, so older runs' digests stand
-
-    def __post_init__(self) -> None:
-        for name in ("checkpoint_every", "keep_checkpoints"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"RunOptions.{name}: expected an integer >= 1, got {v!r}")
-        v = self.checkpoint_seconds
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf):
-            raise ValueError(f"RunOptions.checkpoint_seconds: expected a number of seconds >= 0, got {v!r}")
-
-
-@dataclass(frozen=True)
-class EvolveConfig:
-    """A fully resolved evolve experiment (built by :func:`build_config`; written as ``config.toml``).
-
-    Attributes:
-        creature: Built-in name or creature file path (relative paths resolve against ``base_dir``).
-        task: What fitness measures.
-        controller: ``"opcodes"``, ``"trees"`` or ``"cpg"``.
-        optimizer: A name registered in ``crawlies.optim.OPTIMIZERS``.
-        population: Individuals per generation.
-        generations: Generations after the initial population.
-        seed: Seed of the optimizer's generator.
-        seconds: Evaluation duration [s].
-        device: Warp device, ``None`` for automatic (CUDA when present).
-        optimizer_config: The optimizer's hyperparameters (its section, e.g. ``[ga]``).
-        opcodes, trees, cpg: Genome bounds per controller kind.
-        sim: Physics settings.
-        run: Run-directory settings.
-        islands: Island-model settings (``population`` is then per island); ``None`` for one population.
-        base_dir: Directory relative creature paths are resolved against.
-    """
-
-    creature: str
-    task: Task
-    controller: str
-    optimizer: str
-    population: int
-    generations: int
-    seed: int
-    seconds: float
-    device: str | None
-    optimizer_config: Any
-    opcodes: OpcodeConfig
-    trees: TreeConfig
-    cpg: CpgConfig
-    sim: SimOptions
-    run: RunOptions
-    islands: IslandConfig | None = None
-    base_dir: str = field(default=".", compare=False)
-
-    def to_table(self) -> dict[str, Any]:
-        """The TOML table (``device`` omitted when automatic)."""
-        table: dict[str, Any] = {
-            "creature": self.creature,
-            "controller": self.controller,
-            "optimizer": self.optimizer,
-            "population": self.population,
-            "generations": self.generations,
-            "seed": self.seed,
-            "seconds": self.seconds,
-        }
-        if self.device is not None:
-            table["device"] = self.device
-        table["task"] = _toml_ready(self.task.to_dict())
-        section = asdict(self.optimizer_config)
-        for path in _shared_paths(type(self.optimizer_config)).values():
-            _pop_path(section, path)
-        table[self.optimizer] = _toml_ready(section)
-        for name in ("opcodes", "trees", "cpg", "run"):
-            table[name] = _toml_ready(asdict(getattr(self, name)))
-        if self.islands is not None:  # only then, so one-population digests are unchanged
-            table["islands"] = asdict(self.islands)
-        table["sim"] = _toml_ready(self.sim.to_dict())
-        return table
-
-    def planned_iterations(self) -> int:
-        """Batches after the first that the run evaluates: ``generations``, or for an optimizer whose config
-        says otherwise (the hybrid's refinement steps) its ``planned_iterations()``, an upper bound where
-        an optimizer can stop early."""
-        planned = getattr(self.optimizer_config, "planned_iterations", None)
-        return planned() if callable(planned) and self.islands is None else self.generations
-
-    def log_columns(self) -> tuple[str, ...]:
-        """``log.csv``'s columns: :data:`LOG_COLUMNS`, then an island run's per-island ones."""
-        return LOG_COLUMNS + (self.islands.log_columns() if self.islands is not None else ())
-
-    def to_toml(self) -> str:
-        import tomli_w
-
-        header = "# crawlies evolve: fully resolved configuration (load it with --config)\n"
-        return header + tomli_w.dumps(self.to_table())
-
-    def digest(self) -> str:
-        """SHA-256 of everything that shapes the run's results (not ``generations`` or ``device``)."""
-        table = {k: v for k, v in self.to_table().items() if k not in RESUMABLE_CHANGES}
-        return hashlib.sha256(canonical_json(table).encode()).hexdigest()
-
-
-def _toml_ready(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _toml_ready(v) for k, v in value.items() if v is not None}
-    if isinstance(value, (tuple, list)):
-        return [_toml_ready(v) for v in value]
-    return value
-
-
-def canonical_json(value: Any) -> str:
-    """The canonical JSON a checkpoint's digest is taken over: sorted keys, no spaces."""
-    return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 
 def trace_line(record: IterationRecord) -> str:
@@ -224,236 +116,6 @@ def checkpoint_text(payload: Mapping[str, Any], *, format_version: int = CHECKPO
         "sha256": hashlib.sha256(canonical.encode()).hexdigest(),
     })
     return f'{head[:-1]}, "payload": {canonical}}}\n'
-
-
-# -- configuration -----------------------------------------------------------------------------------------
-def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parse a TOML configuration; raises ``ValueError`` naming the file for syntax errors."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: invalid TOML: {exc}") from exc
-
-
-def _allowed_keys(optimizers: Mapping[str, Any]) -> list[str]:
-    return [*TOP_LEVEL_DEFAULTS, *sorted(optimizers), *SECTIONS]
-
-
-def build_config(
-    table: Mapping[str, Any] | None = None,
-    overrides: Mapping[str, Any] | None = None,
-    *,
-    source: str = "<config>",
-    base_dir: str | os.PathLike[str] = ".",
-) -> EvolveConfig:
-    """Defaults, then ``table`` (a parsed config file), then ``overrides`` (function arguments, CLI flags).
-
-    Raises:
-        ValueError: an unknown key (the message lists the allowed ones), or a value of the wrong kind,
-            naming ``source``, the section and the field.
-    """
-    from crawlies.optim import OPTIMIZERS
-
-    table = dict(table or {})
-    allowed = _allowed_keys(OPTIMIZERS)
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ValueError(f"{source}: unknown key(s) {unknown}; allowed: {allowed}")
-    top = _resolve_top_level(table, overrides or {}, source)
-    return EvolveConfig(
-        creature=top["creature"],
-        task=top["task"],
-        controller=top["controller"],
-        optimizer=top["optimizer"],
-        population=top["population"],
-        generations=top["generations"],
-        seed=top["seed"],
-        seconds=float(top["seconds"]),
-        device=top["device"],
-        base_dir=str(base_dir),
-        islands=_resolve_islands(table.get("islands", {}), (overrides or {}).get("islands"), top, source),
-        **_resolve_sections(table, top, source),
-    )
-
-
-def _resolve_top_level(table: Mapping[str, Any], overrides: Mapping[str, Any], source: str) -> dict[str, Any]:
-    from crawlies.kernels.controllers import CONTROLLER_KINDS
-    from crawlies.kernels.tasks import Task
-    from crawlies.optim import OPTIMIZERS, check_controller
-
-    top = dict(TOP_LEVEL_DEFAULTS)
-    top.update({k: v for k, v in table.items() if k in TOP_LEVEL_DEFAULTS})
-    top.update({k: v for k, v in overrides.items() if v is not None})
-    if top["creature"] is None:
-        raise ValueError(f"{source}: creature: expected a built-in name or a creature file, got none")
-    if top["device"] == "auto":
-        top["device"] = None
-    _check_type(source, "creature", top["creature"], str, "a built-in name or a file path")
-    for key, choices in (("controller", CONTROLLER_KINDS), ("optimizer", tuple(sorted(OPTIMIZERS)))):
-        if top[key] not in choices:
-            raise ValueError(f"{source}: {key}: expected one of {choices}, got {top[key]!r}")
-    try:
-        check_controller(top["optimizer"], top["controller"])
-    except ValueError as exc:
-        raise ValueError(f"{source}: {exc}") from exc
-    for key in ("population", "generations", "seed"):
-        _check_type(source, key, top[key], int, "an integer")
-    if top["seed"] < 0:
-        raise ValueError(f"{source}: seed: expected an integer >= 0, got {top['seed']!r}")
-    _check_type(source, "seconds", top["seconds"], (int, float), "a duration [s]")
-    if not (math.isfinite(top["seconds"]) and top["seconds"] > 0):
-        raise ValueError(f"{source}: seconds: expected a positive duration [s], got {top['seconds']!r}")
-    if top["device"] is not None:
-        _check_type(source, "device", top["device"], str, "a device name such as 'cpu' or 'cuda:0'")
-    if not isinstance(top["task"], Task):
-        if not isinstance(top["task"], (str, dict)):
-            raise ValueError(f"{source}: task: expected a task name or a table, got {top['task']!r}")
-        top["task"] = _construct(source, "task", Task.from_dict, top["task"])
-    return top
-
-
-def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: str) -> dict[str, Any]:
-    """The optimizer's config and the ``opcodes``/``trees``/``cpg``/``sim``/``run`` sections."""
-    from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
-    from crawlies.kernels.options import SimOptions
-    from crawlies.optim import OPTIMIZERS
-    from crawlies.optim.compare_config import build_dataclass
-
-    for name, (config_class, _) in OPTIMIZERS.items():  # unused optimizer sections are validated too
-        _check_optimizer_section(source, name, table.get(name, {}), config_class)
-    name = top["optimizer"]
-    config_class, _ = OPTIMIZERS[name]
-    opt_table = dict(table.get(name, {}))
-    for key, path in _shared_paths(config_class).items():
-        _set_path(opt_table, path, top[key])
-    out = {"optimizer_config": build_dataclass(config_class, opt_table, f"{source}: [{name}]")}
-    for name, cls in (("opcodes", OpcodeConfig), ("trees", TreeConfig), ("cpg", CpgConfig), ("run", RunOptions)):
-        sub = table.get(name, {})
-        _check_section(source, name, sub, cls)
-        out[name] = _construct(source, name, lambda d, cls=cls: cls(**d), _tuples(cls, sub))
-    sim_table = table.get("sim", {})
-    if not isinstance(sim_table, dict):
-        raise ValueError(f"{source}: [sim]: expected a table, got {sim_table!r}")
-    out["sim"] = _construct(source, "sim", SimOptions.from_dict, sim_table)
-    return out
-
-
-def _resolve_islands(section: Any, given: Mapping[str, Any] | None, top: Mapping[str, Any], source: str):
-    """The ``[islands]`` section with ``given`` (non-None values win) on top; ``None`` for one population."""
-    from crawlies.optim.islands import IslandConfig
-
-    _check_section(source, "islands", section, IslandConfig)
-    merged = {**section, **{k: v for k, v in (given or {}).items() if v is not None}}
-    if not merged:
-        return None
-    if "count" not in merged:
-        raise ValueError(f"{source}: [islands]: count: expected the number of islands, got none")
-    islands = _construct(source, "islands", lambda d: IslandConfig(**d), merged)
-    _construct(source, "islands", lambda c: c.check_run(top["optimizer"], top["population"]), islands)
-    return islands if islands.count > 1 else None
-
-
-def _check_type(source: str, key: str, value: Any, types, expected: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, types):
-        raise ValueError(f"{source}: {key}: expected {expected}, got {value!r}")
-
-
-def _shared_paths(config_class) -> dict[str, tuple[str, ...]]:
-    """Top-level key -> field path in the optimizer's config (``EVOLVE_KEYS``, else the field of that name)."""
-    declared = getattr(config_class, "EVOLVE_KEYS", {})
-    return {key: tuple(declared.get(key, key).split(".")) for key in _SHARED_OPTIMIZER_KEYS}
-
-
-def _set_path(table: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
-    """Set ``value`` at ``path`` in ``table``, copying (never mutating) the nested tables on the way."""
-    inner = table
-    for part in path[:-1]:
-        inner[part] = dict(inner.get(part, {}))
-        inner = inner[part]
-    inner[path[-1]] = value
-
-
-def _pop_path(table: dict[str, Any], path: tuple[str, ...]) -> None:
-    for part in path[:-1]:
-        table = table.get(part, {})
-    table.pop(path[-1], None)
-
-
-def _check_optimizer_section(source: str, name: str, table: Any, cls) -> None:
-    """An optimizer's section: known keys only, and none of those that the top level sets."""
-    paths = _shared_paths(cls)
-    if isinstance(table, dict):
-        for key, path in paths.items():
-            inner: Any = table
-            for part in path[:-1]:
-                inner = inner.get(part, {}) if isinstance(inner, dict) else {}
-            if isinstance(inner, dict) and path[-1] in inner and path != (key,):
-                raise ValueError(f"{source}: [{name}]: {'.'.join(path)}: set by the top-level {key} "
-                                 f"({', '.join(_SHARED_OPTIMIZER_KEYS)} are top-level keys)")
-    _check_section(source, name, table, cls, exclude=[p[0] for p in paths.values() if len(p) == 1])
-
-
-def _check_section(source: str, name: str, table: Any, cls, *, exclude: Sequence[str] = ()) -> None:
-    if not isinstance(table, dict):
-        raise ValueError(f"{source}: [{name}]: expected a table, got {table!r}")
-    allowed = [f.name for f in fields(cls) if f.init and f.name not in exclude]
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        hint = f" ({', '.join(exclude)} are top-level keys)" if set(unknown) & set(exclude) else ""
-        raise ValueError(f"{source}: [{name}]: unknown key(s) {unknown}{hint}; allowed: {allowed}")
-
-
-def _tuples(cls, table: Mapping[str, Any]) -> dict[str, Any]:
-    # TOML has arrays, the frozen configs have tuples.
-    out = dict(table)
-    for f in fields(cls):
-        if f.name in out and isinstance(out[f.name], list) and "tuple" in str(f.type):
-            out[f.name] = tuple(out[f.name])
-    return out
-
-
-def _construct(source: str, section: str, factory, data):
-    try:
-        return factory(data)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{source}: [{section}]: {exc}") from exc
-
-
-def resume_config(stored: EvolveConfig, overrides: Mapping[str, Any], *, source: str) -> EvolveConfig:
-    """The stored run config with ``overrides`` applied: only :data:`RESUMABLE_CHANGES` may differ."""
-    from dataclasses import replace
-
-    changes: dict[str, Any] = {}
-    for key, value in overrides.items():
-        if value is None:
-            continue
-        current = getattr(stored, key)
-        if key == "islands":
-            base = asdict(current) if current is not None else {}
-            value = _resolve_islands(base, value, {"optimizer": stored.optimizer, "population": stored.population},
-                                     source)
-        if key == "task" and not isinstance(value, type(current)):
-            from crawlies.kernels.tasks import Task
-
-            value = Task.from_dict(value)
-        if key in RESUMABLE_CHANGES:
-            changes[key] = value
-        elif value != current:
-            raise ValueError(
-                f"{source}: {key}: the run was started with {current!r}, got {value!r} "
-                f"(only {', '.join(RESUMABLE_CHANGES)} may change on --resume)"
-            )
-    if "generations" in changes:
-        from crawlies.optim.compare_config import build_dataclass
-
-        path = _shared_paths(type(stored.optimizer_config))["generations"]
-        update: dict[str, Any] = {}
-        _set_path(update, path, changes["generations"])
-        changes["optimizer_config"] = build_dataclass(type(stored.optimizer_config), update,
-                                                      f"{source}: [{stored.optimizer}]", base=stored.optimizer_config)
-    return replace(stored, **changes)
 
 
 # -- files ------------------------------------------------------------------------------------------------
@@ -496,6 +158,10 @@ class CheckpointError(ValueError):
     """A checkpoint file cannot be used; the message names the file and why."""
 
 
+#: What :func:`~crawlies.creatures.format.temp_file_beside` names a temporary file: ``.<name>.<12 hex>.tmp``.
+_TEMP_NAME = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp$")
+
+
 class RunDirectory:
     """The files of one run (see the module docstring)."""
 
@@ -507,9 +173,13 @@ class RunDirectory:
         self.trace_path = self.path / "trace.jsonl"
         self.best_path = self.path / "best.json"
         self.checkpoint_dir = self.path / "checkpoints"
+        #: The copy of ``trace.jsonl`` that checkpoints fall back on when ``trace.jsonl`` is damaged.
+        self.trace_copy_path = self.checkpoint_dir / "trace.jsonl"
         #: ``log.csv``'s columns; :meth:`write_config` sets them from the configuration.
         self.log_columns: tuple[str, ...] = LOG_COLUMNS
-        self._trace_lines: list[bytes] | None = None  # trace.jsonl as read once for resuming, split in lines
+        # trace.jsonl and its copy as read once for resuming: their complete lines, or why they are unreadable
+        self._trace_lines: dict[Path, list[bytes] | str] = {}
+        self._trace_copy_used = False
 
     def holds_run(self) -> bool:
         return self.config_path.exists()
@@ -530,8 +200,29 @@ class RunDirectory:
         self.checkpoint_dir.mkdir(parents=True, exist_ok=True)
 
     def write_config(self, config: EvolveConfig) -> Path:
+        """Write ``config.toml``: the first write of a run started or resumed here, so it first removes the
+        temporary files that killed writes left (:meth:`remove_stale_temp_files`)."""
+        self.remove_stale_temp_files()
         self.log_columns = config.log_columns()
         return atomic_write_text(self.config_path, config.to_toml())
+
+    def remove_stale_temp_files(self) -> list[Path]:
+        """Delete the temporary files of atomic writes (``.<name>.<12 hex>.tmp``, this package's naming only) in
+        the directory and ``checkpoints/``: a run writes nowhere else, and one that opens the directory has
+        no write in flight, so any there is what a killed write left. Returns those deleted."""
+        removed = []
+        for directory in (self.path, self.checkpoint_dir):
+            try:
+                entries = list(os.scandir(directory))
+            except OSError:  # not there (yet)
+                continue
+            for entry in entries:
+                if _TEMP_NAME.match(entry.name) and entry.is_file(follow_symlinks=False):
+                    Path(entry.path).unlink(missing_ok=True)
+                    removed.append(Path(entry.path))
+        if removed:
+            log.info("%s: removed %d temporary file(s) of interrupted writes", self.path, len(removed))
+        return removed
 
     # -- log.csv --------------------------------------------------------------------------------------
     def write_log(self, records: Sequence[IterationRecord]) -> Path:
@@ -552,48 +243,76 @@ class RunDirectory:
 
     # -- trace.jsonl ----------------------------------------------------------------------------------
     def write_trace(self, lines: Sequence[str]) -> Path:
-        """Rewrite ``trace.jsonl`` with exactly these lines (:func:`trace_line` of each record; at the start
-        and on resume)."""
-        self._trace_lines = None
+        """Rewrite ``trace.jsonl`` and its copy in ``checkpoints/`` with exactly these lines (:func:`trace_line`
+        of each record; at the start and on resume, which so repairs a damaged one)."""
+        self._trace_lines = {}
+        self.checkpoint_dir.mkdir(exist_ok=True)  # it may have been deleted: the run then starts over
+        atomic_write_text(self.trace_copy_path, trace_text(lines))
         return atomic_write_text(self.trace_path, trace_text(lines))
 
     def append_trace(self, lines: Sequence[str]) -> None:
-        """Append lines to ``trace.jsonl``; :meth:`save_checkpoint` makes them durable before a checkpoint
-        that counts them (a line no checkpoint counts yet is not needed to resume)."""
-        self._trace_lines = None
-        with open(self.trace_path, "a", encoding="utf-8", newline="\n") as fh:
-            fh.write(trace_text(lines))
+        """Append lines to ``trace.jsonl`` and its copy; :meth:`save_checkpoint` makes them durable before a
+        checkpoint that counts them (a line no checkpoint counts yet is not needed to resume)."""
+        self._trace_lines = {}
+        text = trace_text(lines)
+        for path in (self.trace_path, self.trace_copy_path):
+            with open(path, "a", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
 
     def _sync_trace(self) -> None:
+        """fsync ``trace.jsonl`` (not its copy: the copy guards against a damaged file, not a lost disk cache,
+        and a second fsync would cost each checkpoint about 4 ms more on a plain disk)."""
         if self.trace_path.exists():
             with open(self.trace_path, "rb+") as fh:
                 os.fsync(fh.fileno())
 
+    def _read_trace(self, path: Path) -> list[bytes] | str:
+        """The complete lines of ``path`` (read once), or why it cannot be read."""
+        if path not in self._trace_lines:
+            try:
+                data = read_data_bytes(path, limit=LIMITS.trace_bytes, limit_name="limits.trace_bytes")
+                self._trace_lines[path] = data.split(b"\n")[:-1]
+            except (OSError, DataFileError) as exc:
+                self._trace_lines[path] = f"{path} is unreadable ({exc})"
+        return self._trace_lines[path]
+
+    def _matching_trace(self, path: Path, count: int, digest: str) -> list[bytes] | str:
+        """The first ``count`` lines of ``path`` if their SHA-256 is ``digest``, else why not."""
+        lines = self._read_trace(path)
+        if isinstance(lines, str):
+            return lines
+        if len(lines) < count:
+            return f"{path} holds {len(lines)} of its {count} generations (truncated)"
+        lines = lines[:count]
+        if hashlib.sha256(b"".join(line + b"\n" for line in lines)).hexdigest() != digest:
+            return f"{path} is corrupt (its first {count} lines do not match the checkpoint's SHA-256)"
+        return lines
+
     def _checkpoint_trace(self, path: Path, run: Mapping[str, Any]) -> list[Any]:
         """The trace a version-2 checkpoint counts: the first ``trace_count`` lines of ``trace.jsonl``, checked
-        against its ``trace_sha256``; raises :class:`CheckpointError` when they are missing or differ."""
+        against its ``trace_sha256``, or where those do not match, of the copy in ``checkpoints/`` (every
+        checkpoint counts the early lines, so one damaged line there would otherwise leave none usable);
+        raises :class:`CheckpointError` when neither matches."""
         count, digest = run.get("trace_count"), run.get("trace_sha256")
         if isinstance(count, bool) or not isinstance(count, int) or count < 0 or not isinstance(digest, str):
             raise CheckpointError(f"checkpoint {path}: expected trace_count (an integer >= 0) and trace_sha256")
-        if self._trace_lines is None:
+        copy = [self.trace_copy_path] if self.trace_copy_path.exists() else []  # none from before the copy
+        reasons: list[str] = []
+        for source in [self.trace_path, *copy]:
+            lines = self._matching_trace(source, count, digest)
+            if isinstance(lines, str):
+                reasons.append(lines)
+                continue
+            if reasons and not self._trace_copy_used:
+                self._trace_copy_used = True
+                log.warning("%s; its copy %s matches checkpoint %s, so the run resumes with it (and trace.jsonl "
+                            "is written again from it)", reasons[0], source, path.name)
             try:
-                self._trace_lines = self.trace_path.read_bytes().split(b"\n")[:-1]  # the complete lines
-            except OSError as exc:
-                raise CheckpointError(f"checkpoint {path}: its trace {self.trace_path} is unreadable ({exc})") from exc
-        lines = self._trace_lines[:count]
-        if len(lines) < count:
-            raise CheckpointError(
-                f"checkpoint {path}: {self.trace_path} holds {len(lines)} of its {count} generations (truncated)"
-            )
-        if hashlib.sha256(b"".join(line + b"\n" for line in lines)).hexdigest() != digest:
-            raise CheckpointError(
-                f"checkpoint {path}: {self.trace_path} is corrupt (its first {count} lines do not match the "
-                "checkpoint's SHA-256)"
-            )
-        try:
-            return [json.loads(line) for line in lines]
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:  # only if the digest was forged
-            raise CheckpointError(f"checkpoint {path}: {self.trace_path} is unreadable ({exc})") from exc
+                return [parse_json(decode_text(line, source=f"{source}: line {k + 1}"),
+                                   source=f"{source}: line {k + 1}") for k, line in enumerate(lines)]
+            except DataFileError as exc:  # only if the digest was forged
+                raise CheckpointError(f"checkpoint {path}: {exc}") from None
+        raise CheckpointError(f"checkpoint {path}: {'; '.join(reasons)}")
 
     # -- checkpoints ----------------------------------------------------------------------------------
     def checkpoint_path(self, generation: int) -> Path:
@@ -618,6 +337,7 @@ class RunDirectory:
         docstring): by generation 200 of 256 genomes the trace was 40 % of a checkpoint, and it kept growing."""
         text = checkpoint_text({**payload, "generation": generation})
         self._sync_trace()
+        self.checkpoint_dir.mkdir(exist_ok=True)
         path = atomic_write_text(self.checkpoint_path(generation), text)
         for _, old in self.checkpoints()[:-keep]:
             old.unlink(missing_ok=True)
@@ -625,11 +345,12 @@ class RunDirectory:
 
     def read_checkpoint(self, path: Path) -> dict[str, Any]:
         """The payload of one checkpoint, its ``run`` with the ``trace`` (a version-2 checkpoint's read from
-        ``trace.jsonl``); raises :class:`CheckpointError` naming the file and the problem."""
+        ``trace.jsonl``); raises :class:`CheckpointError` naming the file and the problem (a file that is not
+        a regular one, too large, not UTF-8 or nested too deeply is unreadable, as a truncated one is)."""
         try:
-            body = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise CheckpointError(f"checkpoint {path} is unreadable ({exc})") from exc
+            body = parse_json(read_data_text(path), source=str(path), depth=LIMITS.genome_nesting_depth)
+        except (OSError, DataFileError) as exc:
+            raise CheckpointError(f"checkpoint {path} is unreadable ({str(exc).removeprefix(f'{path}: ')})") from exc
         if not isinstance(body, dict) or body.get("kind") != "crawlies-checkpoint":
             raise CheckpointError(f"checkpoint {path} is not a crawlies checkpoint")
         version = body.get("format_version")
@@ -656,7 +377,13 @@ class RunDirectory:
 
     # -- best.json ------------------------------------------------------------------------------------
     def write_best(self, best: Mapping[str, Any]) -> Path:
-        return atomic_write_text(self.best_path, json.dumps(best, indent=2) + "\n")
+        """Write ``best.json``, its ``score`` in sorted key order: the best metrics of a resumed run come from
+        its checkpoint, whose canonical JSON sorts them, so only a fixed order makes a resumed run's file the
+        same bytes as the uninterrupted run's."""
+        doc = dict(best)
+        if isinstance(doc.get("score"), Mapping):
+            doc["score"] = dict(sorted(doc["score"].items()))
+        return atomic_write_text(self.best_path, json.dumps(doc, indent=2) + "\n")
 
 
 _Write = tuple[Callable[..., Any], tuple[Any, ...], dict[str, Any]]
@@ -751,7 +478,14 @@ def _log_row(r: IterationRecord, columns: Sequence[str] = LOG_COLUMNS) -> list[s
     ]
 
 
+def read_best_file(path: str | os.PathLike[str]) -> Any:
+    """Parse a ``best.json`` as :mod:`~crawlies.creatures.textfile` reads data (a regular file, within
+    ``LIMITS.file_bytes``, UTF-8, nested at most ``LIMITS.genome_nesting_depth`` levels); raises ``ValueError``
+    naming the file (``FileNotFoundError`` when there is none)."""
+    return parse_json(read_data_text(path), source=str(path), depth=LIMITS.genome_nesting_depth)
+
+
 def read_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:
     """Rows of a ``log.csv`` as dicts of strings (column -> text)."""
-    with open(path, encoding="utf-8", newline="") as fh:
-        return list(csv.DictReader(fh))
+    return list(csv.DictReader(io.StringIO(read_data_text(path, limit=LIMITS.trace_bytes,
+                                                          limit_name="limits.trace_bytes"), newline="")))

@@ -1,4 +1,5 @@
-"""Creature morphologies: specs, the builder API, the file format and the built-in library (NumPy only)."""
+"""Creature morphologies and their motion: specs, the builder API, the file format, the built-in library, and the
+gait analysis of recorded trajectories (NumPy only)."""
 
 from crawlies.creatures.builder import CreatureBuilder
 from crawlies.creatures.format import (
@@ -9,6 +10,7 @@ from crawlies.creatures.format import (
     spec_from_dict,
     spec_to_dict,
 )
+from crawlies.creatures.gait import FootReport, GaitReport, gait_report
 from crawlies.creatures.library import BUILTIN_CREATURES, chain, legged, radial
 from crawlies.creatures.spec import (
     FORMAT_VERSION,
@@ -32,9 +34,12 @@ __all__ = [
     "CreatureFormatError",
     "CreatureInfo",
     "CreatureSpec",
+    "FootReport",
+    "GaitReport",
     "Muscle",
     "Node",
     "chain",
+    "gait_report",
     "legged",
     "list_creatures",
     "load_creature",

@@ -236,8 +236,10 @@ class CreatureBuilder:
 
     def _spring_defaults(self, i, j, stiffness, damping, rest_length, fraction):
         self._check_index(i, j)
-        pi, pj = np.array(self._nodes[i].position), np.array(self._nodes[j].position)
-        length = norm(pi - pj) if rest_length is None else float(rest_length)
+        if rest_length is None:
+            length = norm(np.array(self._nodes[i].position) - np.array(self._nodes[j].position))
+        else:  # a file's springs give theirs: no arrays to build, which shows on large bodies
+            length = float(rest_length)
         m = _reduced_mass(self._nodes[i].mass, self._nodes[j].mass)
         k = fraction * BONE_STIFFNESS_PER_KG * m if stiffness is None else float(stiffness)
         c = _default_damping(k, m) if damping is None else float(damping)

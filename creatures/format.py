@@ -34,7 +34,6 @@ import dataclasses
 import json
 import os
 import secrets
-import tomllib
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -50,6 +49,7 @@ from crawlies.creatures.spec import (
     Node,
     validate_spec,
 )
+from crawlies.creatures.textfile import DataFileError, check_data, parse_json, parse_toml, read_data_text
 
 #: File suffixes :func:`load_creature` and :func:`save_creature` understand.
 SUFFIXES = (".toml", ".json")
@@ -251,24 +251,27 @@ def _reject_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 
 def read_creature_file(path: str | os.PathLike[str]) -> CreatureSpec:
-    """Load and validate one ``.toml`` or ``.json`` creature file.
+    """Load and validate one ``.toml`` or ``.json`` creature file (read as :mod:`~crawlies.creatures.textfile`
+    says: a regular file within ``LIMITS.file_bytes``, UTF-8, nested at most ``LIMITS.nesting_depth`` levels,
+    no control characters in its strings).
 
     Raises:
         FileNotFoundError: the file does not exist.
-        CreatureFormatError: unknown suffix, malformed syntax or content; the message names the file.
+        CreatureFormatError: unknown suffix, not a regular file, too large, not UTF-8, malformed syntax or
+            content; the message names the file.
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         raise CreatureFormatError(f"{path}: expected a file ending in {' or '.join(SUFFIXES)}, got {path.suffix!r}")
-    raw = path.read_bytes()
     try:
+        text = read_data_text(path)
         if suffix == ".toml":
-            data = tomllib.loads(raw.decode("utf-8"))
+            data = parse_toml(text, source=str(path))
         else:
-            data = json.loads(raw.decode("utf-8"), object_pairs_hook=_reject_duplicate_keys)
-    except (tomllib.TOMLDecodeError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
-        raise CreatureFormatError(f"{path}: invalid {suffix[1:].upper()}: {exc}") from exc
+            data = parse_json(text, source=str(path), object_pairs_hook=_reject_duplicate_keys)
+    except DataFileError as exc:
+        raise CreatureFormatError(str(exc)) from None
     return spec_from_dict(data, source=str(path))
 
 
@@ -332,6 +335,10 @@ def save_creature(spec: CreatureSpec, path: str | os.PathLike[str], *, header: s
     if header and suffix != ".toml":
         raise ValueError(f"{path}: header: expected no header for a JSON file (JSON has no comments)")
     validate_spec(spec, source=str(path))
+    try:  # what loading would refuse is not written (a description with a control character)
+        check_data(spec_to_dict(spec), source=str(path))
+    except DataFileError as exc:
+        raise CreatureFormatError(str(exc)) from None
     text = "".join(f"# {line}\n" for line in header.splitlines()) + creature_file_text(spec, suffix)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = temp_file_beside(path)

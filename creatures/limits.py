@@ -11,9 +11,9 @@ The module is in ``creatures/`` because that is the package's lowest layer: ever
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 
-__all__ = ["LIMITS", "InputLimitError", "Limits", "check_count", "check_number"]
+__all__ = ["COUNT_FIELDS", "LIMITS", "InputLimitError", "Limits", "check_count", "check_fields", "check_number"]
 
 
 class InputLimitError(ValueError):
@@ -26,8 +26,15 @@ class Limits:
 
     #: Bytes of a creature, config, ``best.json`` or checkpoint file read as text.
     file_bytes: int = 64 * 2**20
+    #: Bytes of a run's ``trace.jsonl`` read to resume it (about 350 bytes a generation: ~3 million generations).
+    trace_bytes: int = 2**30
+    #: Bytes of a trajectory ``.npz`` or a ``.glb`` read to render or export it, and of its arrays decompressed.
+    array_bytes: int = 4 * 2**30
     #: Nesting depth of tables/arrays in a TOML or JSON file (a creature file needs 3).
     nesting_depth: int = 32
+    #: Nesting depth of a file that holds genomes (``best.json``, a checkpoint): an expression tree nests one
+    #: level per node depth (up to :attr:`tree_depth`) inside the file's own dozen levels.
+    genome_nesting_depth: int = 192
     #: Point masses in one creature.
     node_count: int = 200_000
     #: Bones + muscles + angular springs + claws in one creature.
@@ -48,6 +55,18 @@ class Limits:
     image_side: int = 8_192
     #: Simulated seconds of one evaluation.
     seconds: float = 3_600.0
+    #: Time steps of one evaluation (seconds / dt: a tiny dt is a run that never ends).
+    steps: int = 100_000_000
+    #: Rollouts of one comparison run (its ``budget``; at most :attr:`generations`, which it fills in).
+    budget: int = 10_000_000
+    #: Budget checkpoints of one comparison run in ``results.csv``.
+    checkpoints: int = 100_000
+    #: Processes running at once (each a full evaluator).
+    workers: int = 1_024
+    #: Slots of an op-code program, nodes of an expression tree, the tree interpreter's stack.
+    genome_size: int = 4_096
+    #: Depth of an expression tree (trees are walked recursively).
+    tree_depth: int = 128
 
 
 LIMITS = Limits()
@@ -87,3 +106,33 @@ def check_number(value: object, *, name: str, limit: float, minimum: float = 0.0
     if number > limit:
         raise InputLimitError(f"{name}: {number:g} is past the limit of {limit:g}")
     return number
+
+
+#: Integer fields of configuration dataclasses (optimizer sections, genome bounds), by name, and the field of
+#: :data:`LIMITS` each is checked against by :func:`check_fields`.
+COUNT_FIELDS: dict[str, str] = {
+    **dict.fromkeys(("population", "starts", "nlopt_population", "refine_count", "elite_count", "tournament_size",
+                     "migrants"), "population"),
+    **dict.fromkeys(("generations", "iterations", "maxeval", "refine_every", "refine_steps", "max_resampling",
+                     "crossover_tries", "migration_interval", "checkpoint_every", "keep_checkpoints"),
+                    "generations"),
+    **dict.fromkeys(("min_ops", "max_ops", "max_shift", "max_hold", "max_size", "stack_size"), "genome_size"),
+    **dict.fromkeys(("max_depth", "init_depth"), "tree_depth"),
+}
+
+
+def check_fields(config: object, *, source: str) -> None:
+    """Check every :data:`COUNT_FIELDS` field of the dataclass ``config`` and of the dataclasses inside it.
+
+    ``None`` (automatic) passes; lower bounds are the dataclasses' own business. Raises
+    :class:`InputLimitError` naming ``source`` and the dotted field, e.g. ``"cfg.toml: [ga].population"``.
+    """
+    if not is_dataclass(config) or isinstance(config, type):
+        return
+    for f in fields(config):
+        value = getattr(config, f.name)
+        where = f"{source}.{f.name}"
+        if is_dataclass(value) and not isinstance(value, type):
+            check_fields(value, source=where)
+        elif f.name in COUNT_FIELDS and value is not None:
+            check_count(value, name=where, limit=getattr(LIMITS, COUNT_FIELDS[f.name]), minimum=0)

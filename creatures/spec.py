@@ -236,128 +236,259 @@ class CreatureSpec:
         return (self.rest_positions * m[:, None]).sum(axis=0) / m.sum()
 
 
+#: The range a field's value must lie in. Far beyond any real creature, yet narrow enough that the float32 kernels
+#: stay finite: a mass of 1e-300 is 0 in float32 (the kernel divides by it), a damping of 1e200 is inf, a radius of
+#: 1e30 m buries the node that deep, and every such file fails at its first step. Within them a force (stiffness ×
+#: stretch, damping × speed) or an acceleration (force × dt / mass) stays far below float32's 3.4e38.
+@dataclass(frozen=True)
+class FieldRange:
+    """``low < value <= high`` (``low <= value`` with ``low_inclusive``), in ``unit``."""
+
+    low: float
+    high: float
+    unit: str = ""
+    low_inclusive: bool = False
+
+    def text(self) -> str:
+        """The range as a phrase, e.g. ``"in (0, 1e+15] N/m"``."""
+        unit = f" {self.unit}" if self.unit else ""
+        return f"in {'[' if self.low_inclusive else '('}{self.low:g}, {self.high:g}]{unit}"
+
+
+#: Allowed ranges per element kind and field; every node coordinate lies in ``COORDINATE_RANGE``.
+FIELD_RANGES: dict[str, dict[str, FieldRange]] = {
+    "node": {"mass": FieldRange(1e-9, 1e9, "kg", True), "radius": FieldRange(0.0, 1e3, "m"),
+             "friction": FieldRange(0.0, 1e3, "", True)},
+    "spring": {"rest_length": FieldRange(0.0, 1e6, "m"), "stiffness": FieldRange(0.0, 1e15, "N/m"),
+               "damping": FieldRange(0.0, 1e15, "N s/m", True), "min_ratio": FieldRange(0.0, 1.0),
+               "max_ratio": FieldRange(1.0, 1e3, "", True), "time_constant": FieldRange(0.0, 1e6, "s")},
+    "angular_spring": {"target": FieldRange(-1e3, 1e3, "rad", True), "stiffness": FieldRange(0.0, 1e15, "N m/rad"),
+                       "damping": FieldRange(0.0, 1e15, "N m s/rad", True), "range": FieldRange(0.0, 1e3, "rad", True)},
+    "claw": {"strength": FieldRange(0.0, 1e15, "N"), "stiffness": FieldRange(0.0, 1e15, "N/m"),
+             "damping": FieldRange(0.0, 1e15, "N s/m", True)},
+}
+COORDINATE_RANGE = FieldRange(-1e6, 1e6, "m", True)
+#: Why, in messages about a value outside its range.
+RANGE_REASON = "beyond it a value is not physical, or overflows the float32 simulator"
+#: Nodes nearer than this [m] count as coincident: every spring direction between them is undefined.
+COINCIDENT_DISTANCE = 1e-6
+
+
 def _finite(value: float) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+class _Checker:
+    """The checks of :func:`validate_spec`, each raising :class:`CreatureFormatError` on the first problem."""
+
+    def __init__(self, source: str, node_count: int) -> None:
+        self.source, self.node_count = source, node_count
+        self.names: dict[str, str] = {}
+
+    def fail(self, element: str, fld: str, expected: str, actual: object) -> NoReturn:
+        raise CreatureFormatError(f"{self.source}: {element}: field '{fld}': expected {expected}, got {actual!r}")
+
+    def within(self, element: str, kind: str, fld: str, value: object) -> None:
+        """A finite number in ``FIELD_RANGES[kind][fld]``; the sign is checked before the range."""
+        span = FIELD_RANGES[kind][fld]
+        if not _finite(value):  # type: ignore[arg-type]
+            self.fail(element, fld, "a finite number", value)
+        number = float(value)  # type: ignore[arg-type]
+        if span.low == 0.0 and (number < 0.0 or (number == 0.0 and not span.low_inclusive)):
+            self.fail(element, fld, "a number >= 0" if span.low_inclusive else "a positive number", value)
+        if number > span.high or number < span.low or (number == span.low and not span.low_inclusive):
+            self.fail(element, fld, f"a value {span.text()} ({RANGE_REASON})", value)
+
+    def cap(self, element: str, fld: str, value: object) -> None:
+        """A force or torque cap: positive, and ``inf`` for none."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
+            self.fail(element, fld, "a positive number (inf for no limit)", value)
+
+    def index(self, element: str, fld: str, value: object) -> None:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < self.node_count:
+            self.fail(element, fld, f"a node index in [0, {self.node_count - 1}]", value)
+
+    def name(self, element: str, name: str | None) -> None:
+        if name is None:
+            return
+        if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+            self.fail(element, "name", NAME_RULE, name)
+        if name in self.names:
+            self.fail(element, "name", f"a unique name (already used by {self.names[name]})", name)
+        self.names[name] = element
 
 
 def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureSpec:
     """Check a spec's invariants; raise :class:`CreatureFormatError` naming source, element and field.
 
+    Every value must lie in its :data:`FIELD_RANGES` entry. The cost grows as n log n in the element count (the
+    coincident-node check sorts the nodes into a grid).
+
     Returns the spec unchanged so it can be used inline.
     """
-
-    def fail(element: str, fld: str, expected: str, actual: object) -> NoReturn:
-        raise CreatureFormatError(f"{source}: {element}: field '{fld}': expected {expected}, got {actual!r}")
-
+    check = _Checker(source, len(spec.nodes))
     if spec.dims not in (2, 3):
-        fail("creature", "dims", "2 or 3", spec.dims)
+        check.fail("creature", "dims", "2 or 3", spec.dims)
     if not isinstance(spec.name, str) or not NAME_PATTERN.fullmatch(spec.name):
-        fail("creature", "name", NAME_RULE, spec.name)
-    n = len(spec.nodes)
-    if n < 1:
-        fail("creature", "nodes", "at least one node", n)
+        check.fail("creature", "name", NAME_RULE, spec.name)
+    if check.node_count < 1:
+        check.fail("creature", "nodes", "at least one node", check.node_count)
+    _check_nodes(spec, check)
+    edges = _check_springs(spec, check)
+    edges.extend(_check_angular_springs(spec, check))
+    _check_claws(spec, check)
+    _check_connected(spec, edges, check.fail)
+    return spec
 
-    names: dict[str, str] = {}
 
-    def check_name(element: str, name: str | None) -> None:
-        if name is None:
-            return
-        if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-            fail(element, "name", NAME_RULE, name)
-        if name in names:
-            fail(element, "name", f"a unique name (already used by {names[name]})", name)
-        names[name] = element
-
-    def positive(element: str, fld: str, value: object, *, allow_zero: bool = False) -> None:
-        if not _finite(value):  # type: ignore[arg-type]
-            fail(element, fld, "a finite number", value)
-        if value < 0 or (value == 0 and not allow_zero):  # type: ignore[operator]
-            fail(element, fld, "a number >= 0" if allow_zero else "a positive number", value)
-
-    def limit(element: str, fld: str, value: object) -> None:
-        """A force or torque cap: positive, and ``inf`` for none."""
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
-            fail(element, fld, "a positive number (inf for no limit)", value)
-
-    def index(element: str, fld: str, value: object) -> None:
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < n:
-            fail(element, fld, f"a node index in [0, {n - 1}]", value)
-
+def _check_nodes(spec: CreatureSpec, check: _Checker) -> None:
     for k, node in enumerate(spec.nodes):
         el = f"node {k}" + (f" ({node.name!r})" if node.name else "")
         pos = node.position
         if len(pos) != 3 or not all(_finite(c) for c in pos):
-            fail(el, "position", "three finite numbers", pos)
+            check.fail(el, "position", "three finite numbers", pos)
+        if not all(COORDINATE_RANGE.low <= c <= COORDINATE_RANGE.high for c in pos):
+            check.fail(el, "position", f"coordinates {COORDINATE_RANGE.text()} ({RANGE_REASON})", pos)
         if spec.dims == 2 and pos[2] != 0.0:
-            fail(el, "position", "z == 0 for a 2D creature", pos[2])
-        positive(el, "mass", node.mass)
-        positive(el, "radius", node.radius)
-        positive(el, "friction", node.friction, allow_zero=True)
-        check_name(el, node.name)
+            check.fail(el, "position", "z == 0 for a 2D creature", pos[2])
+        for fld in ("mass", "radius", "friction"):
+            check.within(el, "node", fld, getattr(node, fld))
+        check.name(el, node.name)
+    pair = coincident_pair(spec.rest_positions, COINCIDENT_DISTANCE)
+    if pair is not None:
+        first, other = pair
+        check.fail(f"node {other}", "position", f"a position distinct from node {first}",
+                   tuple(spec.nodes[other].position))
 
-    rest = spec.rest_positions
-    # Coincident nodes make every spring direction between them undefined.
-    for k in range(n):
-        d = np.linalg.norm(rest[k + 1 :] - rest[k], axis=1)
-        close = np.nonzero(d < 1e-6)[0]
-        if close.size:
-            other = k + 1 + int(close[0])
-            fail(f"node {other}", "position", f"a position distinct from node {k}", tuple(rest[other].tolist()))
 
+def _check_springs(spec: CreatureSpec, check: _Checker) -> list[tuple[int, int]]:
     edges: list[tuple[int, int]] = []
     springs: tuple[tuple[str, Sequence[Bone | Muscle]], ...] = (("bone", spec.bones), ("muscle", spec.muscles))
     for kind, items in springs:
         for k, spring in enumerate(items):
             name = getattr(spring, "name", None)
             el = f"{kind} {k}" + (f" ({name!r})" if name else "")
-            index(el, "a", spring.a)
-            index(el, "b", spring.b)
+            check.index(el, "a", spring.a)
+            check.index(el, "b", spring.b)
             if spring.a == spring.b:
-                fail(el, "b", f"a node other than a={spring.a}", spring.b)
-            positive(el, "rest_length", spring.rest_length)
-            positive(el, "stiffness", spring.stiffness)
-            positive(el, "damping", spring.damping, allow_zero=True)
+                check.fail(el, "b", f"a node other than a={spring.a}", spring.b)
+            for fld in ("rest_length", "stiffness", "damping"):
+                check.within(el, "spring", fld, getattr(spring, fld))
             edges.append((spring.a, spring.b))
             if kind == "muscle":
-                if not isinstance(spring, Muscle):
-                    fail(el, "type", "a Muscle", type(spring).__name__)
-                positive(el, "min_ratio", spring.min_ratio)
-                positive(el, "max_ratio", spring.max_ratio)
-                if spring.min_ratio > 1.0:
-                    fail(el, "min_ratio", "a ratio <= 1 (contracted natural length / rest_length)", spring.min_ratio)
-                if spring.max_ratio < 1.0:
-                    fail(el, "max_ratio", "a ratio >= 1 (extended natural length / rest_length)", spring.max_ratio)
-                positive(el, "time_constant", spring.time_constant)
-                limit(el, "max_force", spring.max_force)
-                check_name(el, spring.name)
+                _check_muscle(el, spring, check)
+    return edges
 
+
+def _check_muscle(el: str, muscle: Bone | Muscle, check: _Checker) -> None:
+    if not isinstance(muscle, Muscle):
+        check.fail(el, "type", "a Muscle", type(muscle).__name__)
+    for fld in ("min_ratio", "max_ratio"):
+        if not _finite(getattr(muscle, fld)) or not getattr(muscle, fld) > 0:
+            check.fail(el, fld, "a positive number", getattr(muscle, fld))
+    if muscle.min_ratio > 1.0:
+        check.fail(el, "min_ratio", "a ratio <= 1 (contracted natural length / rest_length)", muscle.min_ratio)
+    if muscle.max_ratio < 1.0:
+        check.fail(el, "max_ratio", "a ratio >= 1 (extended natural length / rest_length)", muscle.max_ratio)
+    for fld in ("min_ratio", "max_ratio", "time_constant"):
+        check.within(el, "spring", fld, getattr(muscle, fld))
+    check.cap(el, "max_force", muscle.max_force)
+    check.name(el, muscle.name)
+
+
+def _check_angular_springs(spec: CreatureSpec, check: _Checker) -> list[tuple[int, int]]:
+    edges: list[tuple[int, int]] = []
     for k, s in enumerate(spec.angular_springs):
         el = f"angular_spring {k}"
         for fld in ("a", "b", "c"):
-            index(el, fld, getattr(s, fld))
+            check.index(el, fld, getattr(s, fld))
         if len({s.a, s.b, s.c}) != 3:
-            fail(el, "a/b/c", "three distinct nodes", (s.a, s.b, s.c))
+            check.fail(el, "a/b/c", "three distinct nodes", (s.a, s.b, s.c))
         if not _finite(s.target):
-            fail(el, "target", "a finite angle in radians", s.target)
-        positive(el, "stiffness", s.stiffness)
-        positive(el, "damping", s.damping, allow_zero=True)
-        positive(el, "range", s.range, allow_zero=True)
-        limit(el, "max_torque", s.max_torque)
+            check.fail(el, "target", "a finite angle in radians", s.target)
+        for fld in ("target", "stiffness", "damping", "range"):
+            check.within(el, "angular_spring", fld, getattr(s, fld))
+        check.cap(el, "max_torque", s.max_torque)
         edges.extend([(s.a, s.b), (s.b, s.c)])
+    return edges
 
+
+def _check_claws(spec: CreatureSpec, check: _Checker) -> None:
     claw_nodes: set[int] = set()
     for k, c in enumerate(spec.claws):
         el = f"claw {k}"
-        index(el, "node", c.node)
+        check.index(el, "node", c.node)
         if c.node in claw_nodes:
-            fail(el, "node", "a node without another claw", c.node)
+            check.fail(el, "node", "a node without another claw", c.node)
         claw_nodes.add(c.node)
-        positive(el, "strength", c.strength)
-        positive(el, "stiffness", c.stiffness)
-        positive(el, "damping", c.damping, allow_zero=True)
+        for fld in ("strength", "stiffness", "damping"):
+            check.within(el, "claw", fld, getattr(c, fld))
 
-    _check_connected(spec, edges, fail)
-    return spec
+
+def coincident_pair(points: np.ndarray, distance: float) -> tuple[int, int] | None:
+    """A pair ``(i, j)``, ``i < j``, of points nearer than ``distance``, or ``None``; O(n log n).
+
+    The points are sorted into a grid of cells ``distance`` wide, so a near pair lies in one cell or two adjacent
+    ones, and each point is compared with the points of its own and half of its neighbouring cells (the other half
+    see it from theirs). The pair named is the first by ``i``, then ``j``, whenever no cell holds more than
+    ``2**dims`` points (more points than that in one cell always include a near pair, and only the first of them
+    by index are compared).
+
+    Args:
+        points: Positions [m], shape (n, dims), every coordinate finite and within :data:`COORDINATE_RANGE`.
+        distance: The distance below which two points coincide [m].
+    """
+    import itertools
+
+    n, dims = points.shape
+    cells = np.floor(points / distance).astype(np.int64)
+    key, tables = _cell_keys(cells)
+    order = np.lexsort((np.arange(n), key))  # by cell, then by index
+    sorted_key = key[order]
+    best: tuple[int, int] | None = None
+    for offset in itertools.product((-1, 0, 1), repeat=dims):
+        if offset < (0,) * dims:  # one of each pair ±offset: the other finds the same pairs from the far cell
+            continue
+        query = key if not any(offset) else _cell_keys(cells + np.array(offset), tables)[0]
+        lo = np.searchsorted(sorted_key, query, "left")
+        hi = np.minimum(np.searchsorted(sorted_key, query, "right"), lo + 2**dims + 1)
+        counts = np.where(query >= 0, hi - lo, 0)
+        i = np.repeat(np.arange(n), counts)
+        j = order[np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())]
+        i, j = np.minimum(i, j)[i != j], np.maximum(i, j)[i != j]
+        near = np.einsum("ij,ij->i", points[i] - points[j], points[i] - points[j]) < distance * distance
+        if near.any():
+            pick = np.lexsort((j[near], i[near]))[0]
+            found = (int(i[near][pick]), int(j[near][pick]))
+            best = found if best is None else min(best, found)
+    return best
+
+
+def _cell_keys(cells: np.ndarray, tables: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(one int64 key per row of ``cells``, the tables that define the keys).
+
+    Without ``tables``, they are built from ``cells``: rows are numbered axis by axis (the first axis' coordinate
+    ranked among the rows', then the pair (key so far, next coordinate's rank) ranked among the rows' pairs), so
+    every key stays below the row count whatever the coordinates. With the tables of other rows, a row none of
+    those has gets the key -1.
+    """
+    build = tables is None
+    tables = [] if tables is None else tables
+    key = np.zeros(len(cells), dtype=np.int64)
+    missing = np.zeros(len(cells), dtype=bool)
+    for axis in range(cells.shape[1]):
+        if build:
+            tables.append(np.unique(cells[:, axis]))
+        values = tables[2 * axis]
+        rank = np.minimum(np.searchsorted(values, cells[:, axis]), len(values) - 1)
+        missing |= values[rank] != cells[:, axis]
+        combined = key * len(values) + rank
+        if build:
+            tables.append(np.unique(combined))
+        joint = tables[2 * axis + 1]
+        key = np.minimum(np.searchsorted(joint, combined), len(joint) - 1)
+        missing |= joint[key] != combined
+    return np.where(missing, -1, key), tables
 
 
 def _check_connected(spec: CreatureSpec, edges: list[tuple[int, int]], fail) -> None:

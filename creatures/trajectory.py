@@ -56,7 +56,8 @@ class Trajectory:
         return (self.positions * m[None, :, None]).sum(axis=1) / m.sum()
 
     def save(self, path: str | Path) -> Path:
-        """Write an ``.npz`` (arrays plus the creature and metadata as JSON; no pickles)."""
+        """Write an ``.npz`` (arrays plus the creature and metadata as JSON; no pickles), replacing ``path``."""
+        from crawlies.creatures.atomic import atomic_output
         from crawlies.creatures.format import spec_to_dict
 
         path = Path(path)
@@ -67,13 +68,14 @@ class Trajectory:
             "creature": spec_to_dict(self.creature) if self.creature is not None else None,
             "metadata": self.metadata,
         }
-        with open(path, "wb") as fh:
-            arrays: dict[str, np.ndarray] = {
-                "times": self.times, "positions": self.positions, "muscle_length": self.muscle_length,
-                "muscle_command": self.muscle_command, "claw_grip": self.claw_grip,
-                **({} if self.channel_command is None else {"channel_command": self.channel_command}),
-                "info": np.array(json.dumps(extra)),
-            }
+        arrays: dict[str, np.ndarray] = {
+            "times": self.times, "positions": self.positions, "muscle_length": self.muscle_length,
+            "muscle_command": self.muscle_command, "claw_grip": self.claw_grip,
+            **({} if self.channel_command is None else {"channel_command": self.channel_command}),
+            "info": np.array(json.dumps(extra)),
+        }
+        # Through a temp file: a full disk or a kill leaves the old file (or none), never a truncated one.
+        with atomic_output(path) as tmp, open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]  # numpy's stubs match **kwds to allow_pickle
         return path
 
@@ -81,18 +83,22 @@ class Trajectory:
     def load(cls, path: str | Path) -> Trajectory:
         """Read a file written by :meth:`save`; raises ``ValueError`` naming the file when malformed."""
         from crawlies.creatures.format import spec_from_dict
+        from crawlies.creatures.textfile import load_npz_arrays, parse_json
 
         path = Path(path)
         try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: np.asarray(z[k]) for k in z.files}
+            arrays = load_npz_arrays(path)
+        except FileNotFoundError:
+            raise
         except (OSError, ValueError) as exc:
             raise ValueError(f"{path}: not a crawlies trajectory (.npz): {exc}") from exc
         required = ("times", "positions", "muscle_length", "muscle_command", "claw_grip", "info")
         missing = [k for k in required if k not in arrays]
         if missing:
             raise ValueError(f"{path}: trajectory file lacks arrays {missing}")
-        info = json.loads(str(arrays["info"]))
+        info = parse_json(str(arrays["info"]), source=str(path))
+        if not isinstance(info, dict):
+            raise ValueError(f"{path}: info: expected a JSON table, got {type(info).__name__}")
         if info.get("format_version") != TRAJECTORY_FORMAT_VERSION:
             raise ValueError(
                 f"{path}: format_version: expected {TRAJECTORY_FORMAT_VERSION}, got {info.get('format_version')!r}"

@@ -19,7 +19,9 @@ from numpy.typing import NDArray
 #: Version 2 added the wave op-codes (7-entry op lists); version 1 files (4-entry ops only) still load.
 CONTROLLER_FORMAT_VERSION = 2
 READABLE_CONTROLLER_FORMAT_VERSIONS = (1, 2)
-CONTROLLER_KINDS = ("opcodes", "trees", "cpg")
+#: The controllers a run may evolve. ``gait`` (the gait-structured genome of :mod:`crawlies.optim.gait_genome`)
+#: decodes to a CPG program, so the device runs it as ``cpg``.
+CONTROLLER_KINDS = ("opcodes", "trees", "cpg", "gait")
 
 # -- op-code sequences ---------------------------------------------------------------------------------
 OP_NOTHING, OP_CONTRACT, OP_EXTEND, OP_CLOSE, OP_OPEN, OP_WAVE_CONTRACT, OP_WAVE_EXTEND = range(7)

@@ -140,7 +140,9 @@ def fitness_adjoint(
     d_com, d_max, d_work = np.zeros((w, 3)), np.zeros(w), np.zeros(w)
     rest = spec.rest_com
     distance = final_com[:, 0] - rest[0]
-    if task.name == "walk":
+    if task.name == "walk" or task.scores_gait:
+        # A natural-gait task's frame-scored terms, like the loop term, are not differentiated: its gradient is
+        # that of the forward distance, a surrogate direction the optimizers accept only where fitness improves.
         d_com[:, 0] = 1.0
     elif task.name == "walk-efficient":
         denom = np.maximum(work, MIN_WORK)

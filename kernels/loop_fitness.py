@@ -1,10 +1,13 @@
-"""Loop-aware scoring: an :class:`Evaluator` for tasks whose fitness rewards gaits that repeat themselves.
+"""Scoring from recorded frames: an :class:`Evaluator` for tasks whose fitness needs poses over time.
 
 A plain evaluation scores from accumulators the rollout kernel keeps (final state, peak height, work);
-whether a gait repeats needs poses over time, so this evaluator records a few frames per second in the
-same fused launch (recording only reads the state: the physics and so the distance are unchanged) and
-adds :func:`crawlies.kernels.tasks.loop_mismatch` to the score. :func:`make_evaluator` picks it for a
-task with ``loop_weight > 0``; every other task gets the plain :class:`Evaluator`.
+whether a gait repeats, and whether it reads as a walk (its feet planted, its body upright and facing
+where it goes), needs poses over time, so this evaluator records a few frames per second in the same
+launch (recording only reads the state: the physics and so the distance are unchanged) and scores them:
+the loop term (:func:`crawlies.kernels.tasks.loop_mismatch`) and the natural-gait objectives
+(:mod:`crawlies.kernels.gait_objective`, from :func:`crawlies.creatures.gait_batch.gait_terms`).
+:func:`make_evaluator` picks it for a task that needs frames; every other task gets the plain
+:class:`Evaluator`.
 """
 
 from __future__ import annotations
@@ -12,55 +15,90 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from crawlies.creatures.gait_batch import gait_terms
+from crawlies.creatures.limbs import require_legs
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.kernels.control import compile_control
 from crawlies.kernels.controllers import Program
 from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.gait_objective import gait_fitness
 from crawlies.kernels.rollout import check_memory_fits, new_state, rollout
-from crawlies.kernels.tasks import Score, Task, add_loop_penalty, controller_period, loop_mismatch
+from crawlies.kernels.tasks import (
+    Score,
+    Task,
+    add_gait_fitness,
+    add_loop_penalty,
+    controller_period,
+    loop_mismatch,
+)
 
-#: Frames recorded per second for the loop penalty (poses between frames are interpolated).
+#: Frames recorded per second for the loop penalty and the gait objectives (poses between frames are
+#: interpolated by the loop term).
 LOOP_FPS = 50.0
 
 
 def make_evaluator(creature: CreatureSpec, task: Task, **kwargs) -> Evaluator:
-    """The evaluator a task needs: :class:`LoopScoringEvaluator` when it scores loops, else :class:`Evaluator`."""
-    cls = LoopScoringEvaluator if task.scores_loops else Evaluator
+    """The evaluator a task needs: :class:`LoopScoringEvaluator` when it scores frames, else :class:`Evaluator`."""
+    cls = LoopScoringEvaluator if task.records_frames else Evaluator
     return cls(creature, task, **kwargs)
 
 
 class LoopScoringEvaluator(Evaluator):
-    """An :class:`Evaluator` that also records frames and scores how well each gait repeats itself.
+    """An :class:`Evaluator` that also records frames and scores them: the loop term, a natural-gait objective.
 
     Records with the kernel the plain evaluation would use — the unrolled one on the CPU, the tiled one
     for CUDA batches below :data:`~crawlies.kernels.evaluate.CUDA_UNROLLED_MIN_WORLDS` — and with the
-    fused kernel for the per-step path; all give the same frames. Scores equal a plain evaluation's except
-    for the loop term: ``fitness = distance − loop_weight × loop_mismatch``.
+    fused kernel for the per-step path; all give the same frames. A walk's score equals a plain
+    evaluation's except for the loop term, ``fitness = distance − loop_weight × loop_mismatch``; a
+    natural-gait task's fitness is :func:`~crawlies.kernels.gait_objective.gait_fitness` of the frames (its
+    feet being the creature's legs' feet), less the loop term when it has one.
     """
 
     def __init__(self, creature: CreatureSpec, task: Task, **kwargs) -> None:
-        if not task.scores_loops:
-            raise ValueError(f"LoopScoringEvaluator: expected a task with loop_weight > 0, got {task.to_dict()}")
+        if not task.records_frames:
+            raise ValueError("LoopScoringEvaluator: expected a task scored from frames (loop_weight > 0 or a "
+                             f"natural-gait task), got {task.to_dict()}")
+        if task.scores_gait:
+            if task.name.startswith("turn-") and creature.dims == 2:
+                raise ValueError(f"task {task.name!r}: creature {creature.name!r} is 2D and cannot turn; "
+                                 "use a 3D creature or the natural-walk task")
+            self.feet = [leg.foot for leg in require_legs(
+                creature, advice=f"task {task.name!r} scores feet: use the walk task (or jump, climb, reach)")]
         super().__init__(creature, task, **kwargs)
         self.record_every = max(1, round(1.0 / (LOOP_FPS * self.options.dt)))
         self.frame_count = self.steps // self.record_every + 1  # recorded per world
         self._mismatch: dict[int, float] = {}
+        self._gait: dict[int, tuple[float, dict[str, float]]] = {}
 
-    def _score(self, programs: list[Program]) -> Score:
-        """Fitness and metrics for each program, one world each, the loop penalty included."""
-        self._mismatch = {}
+    def check_fits(self, world_count: int) -> None:
+        """Refuse a batch of ``world_count`` worlds whose recorded poses the memory left cannot hold.
+
+        Raises:
+            ValueError: ``"loop scoring: ... need about X GiB, more than the Y GiB of free memory; ..."``.
+        """
         nodes = self.creature.node_count
-        # Every shard's poses at once (float32 on the device; on the host that array and its float64 copy),
-        # refused before any is simulated.
+        # Every shard's poses at once (float32 on the device; on the host that array and its float64 copy).
         check_memory_fits(
-            self.frame_count * len(programs) * nodes * 12,
+            self.frame_count * world_count * nodes * 12,
             self.device,
-            f"loop scoring: {self.frame_count:,} frames of {len(programs)} world(s) of {nodes} nodes",
+            f"loop scoring: {self.frame_count:,} frames of {world_count} world(s) of {nodes} nodes",
             "evaluate a shorter duration (--seconds), a smaller population or without the loop term (--loop-weight 0)",
         )
-        base = super()._score(programs)
+
+    def _score(self, programs: list[Program]) -> Score:
+        """Fitness and metrics for each program, one world each, the frame-scored terms included."""
+        self._mismatch, self._gait = {}, {}
+        self.check_fits(len(programs))  # before any is simulated
+        result = super()._score(programs)
         # Keyed by program object: a program listed twice is simulated twice, identically.
-        return add_loop_penalty(self.task, base, np.array([self._mismatch[id(p)] for p in programs]))
+        if self.task.scores_gait:
+            fitness = np.array([self._gait[id(p)][0] for p in programs])
+            names = self._gait[id(programs[0])][1].keys()
+            penalties = {k: np.array([self._gait[id(p)][1][k] for p in programs]) for k in names}
+            result = add_gait_fitness(self.task, result, fitness, penalties)
+        if self.task.scores_loops:
+            result = add_loop_penalty(self.task, result, np.array([self._mismatch[id(p)] for p in programs]))
+        return result
 
     def _run(self, programs: list[Program]):
         cm = self._model(len(programs))
@@ -86,8 +124,21 @@ class LoopScoringEvaluator(Evaluator):
         frames = recorded.numpy().astype(np.float64)
         frames = frames.reshape(frames.shape[0], len(programs), n, 3)
         times = np.arange(frames.shape[0]) * (self.record_every * self.options.dt)
-        for w, program in enumerate(programs):
-            self._mismatch[id(program)] = loop_mismatch(
-                self.creature, times, frames[:, w], controller_period(program), window=self.task.loop_window
-            )
+        if self.task.scores_loops:
+            for w, program in enumerate(programs):
+                self._mismatch[id(program)] = loop_mismatch(
+                    self.creature, times, frames[:, w], controller_period(program), window=self.task.loop_window
+                )
+        if self.task.scores_gait:
+            self._score_gait(programs, times, frames)
         return self._accumulators(state, len(programs))
+
+    def _score_gait(self, programs: list[Program], times: np.ndarray, frames: np.ndarray) -> None:
+        """The natural-gait fitness of every world from its frames (F, W, N, 3), kept per program."""
+        per_world = np.nan_to_num(np.swapaxes(frames, 0, 1))  # a failed world's NaNs: it scores as failed anyway
+        terms = gait_terms(self.creature, times, per_world, self.feet)
+        assert self.task.gait is not None
+        fitness, penalties = gait_fitness(self.task.gait, terms, body_length=self.creature.body_length,
+                                          duration=float(times[-1]))
+        for w, program in enumerate(programs):
+            self._gait[id(program)] = (float(fitness[w]), {k: float(v[w]) for k, v in penalties.items()})

@@ -15,10 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from crawlies.creatures.spec import CreatureSpec
+from crawlies.kernels.gait_objective import GAIT_TASKS, GaitObjective
 from crawlies.kernels.options import SimOptions, Terrain
 
 FAILED_FITNESS = -1000.0
-TASK_NAMES = ("walk", "walk-efficient", "jump", "climb", "reach")
+TASK_NAMES = ("walk", "walk-efficient", "jump", "climb", "reach", *GAIT_TASKS)
 #: Work below this [J] counts as this much in walk-efficient, so idle creatures cannot divide by ~0.
 MIN_WORK = 0.5
 #: Shortest lag [s] the loop penalty compares poses over (shorter "periods" are jitter, not gait cycles).
@@ -58,6 +59,9 @@ class Task:
             work, ...) are the genome's own. 0: the genome alone. Gradients (``grad``, the hybrid's
             refinement) are of the genome's own fitness; their steps are accepted on this one.
         robust_sigma: Relative size of those nudges.
+        gait: The natural-gait tasks' (:data:`~crawlies.kernels.gait_objective.GAIT_TASKS`) targets and
+            weights (``None``: the task's defaults, :meth:`GaitObjective.for_task`); scored from recorded
+            frames by :class:`crawlies.kernels.loop_fitness.LoopScoringEvaluator`. Other tasks have none.
     """
 
     name: str = "walk"
@@ -68,18 +72,23 @@ class Task:
     loop_window: float = 2.0
     robust_copies: int = 0
     robust_sigma: float = 1e-3
+    gait: GaitObjective | None = None
 
     def __post_init__(self) -> None:
         if self.name not in TASK_NAMES:
             raise ValueError(f"task: expected one of {TASK_NAMES}, got {self.name!r}")
+        if self.name in GAIT_TASKS and self.gait is None:
+            object.__setattr__(self, "gait", GaitObjective.for_task(self.name))
+        if self.gait is not None and (self.name not in GAIT_TASKS or not isinstance(self.gait, GaitObjective)):
+            raise ValueError(f"task.gait: applies to the tasks {GAIT_TASKS} only, got task {self.name!r}")
         if self.step_height is not None and not (math.isfinite(self.step_height) and self.step_height > 0):
             raise ValueError(f"task.step_height: expected a positive height [m], got {self.step_height!r}")
         if self.target is not None and (len(self.target) != 3 or not all(math.isfinite(v) for v in self.target)):
             raise ValueError(f"task.target: expected three finite coordinates [m], got {self.target!r}")
         if not (math.isfinite(self.loop_weight) and self.loop_weight >= 0):
             raise ValueError(f"task.loop_weight: expected a weight >= 0, got {self.loop_weight!r}")
-        if self.loop_weight > 0 and self.name != "walk":
-            raise ValueError(f"task.loop_weight: applies to the walk task only, got task {self.name!r}")
+        if self.loop_weight > 0 and self.name not in ("walk", *GAIT_TASKS):
+            raise ValueError(f"task.loop_weight: applies to the walk tasks only, got task {self.name!r}")
         if not (math.isfinite(self.loop_window) and self.loop_window > 0):
             raise ValueError(f"task.loop_window: expected a positive duration [s], got {self.loop_window!r}")
         k = self.robust_copies
@@ -112,20 +121,34 @@ class Task:
         """Whether the fitness includes the loop penalty (and so needs recorded frames)."""
         return self.loop_weight > 0
 
+    @property
+    def scores_gait(self) -> bool:
+        """Whether the fitness is a natural-gait objective (scored from recorded frames)."""
+        return self.gait is not None
+
+    @property
+    def records_frames(self) -> bool:
+        """Whether scoring needs recorded frames (the loop term or a natural-gait objective)."""
+        return self.scores_loops or self.scores_gait
+
     def to_dict(self) -> dict:
         # The loop and robust fields are written only when used, so plain tasks keep their old, shorter form.
         skip = (() if self.scores_loops else ("loop_weight", "loop_window")) + (
             () if self.robust_copies else ("robust_copies", "robust_sigma"))
-        return {
+        out = {
             f.name: getattr(self, f.name)
             for f in fields(self)
-            if getattr(self, f.name) is not None and f.name not in skip
+            if getattr(self, f.name) is not None and f.name not in (*skip, "gait")
         }
+        if self.gait is not None:
+            out["gait"] = self.gait.to_dict()
+        return out
 
     @classmethod
     def from_dict(cls, d: dict | str) -> Task:
+        """A task from its table, or from a string as :meth:`parse` reads it."""
         if isinstance(d, str):
-            return cls(name=d)
+            return cls.parse(d)
         allowed = {f.name for f in fields(cls)}
         unknown = set(d) - allowed
         if unknown:
@@ -133,6 +156,8 @@ class Task:
         d = dict(d)
         if d.get("target") is not None:
             d["target"] = tuple(float(v) for v in d["target"])
+        if d.get("gait") is not None:
+            d["gait"] = _gait_from_dict(d.get("name", "walk"), d["gait"])
         return cls(**d)
 
     @classmethod
@@ -145,16 +170,21 @@ class Task:
         """
         name, *options = str(text).split(":")
         table: dict[str, Any] = {"name": name}
-        numeric = {f.name for f in fields(cls)} - {"name", "target"}
+        numeric = {f.name for f in fields(cls)} - {"name", "target", "gait"}
+        gait_keys = {f.name for f in fields(GaitObjective)} if name in GAIT_TASKS else set()
+        gait: dict[str, float] = {}
         for option in options:
             key, sep, value = option.partition("=")
-            if not sep or key not in numeric:
-                raise ValueError(f"task {text!r}: expected NAME[:KEY=VALUE...] with KEY among {sorted(numeric)}, "
-                                 f"got {option!r}")
+            if not sep or key not in numeric | gait_keys:
+                raise ValueError(f"task {text!r}: expected NAME[:KEY=VALUE...] with KEY among "
+                                 f"{sorted(numeric | gait_keys)}, got {option!r}")
             try:
-                table[key] = int(value) if key == "robust_copies" else float(value)
+                number = int(value) if key == "robust_copies" else float(value)
             except ValueError:
                 raise ValueError(f"task {text!r}: {key}: expected a number, got {value!r}") from None
+            (gait if key in gait_keys else table)[key] = number
+        if gait:
+            table["gait"] = gait
         return cls.from_dict(table)
 
     def sim_options(self, spec: CreatureSpec, options: SimOptions) -> SimOptions:
@@ -185,6 +215,7 @@ class Score:
         height_gain: Peak COM height above rest [m].
         work: Positive actuator work [J].
         loop_mismatch: :func:`loop_mismatch` [m] when the task scores loops, else None.
+        penalties: A natural-gait task's hinge costs [body lengths], name -> shape (world_count,), else None.
     """
 
     fitness: NDArray[np.float64]
@@ -194,12 +225,14 @@ class Score:
     height_gain: NDArray[np.float64]
     work: NDArray[np.float64]
     loop_mismatch: NDArray[np.float64] | None = None
+    penalties: dict[str, NDArray[np.float64]] | None = None
 
     def rows(self, index: NDArray[np.intp]) -> Score:
         """The worlds ``index`` of this score, in that order."""
         mismatch = None if self.loop_mismatch is None else self.loop_mismatch[index]
+        penalties = None if self.penalties is None else {k: v[index] for k, v in self.penalties.items()}
         return Score(self.fitness[index], self.failed[index], self.distance[index], self.body_lengths[index],
-                     self.height_gain[index], self.work[index], mismatch)
+                     self.height_gain[index], self.work[index], mismatch, penalties)
 
 
 def score(
@@ -223,7 +256,7 @@ def score(
     rest = spec.rest_com
     distance = final_com[:, 0] - rest[0]
     height_gain = com_max_y - rest[1]
-    if task.name == "walk":
+    if task.name == "walk" or task.scores_gait:  # a natural-gait task's fitness comes from its frames
         fitness = distance
     elif task.name == "walk-efficient":
         fitness = distance / np.maximum(work, MIN_WORK)
@@ -249,6 +282,20 @@ def score(
     )
 
 
+def _gait_from_dict(name: str, table: Any) -> GaitObjective:
+    """A task's ``gait`` table over the task's defaults; unknown keys are refused, naming the allowed ones."""
+    if isinstance(table, GaitObjective):
+        return table
+    if not isinstance(table, dict):
+        raise ValueError(f"task.gait: expected a table of targets and weights, got {table!r}")
+    allowed = {f.name for f in fields(GaitObjective)}
+    if unknown := set(table) - allowed:
+        raise ValueError(f"task.gait: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+    if name not in GAIT_TASKS:
+        raise ValueError(f"task.gait: applies to the tasks {GAIT_TASKS} only, got task {name!r}")
+    return replace(GaitObjective.for_task(name), **table)
+
+
 def _lengths(v: NDArray[np.float64]) -> NDArray[np.float64]:
     """Euclidean lengths along the last axis, summed the same way on every machine.
 
@@ -259,8 +306,22 @@ def _lengths(v: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.sqrt(np.add.reduce(v * v, axis=-1))
 
 
+def add_gait_fitness(task: Task, result: Score, fitness: NDArray[np.float64],
+                     penalties: dict[str, NDArray[np.float64]]) -> Score:
+    """``result`` scored by a natural-gait objective: its ``fitness`` [m] and ``penalties``, each shape (W,).
+
+    Failed worlds, and worlds whose fitness is not finite, score :data:`FAILED_FITNESS`.
+    """
+    if not task.scores_gait:
+        raise ValueError(f"add_gait_fitness: expected a natural-gait task, got {task.to_dict()}")
+    fitness = np.asarray(fitness, dtype=np.float64)
+    failed = result.failed | ~np.isfinite(fitness)
+    return replace(result, fitness=np.where(failed, FAILED_FITNESS, fitness), failed=failed, penalties=penalties)
+
+
 def add_loop_penalty(task: Task, result: Score, mismatch: NDArray[np.float64]) -> Score:
-    """``result`` with the loop term: fitness = distance − loop_weight × ``mismatch`` [m], shape (W,).
+    """``result`` with the loop term: fitness = base − loop_weight × ``mismatch`` [m], shape (W,), the base
+    being the distance (a walk) or the natural-gait fitness already in ``result`` (:func:`add_gait_fitness`).
 
     Failed worlds, and worlds whose penalised fitness is not finite, score :data:`FAILED_FITNESS`.
     """
@@ -269,7 +330,8 @@ def add_loop_penalty(task: Task, result: Score, mismatch: NDArray[np.float64]) -
     mismatch = np.asarray(mismatch, dtype=np.float64)
     if mismatch.shape != result.fitness.shape:
         raise ValueError(f"add_loop_penalty: mismatch: expected shape {result.fitness.shape}, got {mismatch.shape}")
-    fitness = result.distance - task.loop_weight * mismatch
+    base = result.fitness if task.scores_gait else result.distance
+    fitness = base - task.loop_weight * mismatch
     failed = result.failed | ~np.isfinite(fitness)
     return replace(result, fitness=np.where(failed, FAILED_FITNESS, fitness), failed=failed, loop_mismatch=mismatch)
 

@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from crawlies.creatures.limits import LIMITS
+from crawlies.creatures.textfile import load_json_file
 from crawlies.optim.compare_config import (
     LIST_KEYS,
     CompareConfig,
@@ -159,8 +161,8 @@ def read_result(spec: RunSpec) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        doc = load_json_file(path, depth=LIMITS.genome_nesting_depth)
+    except (OSError, ValueError) as exc:
         log.warning("%s: unreadable (%s); the run is done again", path, exc)
         return None
     if not isinstance(doc, dict) or doc.get("kind") != RUN_KIND or doc.get("format_version") != RUN_FORMAT_VERSION:
@@ -270,13 +272,13 @@ def make_problem(spec: RunSpec):
     creature = load_creature(spec.creature)
     evaluator = make_evaluator(creature, Task.parse(spec.task), seconds=spec.seconds, device=spec.device,
                                threads=spec.threads)
-    if spec.controller == "cpg":
+    if spec.controller in ("cpg", "gait"):
         try:
             from crawlies.optim.parameter_problem import CpgParameterProblem
         except ImportError:
             pass
         else:
-            return CpgParameterProblem(evaluator)
+            return CpgParameterProblem(evaluator, controller=spec.controller)
     return ControllerProblem(evaluator, spec.controller)
 
 
@@ -313,7 +315,7 @@ def _read_checkpoint(spec: RunSpec):
     if not path.is_file():
         return None
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = load_json_file(path, depth=LIMITS.genome_nesting_depth)
         if doc.get("key") != spec.key():
             raise ValueError("written with other settings")
         checkpoint = RunCheckpoint.from_dict(doc["run"])

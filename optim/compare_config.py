@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
+
+from crawlies.creatures.limits import LIMITS, check_count, check_fields, check_number
+from crawlies.creatures.textfile import load_toml_file
 
 #: Optimizers whose genome is an op-code program by default (all others: the CPG vector).
 OPCODE_OPTIMIZERS = ("ga", "hybrid")
@@ -136,8 +138,19 @@ class CompareConfig:
                 raise ValueError(f"compare: optimizer section [{name}]: unknown; allowed: {allowed}")
             if not isinstance(table, Mapping):
                 raise ValueError(f"compare: [{name}]: expected a table, got {table!r}")
-        for name in self.optimizers:
-            optimizer_config(self, name)  # validates every section that applies
+        self._check_limits()
+        for name in self.optimizers:  # validates every section that applies, and its counts' limits
+            check_fields(optimizer_config(self, name), source=f"compare: [{name}]")
+
+    def _check_limits(self) -> None:
+        """Refuse sizes past :data:`~crawlies.creatures.limits.LIMITS` before any run is planned or started."""
+        check_count(len(self.seeds), name="compare: seeds", limit=LIMITS.seeds)
+        for name, limit in (("budget", LIMITS.budget), ("checkpoints", LIMITS.checkpoints),
+                            ("workers", LIMITS.workers), ("robustness_copies", LIMITS.perturb)):
+            check_count(getattr(self, name), name=f"compare: {name}", limit=limit, minimum=0)
+        for name in ("seconds", "video_seconds"):
+            if getattr(self, name) is not None:
+                check_number(getattr(self, name), name=f"compare: {name}", limit=LIMITS.seconds)
 
     def controller_of(self, optimizer: str) -> str:
         """The controller kind (genome) ``optimizer`` evolves in this comparison."""
@@ -179,15 +192,11 @@ def load_compare_config(path: str | os.PathLike[str], overrides: Mapping[str, An
     """A :class:`CompareConfig` from a TOML file, with ``overrides`` (``None`` values ignored) on top.
 
     Raises:
-        ValueError: invalid TOML, an unknown key (the message lists the allowed ones) or a bad value,
-            naming the file.
+        ValueError: not a regular file within ``LIMITS.file_bytes`` (``/dev/zero``, a FIFO), invalid TOML, an
+            unknown key (the message lists the allowed ones) or a bad value, naming the file.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            table = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: invalid TOML: {exc}") from exc
+    table = load_toml_file(path)  # read as every data file is: bounded, never blocking
     try:
         return config_from_table(table, overrides)
     except ValueError as exc:

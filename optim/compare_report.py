@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from crawlies.creatures.textfile import load_json_file
+
 if TYPE_CHECKING:
     from crawlies.optim.compare import RunSpec
     from crawlies.optim.compare_config import CompareConfig
@@ -461,8 +463,11 @@ def plot_convergence(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequ
             ax.grid(alpha=0.3)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside upper center", ncol=min(8, max(1, len(labels))), fontsize=8)
+    from crawlies.creatures.atomic import atomic_output
+
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    with atomic_output(path) as tmp:  # a kill or a full disk leaves no half-written plot
+        fig.savefig(tmp, dpi=110, format="png")
     return path
 
 
@@ -591,7 +596,7 @@ def write_reports(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequenc
 
 def _read_calls(path: Path) -> list[dict[str, Any]]:
     try:
-        calls = json.loads(path.read_text(encoding="utf-8"))
+        calls = load_json_file(path)
     except (OSError, ValueError):
         return []
     return [c for c in calls if isinstance(c, dict)] if isinstance(calls, list) else []

@@ -91,7 +91,7 @@ class HybridConfig:
 class HybridOptimizer(Optimizer):
     """GA over structure + Lamarckian (or Baldwinian) gradient refinement of the elites' parameters.
 
-    Needs a :class:`~crawlies.optim.problem.ControllerProblem` of controller ``"opcodes"`` or ``"cpg"``
+    Needs a :class:`~crawlies.optim.problem.ControllerProblem` of controller ``"opcodes"``, ``"cpg"`` or ``"gait"``
     (it reads ``problem.evaluator`` to build the differentiable twin).
     """
 
@@ -135,8 +135,8 @@ class HybridOptimizer(Optimizer):
     def _setup(self) -> None:
         p = self.problem
         controller = getattr(p, "controller", None)
-        if controller not in ("opcodes", "cpg") or not hasattr(p, "evaluator"):
-            raise ValueError(f"hybrid: expected a ControllerProblem for opcodes or cpg, got {type(p).__name__} "
+        if controller not in ("opcodes", "cpg", "gait") or not hasattr(p, "evaluator"):
+            raise ValueError(f"hybrid: expected a ControllerProblem for opcodes, cpg or gait, got {type(p).__name__} "
                              f"with controller {controller!r}")
         self.diff = diff_simulator_for(p.evaluator, self.config.gradient)
         self.refinements, self.improved, self._refine = 0, 0, None
@@ -165,7 +165,7 @@ class HybridOptimizer(Optimizer):
         if p.controller == "opcodes":
             return OpcodeParameterProblem(p.evaluator, [self.ga.population[int(i)] for i in rows], opcodes=p.opcodes,
                                           diff=self.diff)
-        return CpgParameterProblem(p.evaluator, cpg=p.cpg, diff=self.diff)
+        return CpgParameterProblem(p.evaluator, cpg=p.cpg, diff=self.diff, controller=p.controller, gait=p.gait)
 
     def _start_points(self, sub, rows: NDArray[np.int64]) -> NDArray[np.float64]:
         if isinstance(sub, OpcodeParameterProblem):

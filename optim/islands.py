@@ -32,6 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from crawlies.creatures.limits import LIMITS, check_count
 from crawlies.optim.base import (
     Callback,
     IterationRecord,
@@ -67,10 +68,12 @@ class IslandConfig:
     migrants: int = 2
 
     def __post_init__(self) -> None:
-        for name, low in (("count", 1), ("migration_interval", 1), ("migrants", 0)):
+        for name, low, limit in (("count", 1, LIMITS.islands), ("migration_interval", 1, LIMITS.generations),
+                                 ("migrants", 0, LIMITS.population)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 raise ValueError(f"IslandConfig.{name}: expected an integer >= {low}, got {v!r}")
+            check_count(int(v), name=f"IslandConfig.{name}", limit=limit, minimum=low)
 
     def log_columns(self) -> tuple[str, ...]:
         """Columns an island run adds to ``log.csv``: each island's population best and median."""

@@ -27,7 +27,8 @@ from numpy.typing import NDArray
 
 from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeConfig, OpcodeProgram
 from crawlies.kernels.diff import DiffSimulator, GradientSettings, cpg_vector_gradient
-from crawlies.optim.problem import ControllerProblem, FunctionProblem, Problem
+from crawlies.optim.gait_genome import GaitConfig
+from crawlies.optim.problem import VECTOR_CONTROLLERS, ControllerProblem, FunctionProblem, Problem
 
 if TYPE_CHECKING:
     from crawlies.kernels.evaluate import Evaluator
@@ -90,11 +91,15 @@ class GradientMixin:
 
 
 class CpgParameterProblem(GradientMixin, ControllerProblem):
-    """The CPG controller's unit-box genome (as ``ControllerProblem(evaluator, "cpg")``), with gradients.
+    """A unit-box genome that decodes to a CPG program — the CPG controller's own, or the gait controller's
+    (as ``ControllerProblem(evaluator, controller)``) — with gradients: the gait's through the transpose of
+    its linear decoding (:meth:`~crawlies.optim.gait_genome.GaitLayout.vector_gradient`).
 
     Args:
         evaluator: Scores programs (fixes creature, task, physics and duration).
         cpg: Bounds of the CPG genome.
+        controller: ``"cpg"`` or ``"gait"``.
+        gait: Bounds of the gait genome.
         settings: Smoothing and truncation of the gradient (``None``: :data:`REFINEMENT_SETTINGS`).
         diff: A differentiable simulator to share (``None``: one from ``evaluator`` and ``settings``).
         initial: Starting genomes an optimizer may begin from (:meth:`initial_genomes`), shape (k, D).
@@ -102,8 +107,11 @@ class CpgParameterProblem(GradientMixin, ControllerProblem):
 
     def __init__(self, evaluator: Evaluator, *, cpg: CpgConfig | None = None,
                  settings: GradientSettings | None = None, diff: DiffSimulator | None = None,
-                 initial: NDArray[np.float64] | None = None) -> None:
-        super().__init__(evaluator, "cpg", cpg=cpg)
+                 initial: NDArray[np.float64] | None = None, controller: str = "cpg",
+                 gait: GaitConfig | None = None) -> None:
+        if controller not in VECTOR_CONTROLLERS:
+            raise ValueError(f"controller: expected one of {VECTOR_CONTROLLERS}, got {controller!r}")
+        super().__init__(evaluator, controller, cpg=cpg, gait=gait)
         self.diff = diff or diff_simulator_for(evaluator, settings)
         self.initial = np.zeros((0, self.dimension)) if initial is None else self._check_batch(initial).copy()
 
@@ -113,7 +121,9 @@ class CpgParameterProblem(GradientMixin, ControllerProblem):
 
     def _gradient(self, x: NDArray[np.float64], rows: NDArray[np.int64]) -> NDArray[np.float64]:
         result = self.diff.gradient([cast(CpgProgram, self.decode(row)) for row in x])
-        g = np.stack([cpg_vector_gradient(gi, self.cpg) for gi in result.gradients])
+        layout = self.layout
+        g = np.stack([layout.vector_gradient(gi) if layout is not None else cpg_vector_gradient(gi, self.cpg)
+                      for gi in result.gradients])
         # from_vector clips to the unit box: outside it the fitness does not change.
         return np.where((x < 0.0) | (x > 1.0), 0.0, g)
 

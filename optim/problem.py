@@ -26,6 +26,7 @@ from crawlies.kernels.controllers import (
     random_terminal,
     random_tree,
 )
+from crawlies.optim.gait_genome import GaitConfig, gait_layout
 
 if TYPE_CHECKING:
     from crawlies.kernels.evaluate import Evaluator
@@ -33,9 +34,14 @@ if TYPE_CHECKING:
 GENOME_KINDS = ("opcodes", "trees", "vector")
 
 
+#: Controllers whose genome is a vector in the unit box (decoding to a CPG program).
+VECTOR_CONTROLLERS = ("cpg", "gait")
+
+
 def genome_kind_of(controller: str) -> str:
-    """The genome kind of a controller kind's genomes: the CPG's is a ``"vector"``, the others their own."""
-    return "vector" if controller == "cpg" else controller
+    """The genome kind of a controller kind's genomes: the CPG's and the gait's are ``"vector"``s, the others
+    their own."""
+    return "vector" if controller in VECTOR_CONTROLLERS else controller
 
 
 #: Attempts at drawing a random tree within ``TreeConfig.max_size`` before settling for a terminal.
@@ -108,8 +114,8 @@ class ControllerProblem(Problem):
 
     Args:
         evaluator: Scores programs (fixes creature, task, physics and duration).
-        controller: One of ``"opcodes"``, ``"trees"``, ``"cpg"``.
-        opcodes, trees, cpg: Genome bounds of each kind (only the chosen one is used).
+        controller: One of ``"opcodes"``, ``"trees"``, ``"cpg"``, ``"gait"``.
+        opcodes, trees, cpg, gait: Genome bounds of each kind (only the chosen one is used).
 
     Metrics per candidate: ``distance``, ``body_lengths``, ``height_gain``, ``work``, ``failed`` (0/1).
     """
@@ -122,6 +128,7 @@ class ControllerProblem(Problem):
         opcodes: OpcodeConfig | None = None,
         trees: TreeConfig | None = None,
         cpg: CpgConfig | None = None,
+        gait: GaitConfig | None = None,
     ) -> None:
         super().__init__()
         if controller not in CONTROLLER_KINDS:
@@ -134,14 +141,16 @@ class ControllerProblem(Problem):
         self.opcodes = opcodes or OpcodeConfig()
         self.trees = trees or TreeConfig()
         self.cpg = cpg or CpgConfig()
+        self.gait = gait or GaitConfig()
         self.actuator_count = spec.actuator_count
         self.claw_count = len(spec.claws)
         self.channel_count = spec.channel_count
         if controller == "trees":
             _check_device_tree_limits(self.trees)
         self.genome_kind = genome_kind_of(controller)
-        if controller == "cpg":
-            self.dimension = self.cpg.dimension(self.channel_count)
+        self.layout = gait_layout(spec, self.gait) if controller == "gait" else None
+        if controller in VECTOR_CONTROLLERS:
+            self.dimension = self.layout.dimension if self.layout else self.cpg.dimension(self.channel_count)
             self.lower, self.upper = np.zeros(self.dimension), np.ones(self.dimension)
 
     def random_genome(self, rng: np.random.Generator) -> Any:
@@ -152,7 +161,9 @@ class ControllerProblem(Problem):
         return rng.random(self.dimension)
 
     def decode(self, genome: Any) -> Program:
-        """The program a genome stands for (CPG vectors decode from the unit box)."""
+        """The program a genome stands for (CPG and gait vectors decode from the unit box)."""
+        if self.layout is not None:
+            return self.layout.program(genome)
         if self.controller == "cpg":
             return CpgProgram.from_vector(genome, self.channel_count, self.cpg)
         return genome

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from crawlies.creatures.limits import LIMITS, InputLimitError
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.render import overlay
 from crawlies.render.camera import CameraOptions, look_at, orbit_offset, project_points
@@ -37,8 +38,9 @@ class FrameRenderer:
         shadows: bool = True,
     ) -> None:
         width, height = (int(v) for v in size)
-        if width < 16 or height < 16:
-            raise ValueError(f"FrameRenderer: size: expected (width, height) >= 16 px, got {size!r}")
+        if not (16 <= width <= LIMITS.image_side and 16 <= height <= LIMITS.image_side):
+            raise InputLimitError(f"FrameRenderer: size: expected (width, height) in [16, {LIMITS.image_side}] px "
+                                  f"(the limit), got {size!r}")
         self.spec = spec
         self.size = (width, height)
         self.camera = (camera or CameraOptions()).resolved(spec)

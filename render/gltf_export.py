@@ -31,6 +31,8 @@ import numpy as np
 import pygltflib
 from numpy.typing import NDArray
 
+from crawlies.creatures.atomic import atomic_output
+from crawlies.creatures.limits import LIMITS, check_number
 from crawlies.creatures.spec import Bone, CreatureSpec, Muscle
 from crawlies.creatures.trajectory import Trajectory
 from crawlies.render import geometry
@@ -267,60 +269,114 @@ def build_gltf(traj: Trajectory, *, fps: float = 30.0, loop: LoopWindow | None =
             root node), or ``"strip"`` (in place); default ``"separate"`` for a loop, else ``"keep"``.
     """
     spec = traj.creature
+    name = f"{spec.name} loop" if spec is not None and loop is not None else f"{spec.name if spec else ''} gait"
+    return build_motion_set([MotionClip(name, traj, loop)], fps=fps, root_motion=root_motion)
+
+
+@dataclass(frozen=True, eq=False)
+class MotionClip:
+    """One named animation of a motion set: a trajectory and, for a looping clip, its loop window."""
+
+    name: str
+    trajectory: Trajectory
+    loop: LoopWindow | None = None
+
+
+def build_motion_set(clips: Sequence[MotionClip], *, fps: float = 30.0,
+                     root_motion: str | None = None) -> pygltflib.GLTF2:
+    """One glTF document holding every clip as a named animation of the same nodes (glTF allows several per
+    file; an engine lists them by name). The scene, its rest transforms and ``extras["crawlies"]`` come from the
+    first clip; every clip must be of the same creature. See :func:`build_gltf` for ``fps`` and ``root_motion``
+    (the default is decided per clip: ``"separate"`` for a loop, else ``"keep"``)."""
+    if not clips:
+        raise ValueError("export: expected at least one clip, got none")
+    spec = clips[0].trajectory.creature
     if spec is None:
         raise ValueError("export: the trajectory has no creature spec (save it from simulate, or replay the run)")
-    mode = root_motion or ("separate" if loop is not None else "keep")
-    clip = clip_samples(traj, fps=fps, root_motion_mode=mode, window=loop)
+    from crawlies.creatures.format import spec_to_dict
+
+    if any(c.trajectory.creature is None or spec_to_dict(c.trajectory.creature) != spec_to_dict(spec)
+           for c in clips[1:]):
+        raise ValueError("export: every clip of a motion set must be of the same creature")
+    if len({c.name for c in clips}) != len(clips):
+        raise ValueError(f"export: clip names must differ, got {[c.name for c in clips]}")
+    check_number(fps, name="export: fps", limit=LIMITS.fps)  # before clip_samples allocates duration × fps keys
+    modes = [root_motion or ("separate" if c.loop is not None else "keep") for c in clips]
+    samples = [clip_samples(c.trajectory, fps=fps, root_motion_mode=m, window=c.loop)
+               for c, m in zip(clips, modes, strict=True)]
     gltf = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0", generator=f"crawlies {_version()} with pygltflib"))
     buffer = _Buffer(gltf)
-    materials = _materials(gltf, _parts(spec))
-    meshes = _meshes(gltf, buffer, materials)
-    animator = _Animator(gltf, buffer, clip.times, f"{spec.name} loop" if loop is not None else f"{spec.name} gait")
+    meshes = _meshes(gltf, buffer, _materials(gltf, _parts(spec)))
+    node_indices, segment_indices = _scene_nodes(gltf, spec, samples[0], meshes)
+    for clip, sample, mode in zip(clips, samples, modes, strict=True):
+        animator = _Animator(gltf, buffer, sample.times, clip.name)
+        _animate(animator, clip.trajectory, sample, mode, node_indices, segment_indices)
+        animator.animation.extras = {"root_motion": mode} | ({"loop": clip.loop.to_dict()} if clip.loop else {})
+    buffer.finish()
+    first, mode = clips[0], modes[0]
+    # A small summary on the scene too: DCC tools show scene extras as custom properties.
+    gltf.scenes[0].extras = {"crawlies_root_motion": mode, "crawlies_creature": spec.name}
+    if first.loop is not None:
+        gltf.scenes[0].extras |= {"crawlies_loop_error": first.loop.loop_error, "crawlies_loop_period":
+                                  first.loop.period, "crawlies_loop_start_time": first.loop.start_time}
+    gltf.extras = {"crawlies": _extras(first.trajectory, spec, samples[0], mode, fps, first.loop, node_indices,
+                                       segment_indices)}
+    if len(clips) > 1:
+        gltf.extras["crawlies"]["clips"] = [c.name for c in clips]
+    return gltf
+
+
+def _scene_nodes(gltf: pygltflib.GLTF2, spec: CreatureSpec, clip: ClipSamples,
+                 meshes: dict[str, int]) -> tuple[list[int], dict[str, list[int]]]:
+    """The root node, one node per point mass and one per bone and muscle, posed at ``clip``'s first key."""
     root_q = yaw_quaternions(clip.root_yaw)
     gltf.nodes.append(pygltflib.Node(name=spec.name, translation=clip.root_translation[0].tolist(),
                                      rotation=root_q[0].tolist(), children=[]))
     root = gltf.nodes[0]
     gltf.scenes = [pygltflib.Scene(name=spec.name, nodes=[0])]
     gltf.scene = 0
-    if mode == "separate":
-        animator.channel(0, "translation", clip.root_translation)
-        animator.channel(0, "rotation", root_q)
-
-    grips = _sample_columns(traj.times, traj.claw_grip, clip.source_times) > 0.5
     claw_of = {c.node: k for k, c in enumerate(spec.claws)}
     node_indices = []
     for i, node in enumerate(spec.nodes):
         claw = claw_of.get(i)
         radius = node.radius * (CLAW_SCALE[0] if claw is not None else 1.0)
         label = f"node {i}" + (f" {node.name}" if node.name else "") + (f" claw {claw}" if claw is not None else "")
-        index = _add_node(gltf, root, name=label, mesh=meshes["claw" if claw is not None else "node"],
-                          translation=clip.body[0, i].tolist(), scale=[radius] * 3)
-        animator.channel(index, "translation", clip.body[:, i])
-        if claw is not None:
-            scale = np.where(grips[:, claw], CLAW_SCALE[1], CLAW_SCALE[0]) * node.radius
-            animator.channel(index, "scale", np.repeat(scale[:, None], 3, axis=1), interpolation="STEP")
-        node_indices.append(index)
-
+        node_indices.append(_add_node(gltf, root, name=label, mesh=meshes["claw" if claw is not None else "node"],
+                                      translation=clip.body[0, i].tolist(), scale=[radius] * 3))
     rest = spec.rest_positions
     segment_indices: dict[str, list[int]] = {"bone": [], "muscle": []}
     for kind, a, b, radius, label in _segments(spec):
+        t, r, s = segment_transforms(clip.body[:1, a], clip.body[:1, b], rest[b] - rest[a], radius)
+        segment_indices[kind].append(_add_node(gltf, root, name=label, mesh=meshes[kind], translation=t[0].tolist(),
+                                               rotation=r[0].tolist(), scale=s[0].tolist()))
+    return node_indices, segment_indices
+
+
+def _animate(animator: _Animator, traj: Trajectory, clip: ClipSamples, mode: str, node_indices: list[int],
+             segment_indices: dict[str, list[int]]) -> None:
+    """Every channel of one clip: the root (when root motion is separate), the point masses, the segments."""
+    spec = traj.creature
+    assert spec is not None  # checked by build_motion_set
+    if mode == "separate":
+        animator.channel(0, "translation", clip.root_translation)
+        animator.channel(0, "rotation", yaw_quaternions(clip.root_yaw))
+    grips = _sample_columns(traj.times, traj.claw_grip, clip.source_times) > 0.5
+    claw_of = {c.node: k for k, c in enumerate(spec.claws)}
+    for i, node in enumerate(spec.nodes):
+        animator.channel(node_indices[i], "translation", clip.body[:, i])
+        claw = claw_of.get(i)
+        if claw is not None:
+            scale = np.where(grips[:, claw], CLAW_SCALE[1], CLAW_SCALE[0]) * node.radius
+            animator.channel(node_indices[i], "scale", np.repeat(scale[:, None], 3, axis=1), interpolation="STEP")
+    rest = spec.rest_positions
+    counters = {"bone": 0, "muscle": 0}
+    for kind, a, b, radius, _label in _segments(spec):
+        index = segment_indices[kind][counters[kind]]
+        counters[kind] += 1
         t, r, s = segment_transforms(clip.body[:, a], clip.body[:, b], rest[b] - rest[a], radius)
-        index = _add_node(gltf, root, name=label, mesh=meshes[kind], translation=t[0].tolist(),
-                          rotation=r[0].tolist(), scale=s[0].tolist())
         animator.channel(index, "translation", t)
         animator.channel(index, "rotation", r)
         animator.channel(index, "scale", s)
-        segment_indices[kind].append(index)
-    buffer.finish()
-
-    # A small summary on the scene too: DCC tools show scene extras as custom properties.
-    gltf.scenes[0].extras = {"crawlies_root_motion": mode, "crawlies_creature": spec.name}
-    if loop is not None:
-        animator.animation.extras = {"loop": loop.to_dict()}
-        gltf.scenes[0].extras |= {"crawlies_loop_error": loop.loop_error, "crawlies_loop_period": loop.period,
-                                  "crawlies_loop_start_time": loop.start_time}
-    gltf.extras = {"crawlies": _extras(traj, spec, clip, mode, fps, loop, node_indices, segment_indices)}
-    return gltf
 
 
 def _extras(traj: Trajectory, spec: CreatureSpec, clip: ClipSamples, mode: str, fps: float, loop: LoopWindow | None,
@@ -374,14 +430,27 @@ def export_gltf(traj: Trajectory, path: str | Path, *, fps: float = 30.0, loop: 
     gltf = build_gltf(traj, fps=fps, loop=loop, root_motion=root_motion)
     times = _read_accessor(gltf, gltf.animations[0].samplers[0].input)
     duration = float(times[-1])
-    if path.suffix.lower() == ".glb":
-        gltf.save_binary(str(path))
-    else:
-        gltf.convert_buffers(pygltflib.BufferFormat.DATAURI)
-        gltf.save_json(str(path))
+    write_gltf(gltf, path)
     return ExportSummary(path=path, key_count=len(times), duration=duration,
                          fps=(len(times) - 1) / duration if duration > 0 else math.inf,
                          node_count=len(gltf.nodes), root_motion=gltf.extras["crawlies"]["root_motion"], loop=loop)
+
+
+def write_gltf(gltf: pygltflib.GLTF2, path: str | Path) -> Path:
+    """Write a built document as ``.glb`` (binary) or ``.gltf`` (JSON, buffer as a data URI), through a temp file."""
+    path = Path(path)
+    if path.suffix.lower() not in SUFFIXES:
+        raise ValueError(f"export: {path}: expected a {' or '.join(SUFFIXES)} file name")
+    if path.suffix.lower() == ".glb":
+        data = b"".join(gltf.save_to_bytes() or ())
+    else:
+        gltf.convert_buffers(pygltflib.BufferFormat.DATAURI)
+        data = gltf.gltf_to_json().encode("utf-8")
+    if not data:
+        raise ValueError(f"export: {path}: the glTF document serialised to nothing")
+    with atomic_output(path) as tmp:  # a full disk or a kill leaves the old file (or none), never a 0-byte one
+        tmp.write_bytes(data)
+    return path
 
 
 # -- reading a clip back -----------------------------------------------------------------------------
@@ -422,11 +491,17 @@ def _channels(gltf: pygltflib.GLTF2) -> tuple[NDArray[np.float64], dict[tuple[in
 
 def load_gltf(path: str | Path) -> pygltflib.GLTF2:
     """Load a ``.glb``/``.gltf`` with its buffer as a binary blob; ``ValueError`` naming the file if unreadable."""
+    from crawlies.creatures.textfile import read_data_bytes
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    data = read_data_bytes(path, limit=LIMITS.array_bytes, limit_name="limits.array_bytes")
     try:
-        gltf = pygltflib.GLTF2.load(str(path))
+        if path.suffix.lower() == ".glb":
+            gltf = pygltflib.GLTF2.load_from_bytes(data)
+        else:
+            gltf = pygltflib.GLTF2.gltf_from_json(data.decode("utf-8"))
     except Exception as exc:  # pygltflib raises assorted errors for broken files
         raise ValueError(f"{path}: not a readable glTF file: {exc}") from exc
     if gltf is None:

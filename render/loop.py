@@ -1,12 +1,8 @@
 """Loopable gait clips: root motion, body-relative poses and the most periodic window of a trajectory.
 
-A spring-mass creature has no rigid root, so its *root* is defined from the whole body: the root
-translation is the centre of mass projected on the ground, (x_com, 0, z_com), and the root yaw is the
-rotation about +y that best aligns the body's horizontal footprint with the rest pose's (a weighted
-2D Procrustes fit; always 0 for a 2D creature, which cannot turn). A *body pose* is the node positions
-in that root frame, so it is unchanged by travel and turning:
-
-    p_i(t) = c(t) + R_y(ψ(t)) · b_i(t)
+The root frame (root translation and yaw, and the *body pose*: node positions in that frame, unchanged by
+travel and turning, p_i(t) = c(t) + R_y(ψ(t)) · b_i(t)) is :mod:`crawlies.creatures.bodyframe`'s, shared
+with the gait analysis; its names are imported here for the loop finder and its callers.
 
 The loop search compares body poses one period apart, in the manner of the average magnitude
 difference function used for pitch detection, but over two-cycle windows (a gait usually settles
@@ -26,6 +22,15 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from crawlies.creatures.bodyframe import (
+    BodyFacts,
+    body_pose,
+    body_pose_at,
+    checked_frames,
+    root_motion,
+    sample_positions,
+    yaw_matrices,
+)
 from crawlies.creatures.trajectory import Trajectory
 
 #: Pairwise comparisons use at most this many frames (longer trajectories are strided for the search).
@@ -36,33 +41,6 @@ MIN_MOTION = 0.01
 #: Candidate periods whose mismatch ratio is within this of the best one's are equally good; the
 #: shortest of them wins, so a gait is not reported at twice its period.
 PERIOD_TOLERANCE = 0.05
-
-
-@dataclass(frozen=True)
-class BodyFacts:
-    """What the loop search needs to know about the creature.
-
-    Attributes:
-        masses: Node masses [kg], shape (N,) (ones when the creature is unknown).
-        rest_positions: Rest pose [m], shape (N, 3) (the first frame when unknown).
-        planar: The creature lives in the x–y plane (2D): the root never yaws.
-        body_length: The unit of loop errors [m].
-    """
-
-    masses: NDArray[np.float64]
-    rest_positions: NDArray[np.float64]
-    planar: bool
-    body_length: float
-
-    @classmethod
-    def of(cls, traj: Trajectory) -> BodyFacts:
-        spec = traj.creature
-        if spec is not None:
-            return cls(spec.masses, spec.rest_positions, spec.dims == 2, spec.body_length)
-        first = np.asarray(traj.positions[0], dtype=np.float64)
-        extent = first.max(axis=0) - first.min(axis=0)
-        planar = bool(np.all(np.asarray(traj.positions)[..., 2] == 0.0))
-        return cls(np.ones(first.shape[0]), first, planar, float(max(extent[0], extent[2], 1e-3)))
 
 
 @dataclass(frozen=True)
@@ -118,74 +96,6 @@ class LoopWindow:
         return (f"loop {self.start_time:.3f}-{self.stop_time:.3f} s (period {self.period:.3f} s{cycles}), loop error "
                 f"{100 * self.loop_error:.2f} % of body length (worst node {100 * self.loop_error_max:.2f} %), "
                 f"travel {np.linalg.norm(self.travel):.3f} m per cycle; {self.reason}")
-
-
-# -- root motion -----------------------------------------------------------------------------------------
-def yaw_matrices(yaw: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotations about +y by ``yaw`` [rad] (F,): R_y(ψ) = [[c, 0, s], [0, 1, 0], [−s, 0, c]], shape (F, 3, 3)."""
-    yaw = np.asarray(yaw, dtype=np.float64)
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = np.zeros((*yaw.shape, 3, 3))
-    out[..., 0, 0], out[..., 0, 2], out[..., 1, 1], out[..., 2, 0], out[..., 2, 2] = c, s, 1.0, -s, c
-    return out
-
-
-def root_motion(positions: NDArray[np.float64], facts: BodyFacts) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Root translation [m] (F, 3) (ground-projected centre of mass) and unwrapped root yaw [rad] (F,).
-
-    Args:
-        positions: Node positions [m], shape (F, N, 3).
-        facts: Masses, rest pose and planarity of the creature.
-    """
-    p = np.asarray(positions, dtype=np.float64)
-    w = facts.masses / facts.masses.sum()
-    com = np.einsum("n,fnk->fk", w, p)
-    translation = com * np.array([1.0, 0.0, 1.0])
-    if facts.planar:
-        return translation, np.zeros(p.shape[0])
-    rest = facts.rest_positions - w @ facts.rest_positions
-    r = p - com[:, None, :]
-    # argmax over ψ of Σ w (r · R_y(ψ) rest) in the x–z plane, in closed form.
-    cross = np.einsum("n,fn->f", w, r[..., 0] * rest[:, 2] - r[..., 2] * rest[:, 0])
-    dot = np.einsum("n,fn->f", w, r[..., 0] * rest[:, 0] + r[..., 2] * rest[:, 2])
-    return translation, np.unwrap(np.arctan2(cross, dot))
-
-
-def body_pose(
-    positions: NDArray[np.float64], translation: NDArray[np.float64], yaw: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Node positions in the root frame, b = R_y(ψ)ᵀ (p − c) [m], shape (F, N, 3)."""
-    return np.einsum("fki,fnk->fni", yaw_matrices(yaw), np.asarray(positions) - translation[:, None, :])
-
-
-def checked_frames(traj: Trajectory) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The trajectory's times (F,) and positions (F, N, 3), or ``ValueError`` if it cannot be used."""
-    times = np.asarray(traj.times, dtype=np.float64)
-    positions = np.asarray(traj.positions, dtype=np.float64)
-    name = traj.creature.name if traj.creature is not None else "trajectory"
-    if traj.failed:
-        raise ValueError(f"{name}: the simulation failed at step {traj.failed_step}; its frames are not a motion")
-    if positions.ndim != 3 or positions.shape[2] != 3 or positions.shape[0] != times.shape[0]:
-        raise ValueError(f"{name}: positions: expected shape (F={times.shape[0]}, N, 3), got {positions.shape}")
-    if times.shape[0] < 2 or not np.all(np.diff(times) > 0):
-        raise ValueError(f"{name}: times: expected at least 2 strictly increasing frame times")
-    if not np.all(np.isfinite(positions)):
-        raise ValueError(f"{name}: positions: expected finite values")
-    return times, positions
-
-
-def sample_positions(traj: Trajectory, times: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Node positions [m] at arbitrary ``times`` [s] (K,), linearly interpolated, shape (K, N, 3)."""
-    t, p = checked_frames(traj)
-    flat = p.reshape(p.shape[0], -1)
-    out = np.stack([np.interp(times, t, flat[:, k]) for k in range(flat.shape[1])], axis=1)
-    return out.reshape(len(times), *p.shape[1:])
-
-
-def body_pose_at(traj: Trajectory, times: NDArray[np.float64], facts: BodyFacts) -> NDArray[np.float64]:
-    """Body poses [m] (K, N, 3) at arbitrary times [s] (K,)."""
-    p = sample_positions(traj, np.asarray(times, dtype=np.float64))
-    return body_pose(p, *root_motion(p, facts))
 
 
 # -- the loop search -----------------------------------------------------------------------------------

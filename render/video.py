@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from crawlies.creatures.atomic import AtomicOutput, atomic_output
+from crawlies.creatures.limits import LIMITS, check_number
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.creatures.trajectory import Trajectory
 from crawlies.render import overlay
@@ -44,61 +47,99 @@ def _even(frame: NDArray[np.uint8]) -> NDArray[np.uint8]:
 
 
 class _VideoSink:
-    """Streams frames into an MP4 (through imageio's bundled ffmpeg) or collects them for a GIF."""
+    """Streams frames into an MP4 (through imageio-ffmpeg's bundled ffmpeg) or collects them for a GIF.
+
+    Frames go to a temp file beside ``path``, renamed onto it when :meth:`close` finishes the file; leaving
+    the ``with`` block by an exception (a failed frame, a full disk, Ctrl-C) removes the temp file instead,
+    so ``path`` is never left truncated.
+    """
 
     def __init__(self, path: Path, fps: float) -> None:
-        import imageio.v2 as imageio
-
         self.path, self.fps = path, float(fps)
-        self._gif_frames: list[NDArray[np.uint8]] | None = None
-        self._writer = None
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if _suffix(path, VIDEO_SUFFIXES, "video format") == ".gif":
-            self._gif_frames = []
-        else:
-            self._writer = imageio.get_writer(
-                str(path),
-                format="FFMPEG",
-                mode="I",
-                fps=self.fps,
-                codec="libx264",
-                pixelformat="yuv420p",
-                quality=7,  # crf 15: crisp thin muscles and text
-                macro_block_size=2,  # frames are padded to even sizes; never let ffmpeg rescale
-                output_params=["-preset", "veryfast"],  # the encoder shares the CPU with llvmpipe
-                ffmpeg_log_level="error",
-            )
+        self._gif = _suffix(path, VIDEO_SUFFIXES, "video format") == ".gif"
+        self._gif_frames: list[NDArray[np.uint8]] = []
+        self._encoder: Generator[None, Any, None] | None = None  # ffmpeg, started by the first frame (its size)
+        self._output: AtomicOutput | None = atomic_output(path)
 
     def append(self, frame: NDArray[np.uint8]) -> None:
-        if self._gif_frames is not None:
-            self._gif_frames.append(frame)
-        elif self._writer is not None:
-            self._writer.append_data(_even(frame))
-        else:
+        if self._output is None:
             raise ValueError(f"{self.path}: video already closed; no frame can be appended")
+        if self._gif:
+            self._gif_frames.append(frame)
+            return
+        frame = np.ascontiguousarray(_even(frame))
+        encoder = self._encoder
+        if encoder is None:
+            encoder = self._encoder = _start_encoder(self._output.temp, frame.shape[1], frame.shape[0], self.fps)
+        encoder.send(frame)
 
     def close(self) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
-        elif self._gif_frames:
-            import imageio.v3 as iio
+        """Finish the file and put it in place (idempotent)."""
+        if self._output is None:
+            return
+        try:
+            if self._encoder is not None:
+                encoder, self._encoder = self._encoder, None
+                encoder.close()  # waits for ffmpeg; raises if it failed
+            elif self._gif_frames:
+                import imageio.v3 as iio
 
-            iio.imwrite(self.path, np.stack(self._gif_frames), extension=".gif", duration=1000.0 / self.fps, loop=0)
-            self._gif_frames = None
+                iio.imwrite(self._output.temp, np.stack(self._gif_frames), extension=".gif",
+                            duration=1000.0 / self.fps, loop=0)
+                self._gif_frames = []
+            else:
+                raise ValueError(f"{self.path}: no frames to write")
+            self._output.commit()
+        finally:
+            self.abort()
+
+    def abort(self) -> None:
+        """Stop the encoder and remove the temp file; ``path`` keeps what it held (idempotent)."""
+        encoder, self._encoder, self._gif_frames = self._encoder, None, []
+        if encoder is not None:
+            try:
+                encoder.close()
+            except Exception:  # ffmpeg's complaint about the cut-off stream: the file is discarded anyway
+                pass
+        if self._output is not None:
+            self._output.discard()
+            self._output = None
 
     def __enter__(self) -> _VideoSink:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def _start_encoder(path: Path, width: int, height: int, fps: float) -> Generator[None, Any, None]:
+    """A started imageio-ffmpeg frame generator writing H.264 (yuv420p) MP4 to ``path`` (any file name)."""
+    import imageio_ffmpeg
+
+    encoder = imageio_ffmpeg.write_frames(
+        str(path),
+        (width, height),
+        fps=fps,
+        codec="libx264",
+        pix_fmt_out="yuv420p",
+        quality=7,  # crf 15: crisp thin muscles and text
+        macro_block_size=2,  # frames are padded to even sizes; never let ffmpeg rescale
+        # -f: the temp file's name does not end in .mp4; veryfast: the encoder shares the CPU with llvmpipe
+        output_params=["-preset", "veryfast", "-f", "mp4"],
+        ffmpeg_log_level="error",
+    )
+    encoder.send(None)  # starts ffmpeg
+    return encoder
 
 
 def _write_png(path: Path, image: NDArray[np.uint8]) -> Path:
     import imageio.v3 as iio
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(path, image, extension=".png")
+    with atomic_output(path) as tmp:
+        iio.imwrite(tmp, image, extension=".png")
     return path
 
 
@@ -156,6 +197,7 @@ def render_trajectory(
     """
     out = Path(out_path)
     suffix = _suffix(out, (*VIDEO_SUFFIXES, ".png"), "output format")
+    check_number(fps, name="render: fps", limit=LIMITS.fps)
     spec = trajectory_creature(traj, creature)
     with FrameRenderer(spec, size=size, camera=camera, shadows=shadows) as renderer:
         plan = plan_frames(traj, spec, fps=fps, camera=renderer.camera, seconds=seconds)
@@ -265,6 +307,7 @@ def render_grid(
         )
     out = Path(out_path)
     _suffix(out, VIDEO_SUFFIXES, "video format")
+    check_number(fps, name="render_grid: fps", limit=LIMITS.fps)
     columns = columns or math.ceil(math.sqrt(len(trajs)))
     renderers: list[FrameRenderer] = []
     try:

@@ -1,10 +1,10 @@
-"""What the stable-step estimate costs as a creature grows: the dense eigensolve against Lanczos iteration.
+"""What the stable-step estimate costs as a creature grows: the dense eigensolve against the O(elements) bound.
 
     python scripts/bench_stability.py [--cells 50,150,300,600] [--dense-up-to 1300] [--repeats 3]
 
 Each creature is a bar of ``cells`` cubes (4 (cells + 1) nodes of 0.1 kg, 13 bones and 2 muscles per cell),
 so the element count grows with the node count as in a real body. Per size: the best of ``--repeats`` of
-:func:`crawlies.step_stability` as it runs (a dense eigensolve up to ``DENSE_DOFS`` coordinates, Lanczos
+:func:`crawlies.step_stability` as it runs (a dense eigensolve up to ``DENSE_DOFS`` coordinates, the bound
 beyond), and of the same estimate with the dense eigensolve forced (only up to ``--dense-up-to`` nodes: it
 grows with the cube of the node count), and how far apart their largest stable steps are.
 """
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         spec = bar(cells)
         springs = len(spec.bones) + len(spec.muscles)
         dofs = spec.node_count * spec.dims
-        path = "dense" if dofs <= stability.DENSE_DOFS else "Lanczos"
+        path = "dense" if dofs <= stability.DENSE_DOFS else "bound"
         t_auto, auto = best_of(args.repeats, lambda spec=spec: stability.step_stability(spec))
         line = (f"{spec.node_count:6d} nodes {springs:6d} springs: as run ({path}) {t_auto:7.3f} s, "
                 f"max_dt {auto.max_dt:.9g} s")

@@ -117,7 +117,7 @@ def test_a_budget_below_the_first_batch_is_a_failed_run_that_says_why(tmp_path):
 def test_a_controller_the_optimizer_cannot_evolve_is_refused_before_any_run():
     """NLopt, CMA-ES and the gradient optimizer need the CPG's vector genome: the config says so up front."""
     with pytest.raises(ValueError, match=r"controllers: nlopt:LN_BOBYQA = 'opcodes': optimizer 'nlopt:LN_BOBYQA' "
-                                         r"evolves cpg controllers, got controller 'opcodes'"):
+                                         r"evolves cpg or gait controllers, got controller 'opcodes'"):
         replace(TINY, controllers={"nlopt:LN_BOBYQA": "opcodes"})
     assert replace(TINY, controllers={"ga": "trees"}).controller_of("ga") == "trees"
 

@@ -24,11 +24,14 @@ from crawlies.creatures import (
     spec_from_dict,
     spec_to_dict,
 )
-from crawlies.creatures.spec import FORMAT_VERSION
+from crawlies.creatures.spec import FORMAT_VERSION, NAME_PATTERN
 from crawlies.creatures.trajectory import Trajectory
 
 SUFFIXES = (".toml", ".json")
-_TEXT = st.text(alphabet=st.characters(codec="utf-8"), max_size=12)
+#: Names as the format allows them (crawlies.creatures.spec.NAME_PATTERN).
+_TEXT = st.from_regex(NAME_PATTERN, fullmatch=True)
+#: Descriptions: no control characters (files holding them are refused, see tests/test_security_files.py).
+_DESCRIPTION = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cc", "Cs")), max_size=12)
 
 
 def _maybe(draw, strategy):
@@ -42,12 +45,12 @@ def builder_specs(draw) -> CreatureSpec:
     n = draw(st.integers(1, 7))
     cells = draw(st.lists(st.tuples(*[st.integers(-5, 5)] * dims), min_size=n, max_size=n, unique=True))
     jitter = st.floats(0.0, 0.04, allow_nan=False)
-    names = iter(draw(st.lists(_TEXT.filter(bool), min_size=n + 6, max_size=n + 6, unique=True)))
+    names = iter(draw(st.lists(_TEXT, min_size=n + 6, max_size=n + 6, unique=True)))
 
     def name() -> str | None:
         return next(names) if draw(st.booleans()) else None
 
-    b = CreatureBuilder(dims=dims, name=draw(_TEXT.filter(bool)), description=draw(_TEXT))
+    b = CreatureBuilder(dims=dims, name=draw(_TEXT), description=draw(_DESCRIPTION))
     for cell in cells:
         b.node(tuple(0.1 * c + draw(jitter) for c in cell), mass=draw(st.floats(0.01, 10.0)),
                radius=draw(st.floats(0.005, 0.2)), friction=draw(st.floats(0.0, 2.0)), name=name())
@@ -348,7 +351,7 @@ def test_huge_json_integer_is_rejected_not_overflowed(tmp_path: Path) -> None:
         ("syntax.json", b'{"format_version": 1,}', r"syntax\.json: invalid JSON"),
         ("duplicate.json", b'{"format_version": 1, "format_version": 1}', r"duplicate\.json: invalid JSON.*duplicate"),
         ("duplicate.toml", b"format_version = 1\nformat_version = 1\n", r"duplicate\.toml: invalid TOML"),
-        ("binary.toml", b"\xff\xfe\x00name", r"binary\.toml: invalid TOML"),
+        ("binary.toml", b"\xff\xfe\x00name", r"binary\.toml: expected UTF-8 text.*UTF-16"),
         ("list.json", b"[1, 2, 3]", r"list\.json: creature: .*expected a table"),
         ("empty.toml", b"", r"empty\.toml: creature: field 'format_version'"),
     ],

@@ -55,7 +55,7 @@ def test_run_directory_files(tmp_path):
     assert [int(r["generation"]) for r in rows] == [0, 1, 2, 3]
     assert float(rows[-1]["best"]) == result.fitness
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["gen_0001.json", "gen_0002.json",
-                                                                       "gen_0003.json"]
+                                                                       "gen_0003.json", "trace.jsonl"]
     best = _best(out)
     assert best["fitness"] == result.fitness and best["controller"] == "cpg" and best["seed"] == 2
     assert best["genome"]["kind"] == "cpg" and len(best["genome_vector"]) == len(result.genome)
@@ -112,8 +112,9 @@ def test_flags_override_the_config_file(tmp_path):
          r"\[hybrid\]: ga.generations: set by the top-level generations"),
         ('creature = "worm-2d"\noptimizer = "hybrid"\n[hybrid.ga]\nselect = "rank"\n',
          r"\[hybrid\].ga: unknown key\(s\) \['select'\]"),
-        ('creature = "worm-2d"\noptimizer = "cmaes"\n', r"optimizer 'cmaes' evolves cpg controllers, got controller "
-         r"'opcodes' \(for 'opcodes': optimizer ga or hybrid\)"),
+        ('creature = "worm-2d"\noptimizer = "cmaes"\n',
+         r"optimizer 'cmaes' evolves cpg or gait controllers, got controller 'opcodes' "
+         r"\(for 'opcodes': optimizer ga or hybrid\)"),
         ('creature = "worm-2d"\n[sim]\ndt = "fast"\n', r"\[sim\]: SimOptions.dt: expected a finite number"),
         ('creature = "worm-2d"\npopulation = 1\n', r"GAConfig.population: expected an integer >= 2, got 1"),
         ("creature = \n", r"invalid TOML"),
@@ -205,7 +206,7 @@ def test_dry_run_prints_the_configuration_a_run_would_write_and_writes_nothing(t
     assert main(["evolve", *flags, "--out", "run", "--dry-run"]) == 2
     assert "already holds a run" in capsys.readouterr().err
     assert main(["evolve", "--creature", "worm-2d", "--optimizer", "grad", "--dry-run"]) == 2
-    assert "optimizer 'grad' evolves cpg controllers" in capsys.readouterr().err
+    assert "optimizer 'grad' evolves cpg or gait controllers" in capsys.readouterr().err
     with pytest.raises(TypeError):
         crawlies.check_config("worm-2d", callbacks=())
 
@@ -232,7 +233,7 @@ def _run_config(tmp_path: Path, run_section: str, generations: int = 5) -> Path:
 
 
 def _checkpoint_names(out: Path) -> list[str]:
-    return sorted(p.name for p in (out / "checkpoints").iterdir())
+    return sorted(p.name for p in (out / "checkpoints").iterdir() if p.name.startswith("gen_"))
 
 
 def test_checkpoint_every_writes_every_kth_generation_and_the_last(tmp_path):
@@ -481,24 +482,26 @@ def test_a_version_1_checkpoint_resumes_and_the_run_goes_on_in_version_2(tmp_pat
 
 @pytest.mark.parametrize("damage", ["altered", "truncated", "missing"])
 def test_a_damaged_trace_falls_back_to_the_checkpoints_it_still_matches(tmp_path, caplog, damage):
-    """trace.jsonl altered in its last line, or cut to two lines: the checkpoints that count the damaged
-    lines are skipped, naming trace.jsonl, and the run resumes from an older one and ends the same; with
-    trace.jsonl gone no checkpoint is usable, and the error names it."""
+    """trace.jsonl and its copy in checkpoints/ altered in their last line, or cut to two lines: the
+    checkpoints that count the damaged lines are skipped, naming trace.jsonl, and the run resumes from an
+    older one and ends the same; with both gone no checkpoint is usable, and the error names trace.jsonl."""
     out = tmp_path / "run"
     crawlies.evolve("worm-2d", out=out, **SMALL)
     expected_best, expected_log = _best(out), _log_without_wall(out / "log.csv")
     trace = out / "trace.jsonl"
     lines = trace.read_text().splitlines(keepends=True)
+    for copy in (trace, out / "checkpoints" / "trace.jsonl"):
+        if damage == "missing":
+            copy.unlink()
+        elif damage == "altered":
+            copy.write_text("".join(lines[:-1]) + lines[-1].replace('"iteration":3', '"iteration":4'))
+        else:
+            copy.write_text("".join(lines[:2]) + lines[2][:10])
     if damage == "missing":
-        trace.unlink()
         with pytest.raises(ValueError, match="no usable checkpoint") as info:
             crawlies.evolve(out=out, resume=True)
         assert str(info.value).count("trace.jsonl is unreadable") == 3
         return
-    if damage == "altered":
-        trace.write_text("".join(lines[:-1]) + lines[-1].replace('"iteration":3', '"iteration":4'))
-    else:
-        trace.write_text("".join(lines[:2]) + lines[2][:10])
     with caplog.at_level(logging.WARNING, logger="crawlies.evolve"):
         result = crawlies.evolve(out=out, resume=True)
     want = {"altered": ("gen_0002.json", ["gen_0003.json"], "corrupt"),
@@ -675,7 +678,8 @@ def test_replay_that_does_not_reproduce_exits_1_unless_the_file_names_other_vers
         (["evolve", "--creature", "worm-2d", "--controller", "brain"], "controller: expected one of"),
         (["evolve", "--creature", "worm-2d", "--optimizer", "annealing"], "optimizer: expected one of"),
         (["evolve", "--creature", "worm-2d", "--optimizer", "nlopt:LN_SBPLX", "--controller", "trees"],
-         "optimizer 'nlopt:LN_SBPLX' evolves cpg controllers, got controller 'trees' (for 'trees': optimizer ga)"),
+         "optimizer 'nlopt:LN_SBPLX' evolves cpg or gait controllers, got controller 'trees' "
+         "(for 'trees': optimizer ga)"),
         (["evolve", "--creature", "worm-2d", "--population", "1"], "population: expected an integer >= 2"),
         (["evolve", "--creature", "worm-2d", "--population", "many"], "invalid int value: 'many'"),
         (["evolve", "--creature", "worm-2d", "--device", "tpu"], "device: expected one of"),

@@ -92,7 +92,7 @@ def test_task_loop_weight_is_validated_and_round_trips():
     """loop_weight must be >= 0 and walk only; plain tasks keep their old dict form, loop tasks round-trip."""
     with pytest.raises(ValueError, match="loop_weight"):
         Task("walk", loop_weight=-1.0)
-    with pytest.raises(ValueError, match="walk task only"):
+    with pytest.raises(ValueError, match="walk tasks only"):
         Task("jump", loop_weight=5.0)
     with pytest.raises(ValueError, match="loop_window"):
         Task("walk", loop_weight=5.0, loop_window=0.0)

@@ -135,10 +135,10 @@ def test_bench_stability_times_both_eigensolves_and_they_agree():
     lines = res.stdout.splitlines()
     assert len(lines) == 2, res.stdout
     assert lines[0].startswith("    84 nodes    265 springs: as run (dense) "), res.stdout
-    assert lines[1].startswith("   364 nodes   1175 springs: as run (Lanczos) "), res.stdout
+    assert lines[1].startswith("   364 nodes   1175 springs: as run (bound) "), res.stdout
     for line in lines:
         rel = re.search(r"relative difference (\S+)\)$", line)
-        assert rel and float(rel.group(1)) < 1e-6, line
+        assert rel and float(rel.group(1)) < 1e-3, line
 
 
 def test_probe_wave_gaits_scores_chain_and_radial_grids_and_rejects_other_bodies():

@@ -142,21 +142,19 @@ def test_a_stiff_claw_is_named_and_its_anchor_spring_counts_on_its_node():
 
 
 @pytest.mark.parametrize("name", BUILTIN_CREATURES)
-def test_lanczos_and_the_dense_eigensolve_agree_and_the_matrices_are_the_elements_sum(name):
-    """Large creatures get their largest eigenvalues from Lanczos iteration on sparse matrices; on every
-    built-in (damped, with claws, ground) it agrees with the dense eigensolve, and K and C are symmetric
-    positive semi-definite with each spring's k (or c) times (g gᵀ) summed in (checked on the first bone's
-    block of K with its partner node: −Σ k û ûᵀ over the springs joining the two, the only elements coupling
-    them)."""
+def test_the_bound_and_the_eigensolve_agree_and_the_matrices_are_the_elements_sum(name):
+    """Large creatures get λ_K and λ_C from an upper bound instead of a dense eigensolve; on every built-in (damped,
+    with claws, ground) it is never below the eigensolve and within 12 % of it, and K and C are symmetric positive
+    semi-definite with each spring's k (or c) times (g gᵀ) summed in (checked on the first bone's block of K with
+    its partner node: −Σ k û ûᵀ over the springs joining the two, the only elements coupling them)."""
     import crawlies.kernels.stability as stability
 
     spec = load_creature(name)
-    rows, cols, kv, cv = stability._triplets(spec, SimOptions())
-    inv_sqrt_m = np.repeat(1.0 / np.sqrt(spec.masses), spec.dims)
-    for values in (kv, cv):
-        dense = stability._largest_per_mass(rows, cols, values, inv_sqrt_m, dense=True)
-        lanczos = stability._largest_per_mass(rows, cols, values, inv_sqrt_m, dense=False)
-        assert lanczos == pytest.approx(dense, rel=1e-4) and dense > 0
+    lin = stability.linearise(spec)
+    for values, node_values in ((lin.stiffness, lin.node_stiffness), (lin.damping, lin.node_damping)):
+        exact = stability.largest_per_mass_exact(lin, values, node_values)
+        bound = stability.largest_per_mass_bound(lin, values, node_values)
+        assert exact > 0 and exact <= bound < 1.12 * exact, (bound / exact)
     k_mat, c_mat = stability.linearised_matrices(spec)
     for mat in (k_mat, c_mat):
         np.testing.assert_allclose(mat, mat.T, atol=1e-9 * abs(mat).max())
@@ -175,9 +173,10 @@ def test_lanczos_and_the_dense_eigensolve_agree_and_the_matrices_are_the_element
     assert abs(expected).max() > 0
 
 
-def test_a_large_creature_uses_lanczos_and_gets_the_dense_answer(monkeypatch):
-    """Past DENSE_DOFS coordinates the estimate takes the Lanczos path (the dense one grows with the cube of
-    the node count) and gives the dense path's largest stable step."""
+def test_a_large_creature_uses_the_bound_and_stays_within_the_exact_step(monkeypatch):
+    """Past DENSE_DOFS coordinates the estimate takes the bound (the dense eigensolve grows with the cube of the
+    node count): no dense eigensolve runs, and its largest stable step is at most the dense path's and within
+    10 % of it, naming the same stiffest element."""
     import crawlies.kernels.stability as stability
 
     b = CreatureBuilder(3, "chain")
@@ -194,32 +193,8 @@ def test_a_large_creature_uses_lanczos_and_gets_the_dense_answer(monkeypatch):
     real = np.linalg.eigvalsh
     monkeypatch.setattr(np.linalg, "eigvalsh", lambda a: dense_solves.append(a.shape) or real(a))
     fast = step_stability(spec)
-    assert dense_solves == []
+    assert dense_solves == [] and fast.method == "bound"
     monkeypatch.setattr(stability, "DENSE_DOFS", 10**6)
     exact = step_stability(spec)
-    assert dense_solves == [(1200, 1200)] * 2
-    assert fast.max_dt == pytest.approx(exact.max_dt, rel=1e-6) and fast.element == exact.element
-
-
-def test_lanczos_without_convergence_falls_back_to_a_safe_bound(monkeypatch):
-    """If ARPACK does not converge, its converged estimate is used, else Gershgorin's bound, which is never
-    below the largest eigenvalue (a smaller, safe step) and needs no dense matrix."""
-    import scipy.sparse.linalg as sla
-
-    import crawlies.kernels.stability as stability
-
-    spec = load_creature("hexapod-3d")
-    rows, cols, kv, _ = stability._triplets(spec, SimOptions())
-    inv_sqrt_m = np.repeat(1.0 / np.sqrt(spec.masses), spec.dims)
-    exact = stability._largest_per_mass(rows, cols, kv, inv_sqrt_m, dense=True)
-
-    def no_convergence(found):
-        def eigsh(*args, **kwargs):
-            raise sla.ArpackNoConvergence("no convergence", np.array(found), np.zeros((0, 0)))
-        return eigsh
-
-    monkeypatch.setattr(sla, "eigsh", no_convergence([0.5 * exact]))
-    assert stability._largest_per_mass(rows, cols, kv, inv_sqrt_m, dense=False) == 0.5 * exact
-    monkeypatch.setattr(sla, "eigsh", no_convergence([]))
-    bound = stability._largest_per_mass(rows, cols, kv, inv_sqrt_m, dense=False)
-    assert exact <= bound < 10.0 * exact
+    assert dense_solves == [(1200, 1200)] * 2 and exact.method == "eigensolve"
+    assert 0.9 * exact.max_dt < fast.max_dt <= exact.max_dt and fast.element == exact.element

@@ -27,7 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--optimizers", metavar="A,B,...", help="registry names, e.g. ga,cmaes,nlopt:LN_BOBYQA "
                    "(crawlies compare --list-optimizers shows them)")
     p.add_argument("--creatures", metavar="X,Y,...", help="built-in names or creature files")
-    p.add_argument("--tasks", metavar="T,...", help="walk, walk-efficient, jump, climb, reach, each with optional "
+    p.add_argument("--tasks", metavar="T,...", help="walk, walk-efficient, jump, climb, reach, natural-walk, "
+                   "run, turn-left, turn-right, each with optional "
                    ":key=value options, e.g. walk:robust_copies=4 or walk:loop_weight=40 (default walk)")
     p.add_argument("--seeds", metavar="LIST", help="seeds: 0,1,2 or a range 0-4 (default 0,1,2; with fewer than 4, "
                    "no rank test of two optimizers can reach p < 0.05)")
@@ -62,20 +63,21 @@ def parse_list(text: str | None) -> tuple[str, ...] | None:
 
 def parse_seeds(text: str | None) -> tuple[int, ...] | None:
     """``"0,1,2"``, ``"0-4"`` or a mix (``"0-2,7"``) -> the seeds; raises ``ValueError`` naming the flag."""
+    from crawlies.creatures.limits import LIMITS, check_count
+
     if text is None:
         return None
     seeds: list[int] = []
     for item in parse_list(text) or ():
         try:
-            if "-" in item:
-                low, high = (int(v) for v in item.split("-", 1))
-                if high < low:
-                    raise ValueError
-                seeds.extend(range(low, high + 1))
-            else:
-                seeds.append(int(item))
+            low, high = (int(v) for v in item.split("-", 1)) if "-" in item else (int(item),) * 2
         except ValueError:
             raise ValueError(f"--seeds: expected integers or ranges such as 0,1,2 or 0-4, got {text!r}") from None
+        if high < low:
+            raise ValueError(f"--seeds: expected ranges low-high with low <= high, got {item!r}")
+        # counted before the range is expanded: 0-1000000000 is refused, not a billion-element list
+        check_count(len(seeds) + high - low + 1, name="--seeds", limit=LIMITS.seeds)
+        seeds.extend(range(low, high + 1))
     return tuple(seeds)
 
 
@@ -116,8 +118,14 @@ def command_line(args) -> str:
     return shlex.join(parts)
 
 
+#: Count and duration flags of ``compare`` and the ``LIMITS`` field each may not exceed.
+COMPARE_FLAG_LIMITS = {"budget": "budget", "checkpoints": "checkpoints", "workers": "workers",
+                       "robustness_copies": "perturb", "seconds": "seconds", "video_seconds": "seconds"}
+
+
 def _run(args) -> int:
     from crawlies.cli import UserError
+    from crawlies.commands.checks import check_flag_limits
 
     if args.list_optimizers:
         from crawlies.optim import OPTIMIZERS
@@ -126,6 +134,7 @@ def _run(args) -> int:
         return 0
     if not args.out:
         raise UserError("--out: expected an output directory, got none")
+    check_flag_limits(args, COMPARE_FLAG_LIMITS)
     for name in ("budget", "checkpoints", "workers"):
         v = getattr(args, name)
         if v is not None and v < 1:

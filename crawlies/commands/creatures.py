@@ -15,9 +15,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     show.set_defaults(func=_show)
     val = actions.add_parser(
         "validate", help="validate a creature file; exit 0 when valid and stable at the time step",
-        description="Check a creature file's format and elements, and estimate whether the explicit time step "
+        description="Check a creature file's format and elements, estimate whether the explicit time step "
                     "keeps it stable (a linear-stability estimate at rest, every node on the ground and every "
-                    "claw gripping). Exit 0 when both hold, 1 when the file is valid but the step too large.")
+                    "claw gripping), and check that its rest pose is near rest. Exit 0 when all hold; 1 when the "
+                    "file is valid but the step too large, the estimate cannot be trusted (a value or setting the "
+                    "float32 simulation cannot hold), or the rest pose far from rest (it would fail at once); 2 "
+                    "when the file is invalid.")
     val.add_argument("file", help="creature file (.toml/.json)")
     val.add_argument("--dt", type=float, default=None, metavar="S",
                      help="time step to check [s] (default: the simulator's, 0.001)")
@@ -38,8 +41,8 @@ def _list(args) -> int:
 
 
 def describe(spec) -> str:
-    """A short human-readable summary of a spec, with its stable time step."""
-    from crawlies.kernels.stability import step_stability
+    """A short human-readable summary of a spec, with its stable time step (and a rest pose far from rest)."""
+    from crawlies.kernels.stability import rest_pose_problem, step_stability
 
     rest = spec.rest_positions
     size = rest.max(axis=0) - rest.min(axis=0)
@@ -51,7 +54,6 @@ def describe(spec) -> str:
         f"  controller channels {spec.channel_count} (actuators {spec.actuator_count}, claws {len(spec.claws)})",
         f"  mass {spec.total_mass:.3g} kg, size {size[0]:.3g} × {size[1]:.3g} × {size[2]:.3g} m, "
         f"body length {spec.body_length:.3g} m",
-        f"  time step: {step_stability(spec).message()}",
     ]
     for kind, unit, caps, total in (
         ("muscle force", "N", [m.max_force for m in spec.muscles], len(spec.muscles)),
@@ -60,7 +62,11 @@ def describe(spec) -> str:
         finite = [c for c in caps if c != float("inf")]
         if finite:
             span = f"{min(finite):.3g}" if min(finite) == max(finite) else f"{min(finite):.3g}–{max(finite):.3g}"
-            lines.insert(-1, f"  {kind} caps: {len(finite)} of {total}, {span} {unit}")
+            lines.append(f"  {kind} caps: {len(finite)} of {total}, {span} {unit}")
+    lines.append(f"  time step: {step_stability(spec).message()}")
+    problem = rest_pose_problem(spec)
+    if problem:
+        lines.append(f"  rest pose: {problem}")
     return "\n".join(lines)
 
 
@@ -77,7 +83,7 @@ def _validate(args) -> int:
     from crawlies.cli import UserError
     from crawlies.creatures.format import load_creature
     from crawlies.kernels.options import SimOptions
-    from crawlies.kernels.stability import step_stability
+    from crawlies.kernels.stability import rest_pose_problem, step_stability
 
     try:
         options = SimOptions() if args.dt is None else SimOptions(dt=args.dt)
@@ -86,8 +92,15 @@ def _validate(args) -> int:
     spec = load_creature(args.file)
     print(f"{args.file}: valid ({spec.name}, {spec.dims}D, {spec.node_count} nodes, {spec.spring_count} springs)")
     est = step_stability(spec, options)
+    if not est.trusted:
+        print(f"{args.file}: untrusted: {est.message()}", file=sys.stderr)
+        return 1
     if not est.stable:
         print(f"{args.file}: unstable: {est.message()}", file=sys.stderr)
+        return 1
+    problem = rest_pose_problem(spec, options)
+    if problem:
+        print(f"{args.file}: not at rest: {problem}", file=sys.stderr)
         return 1
     print(f"  time step: {est.message()}")
     return 0

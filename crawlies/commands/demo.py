@@ -1,9 +1,11 @@
 """``crawlies demo``: the main job — evolve a built-in creature and write its MP4 preview.
 
-Embedded defaults evolve ``quadruped-3d`` to walk with an op-code controller — a walk that must also
-repeat itself (loop weight 40: plain distance rewards tumbling and hopping, which no animator wants) — then
-render the best gait (``best.mp4``), plot fitness over generations (``fitness.png``) and print where
-everything is.
+Embedded defaults evolve ``quadruped-3d`` on the natural walk (``natural-walk``: distance along its own
+heading, with its feet planted, its body upright and no spin, see :mod:`crawlies.kernels.gait_objective`)
+with the gait-structured controller (one stroke shared by the legs, shifted per leg), a walk that must
+also repeat itself (loop weight 40) — then render the best gait (``best.mp4``), plot fitness over
+generations (``fitness.png``), measure the gait (``gait.md``, ``gait-diagram.png``) and print its numbers
+beside the distance.
 Running it again continues (or simply re-renders) the same run directory: nothing is lost.
 """
 
@@ -23,11 +25,14 @@ class DemoPreset:
     generations: int
     seconds: float
     size: tuple[int, int]
-    loop_weight: float = 40.0  # walk only
+    task: str = "natural-walk"
+    loop_weight: float = 40.0  # walk tasks only
 
 
-FULL = DemoPreset("quadruped-3d", "opcodes", population=128, generations=40, seconds=10.0, size=(640, 480))
-QUICK = DemoPreset("quadruped-3d", "opcodes", population=32, generations=8, seconds=4.0, size=(480, 360))
+FULL = DemoPreset("quadruped-3d", "gait", population=64, generations=80, seconds=10.0, size=(640, 480))
+QUICK = DemoPreset("quadruped-3d", "gait", population=16, generations=4, seconds=4.0, size=(480, 360))
+#: The tasks the loop weight applies to.
+WALK_TASKS = ("walk", "natural-walk", "run", "turn-left", "turn-right")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,15 +45,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--quick", action="store_true", help="a small, fast run (seconds on 2 CPU cores)")
     p.add_argument("--creature", default=None, help=f"built-in name or file (default {FULL.creature})")
-    p.add_argument("--task", default="walk", help="walk, walk-efficient, jump, climb or reach (default walk)")
+    p.add_argument("--task", default=FULL.task, help="natural-walk, run, turn-left, turn-right (legged creatures), "
+                   f"walk, walk-efficient, jump, climb or reach (default {FULL.task})")
     p.add_argument(
         "--loop-weight",
         type=float,
         default=None,
-        help=f"walk: metres of distance traded per metre of loop mismatch (default {FULL.loop_weight:g}: a gait "
-        "that repeats itself; 0: plain distance)",
+        help=f"walk tasks: metres of fitness traded per metre of loop mismatch (default {FULL.loop_weight:g}: a "
+        "gait that repeats itself; 0: none)",
     )
-    p.add_argument("--controller", choices=("opcodes", "trees", "cpg"), default=None,
+    p.add_argument("--controller", choices=("opcodes", "trees", "cpg", "gait"), default=None,
                    help=f"controller representation (default {FULL.controller})")
     p.add_argument("--population", type=int, default=None, help="individuals per generation")
     p.add_argument("--generations", type=int, default=None, help="generations after the random start")
@@ -65,6 +71,8 @@ def plot_fitness(log_csv: Path, out_png: Path, *, title: str, unit: str) -> Path
 
     import matplotlib
 
+    from crawlies.creatures.atomic import atomic_output
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -80,8 +88,11 @@ def plot_fitness(log_csv: Path, out_png: Path, *, title: str, unit: str) -> Path
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out_png)
-    plt.close(fig)
+    try:
+        with atomic_output(out_png) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)
     return out_png
 
 
@@ -89,15 +100,18 @@ def _run(args) -> int:
     import sys
 
     from crawlies.cli import UserError
+    from crawlies.commands.checks import check_flag_limits
     from crawlies.commands.evolve import ProgressLine
     from crawlies.commands.render import ProgressBar, caption_for
+    from crawlies.creatures.limits import InputLimitError
     from crawlies.evolve import evolve, replay
     from crawlies.render import render_trajectory
 
+    check_flag_limits(args, {"population": "population", "generations": "generations", "seconds": "seconds"})
     preset = QUICK if args.quick else FULL
     loop_weight = args.loop_weight
     if loop_weight is None:
-        loop_weight = preset.loop_weight if args.task == "walk" else 0.0
+        loop_weight = preset.loop_weight if args.task in WALK_TASKS else 0.0
     task = {"name": args.task, "loop_weight": loop_weight} if loop_weight else args.task
     label = f"{args.task} (loop weight {loop_weight:g})" if loop_weight else args.task
     creature = args.creature or preset.creature
@@ -118,6 +132,8 @@ def _run(args) -> int:
                 generations=generations, seed=args.seed, seconds=args.seconds or preset.seconds,
                 device=args.device, out=out, callbacks=[progress],
             )
+    except InputLimitError:
+        raise  # a size past its limit: another run directory would not help
     except ValueError as exc:
         raise UserError(f"{exc} (use --out for a new run directory)") from exc
     finally:
@@ -130,15 +146,50 @@ def _run(args) -> int:
     unit = "m/J" if args.task == "walk-efficient" else "m"
     title = f"{replayed.creature.name}: {traj.metadata['task']}"
     plot = plot_fitness(out / "log.csv", out / "fitness.png", title=title, unit=unit)
-    body, distance = result.metrics.get("body_lengths"), result.metrics.get("distance")
-    walked = ""
-    if body is not None and args.task.startswith("walk"):
-        walked = f" ({body:.2f} body lengths)"
-        if loop_weight:
-            walked = f" (walked {distance:.3f} m, {body:.2f} body lengths)"
-    print(f"{replayed.creature.name} evolved to {label}: fitness {result.fitness:.3f} {unit}{walked}"
-          + f" in {time.perf_counter() - start:.0f} s")
-    for label, path in (("video", video), ("fitness plot", plot), ("run directory", out),
-                        ("best genome", out / "best.json")):
-        print(f"  {label:<14} {path}")
+    report = _gait(replayed, out)
+    print(f"{replayed.creature.name} evolved to {label}: fitness {result.fitness:.3f} {unit} in "
+          f"{time.perf_counter() - start:.0f} s")
+    if report is not None:
+        print("  " + gait_line(report))
+    paths = [("video", video), ("fitness plot", plot)]
+    if report is not None:
+        paths += [("gait", out / "gait.md"), ("gait diagram", out / "gait-diagram.png")]
+    for name, path in (*paths, ("run directory", out), ("best genome", out / "best.json")):
+        print(f"  {name:<14} {path}")
     return 0
+
+
+def gait_line(report) -> str:
+    """One line of the numbers an animator looks at first, from a :class:`~crawlies.creatures.gait.GaitReport`."""
+    def num(value, spec: str) -> str:
+        return "n/a" if value is None else format(value, spec)
+
+    yaw = f", turned {num(report.net_yaw_deg, '+.0f')}°" if report.net_yaw_deg is not None else ""
+    return (f"walked {report.forward_distance:.2f} m along its heading ({report.body_lengths:.1f} body lengths), "
+            f"heading error {num(report.heading_error_deg, '.0f')}°{yaw}, feet slip "
+            f"{num(report.stance_slip, '.2f')} of its speed, tilt {report.tilt_mean_deg:.0f}°, a foot down "
+            f"{100 * report.foot_down_share:.0f} % of the time, gait: {report.gait}")
+
+
+def _gait(replayed, out: Path):
+    """Measure the replayed gait and write gait.md, gait.json and the diagram into ``out`` (None: no feet)."""
+    import json
+
+    from crawlies.commands.gait import plot_gait_diagram
+    from crawlies.creatures.atomic import atomic_output
+    from crawlies.creatures.gait import gait_report
+    from crawlies.creatures.limbs import find_legs
+    from crawlies.kernels.tasks import controller_period
+
+    feet = [leg.foot for leg in find_legs(replayed.creature)] or None
+    try:
+        report = gait_report(replayed.recorded(), feet=feet, work=float(replayed.score.work[0]),
+                             controller_period=controller_period(replayed.program))
+    except ValueError:  # no foot ever touches the ground (a tumble): nothing to measure
+        return None
+    for name, text in (("gait.md", report.to_markdown()), ("gait.json", json.dumps(report.to_dict(), indent=1))):
+        with atomic_output(out / name) as tmp:
+            tmp.write_text(text + "\n", encoding="utf-8")
+    with atomic_output(out / "gait-diagram.png") as tmp:
+        plot_gait_diagram(report, tmp)
+    return report

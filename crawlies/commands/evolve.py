@@ -18,12 +18,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "continues from the newest checkpoint and ends as the uninterrupted run would.",
     )
     p.add_argument("--creature", help="built-in name or creature file (.toml/.json)")
-    p.add_argument("--task", help="walk, walk-efficient, jump, climb or reach (default walk)")
+    p.add_argument("--task", help="walk, walk-efficient, jump, climb, reach, or a natural-gait task for legged "
+                   "creatures: natural-walk (heading, planted feet, upright body, no spin), run, turn-left, "
+                   "turn-right; each with optional :key=value weights, e.g. natural-walk:slip_weight=40 "
+                   "(default walk)")
     p.add_argument(
         "--loop-weight",
         type=float,
         default=None,
-        help="walk only: metres of distance traded per metre of loop mismatch, so the gait repeats itself "
+        help="walk tasks only: metres of fitness traded per metre of loop mismatch, so the gait repeats itself "
         "(loopable clips; 0 or unset: plain walk)",
     )
     p.add_argument("--robust", type=int, metavar="K", default=None,
@@ -36,8 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="cap every muscle's force at F × its isometric strength (stiffness × (1 − min_ratio) × "
                         "rest length), for gentler motion; the capped creature, named NAME-capsF, is stored in "
                         "the run directory (unset: the creature's own caps, none for the built-ins)")
-    p.add_argument("--controller", help="opcodes, trees or cpg (default opcodes)")
-    p.add_argument("--optimizer", help="ga (default), hybrid; with --controller cpg also cmaes, grad or "
+    p.add_argument("--controller", help="opcodes, trees, cpg, or gait for legged creatures (one stroke shared by "
+                   "every leg, shifted per leg; decodes to a CPG) (default opcodes)")
+    p.add_argument("--optimizer", help="ga (default), hybrid; with --controller cpg or gait also cmaes, grad or "
                                        "nlopt:ALGORITHM (e.g. nlopt:LN_BOBYQA)")
     p.add_argument("--population", type=int,
                    help=f"individuals per generation (default {TOP_LEVEL_DEFAULTS['population']})")
@@ -87,7 +91,11 @@ class ProgressLine:
             r.rollouts - prev.rollouts, r.wall_seconds - prev.wall_seconds)
         self.previous = r
         rate = f"  {rollouts / seconds:7.0f} evals/s" if seconds > 0 and (prev or r.iteration == 0) else ""
-        line = f"{self.label} {r.iteration:4d}/{self.total}  best {r.best:+.4f}  median {r.median:+.4f}{rate}"
+        eta = ""
+        if self.total and r.iteration > 0 and r.wall_seconds > 0:
+            left = max(0, self.total - r.iteration) * r.wall_seconds / r.iteration
+            eta = f"  ETA {left // 60:.0f}:{left % 60:02.0f}"
+        line = f"{self.label} {r.iteration:4d}/{self.total}  best {r.best:+.4f}  median {r.median:+.4f}{rate}{eta}"
         self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
         self.stream.flush()
         self.shown = True
@@ -136,10 +144,18 @@ def _creature(args):
     return replace(spec, name=f"{spec.name}-caps{args.muscle_caps:g}")
 
 
+#: Count flags of ``evolve`` and the ``LIMITS`` field each may not exceed (``--seconds`` is checked with the
+#: evaluator's step count, in :func:`crawlies.evolve.evolve`).
+EVOLVE_FLAG_LIMITS = {"population": "population", "generations": "generations", "islands": "islands",
+                      "migration_interval": "generations", "migrants": "population"}
+
+
 def _run(args) -> int:
     from crawlies.cli import UserError
+    from crawlies.commands.checks import check_flag_limits
     from crawlies.evolve import evolve
 
+    check_flag_limits(args, EVOLVE_FLAG_LIMITS)
     if args.resume and not args.out:
         raise UserError("--resume: expected --out DIR naming the run to continue")
     creature = _creature(args)

@@ -6,6 +6,8 @@ import argparse
 import logging
 from pathlib import Path
 
+from crawlies.commands.checks import add_overwrite_flag
+
 log = logging.getLogger(__name__)
 
 #: ``--loop`` on a run re-simulates this many times the evaluated duration (unless ``--seconds``): a 10 s
@@ -43,17 +45,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                    f"(default with --loop: {LOOP_REPLAY_FACTOR:g} times it); the same controller runs on, and the "
                    "clip is the simulated motion")
     p.add_argument("--device", default=None, help="cpu or cuda, for re-simulating a run (default: cuda when present)")
+    add_overwrite_flag(p)
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
     from crawlies.cli import UserError
+    from crawlies.commands.checks import check_flag_limits, check_output
     from crawlies.render.gltf_export import SUFFIXES, export_gltf
     from crawlies.render.loop import find_loop
 
     out = Path(args.out)
     if out.suffix.lower() not in SUFFIXES:
         raise UserError(f"--out: expected a .glb or .gltf file name, got {args.out!r}")
+    check_output(out, overwrite=args.overwrite)
+    check_flag_limits(args, {"fps": "fps", "seconds": "seconds"})
     if not args.fps > 0:
         raise UserError(f"--fps: expected a positive rate, got {args.fps}")
     loop_only = args.force or args.max_period is not None or args.controller_period is not None or args.settle
@@ -120,17 +126,17 @@ def _replay(best: Path, device: str | None, seconds: float | None, factor: float
     """Re-simulate a run's best.json (``crawlies.replay``), recording 100 frames per second; for
     ``seconds`` (default ``factor`` × the evaluated duration) the same controller runs on (or stops
     early) in one simulation from rest, whose first seconds are the evaluated motion."""
-    import json
     from dataclasses import replace
 
     from crawlies import replay
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.simulate import simulate
     from crawlies.kernels.tasks import Task, controller_period
+    from crawlies.runs import read_best_file
 
     result = replay(best, device=device, record=True, fps=100.0)
     traj = result.recorded()
-    doc = json.loads(best.read_text(encoding="utf-8"))
+    doc = read_best_file(best)
     defaulted = seconds is None and factor != 1.0
     if defaulted:
         seconds = factor * float(doc["seconds"])

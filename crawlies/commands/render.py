@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from crawlies.commands.checks import add_overwrite_flag
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -18,6 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("source", help="run directory, best.json, traj.npz, or clip.glb/.gltf")
     p.add_argument("--out", required=True, help="output file: .mp4, .gif or .png")
     add_render_options(p)
+    add_overwrite_flag(p)
     p.set_defaults(func=_run)
 
 
@@ -35,14 +38,17 @@ def add_render_options(p: argparse.ArgumentParser) -> None:
 
 
 def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480), each side in [16, ``LIMITS.image_side``] pixels."""
     from crawlies.cli import UserError
+    from crawlies.creatures.limits import LIMITS
 
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise UserError(f"--size: expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise UserError(f"--size: expected each side in [16, 4096] pixels, got {text!r}")
+    side = LIMITS.image_side
+    if not (16 <= w <= side and 16 <= h <= side):
+        raise UserError(f"--size: expected each side in [16, {side}] pixels (the limit), got {text!r}")
     return w, h
 
 
@@ -113,14 +119,17 @@ def _run(args) -> int:
 
     if out.suffix not in (".mp4", ".gif", ".png"):
         raise UserError(f"--out: expected a .mp4, .gif or .png file, got {args.out!r}")
-    if args.fps <= 0:
+    from crawlies.commands.checks import check_flag_limits, check_output
+
+    check_output(out, overwrite=args.overwrite)
+    check_flag_limits(args, {"fps": "fps", "seconds": "seconds"})
+    if not args.fps > 0:
         raise UserError(f"--fps: expected a positive number, got {args.fps}")
     size = parse_size(args.size)
     traj = load_trajectory(args.source)
     from crawlies.render import contact_sheet, render_trajectory
 
     camera = camera_from(args)
-    out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix == ".png":
         contact_sheet(traj, out, camera=camera, shadows=not args.no_shadows)
     else:

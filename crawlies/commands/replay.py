@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from crawlies.commands.checks import add_overwrite_flag
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -21,11 +23,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also score N copies with every continuous parameter nudged by relative noise --sigma: "
                    "a robust gait barely moves, one riding on chaotic contacts scatters")
     p.add_argument("--sigma", type=float, default=1e-6, help="relative size of the nudge (default 1e-6)")
+    add_overwrite_flag(p)
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
+    from crawlies.commands.checks import check_flag_limits, check_output
     from crawlies.evolve import replay
+
+    if args.out is not None:
+        check_output(args.out, overwrite=args.overwrite)
+    check_flag_limits(args, {"fps": "fps", "perturb": "perturb"})
 
     result = replay(args.best, out=args.out, device=args.device, fps=args.fps, perturb=args.perturb,
                     sigma=args.sigma)

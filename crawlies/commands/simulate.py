@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from crawlies.commands.checks import add_overwrite_flag
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -20,6 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for --actuate random")
     p.add_argument("--fps", type=float, default=100.0, help="recorded frames per second (default 100)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    add_overwrite_flag(p)
     p.set_defaults(func=_run)
 
 
@@ -27,11 +30,14 @@ def _run(args) -> int:
     import numpy as np
 
     from crawlies.cli import UserError
+    from crawlies.commands.checks import check_flag_limits, check_output
     from crawlies.creatures.format import load_creature
     from crawlies.kernels.controllers import CpgConfig, CpgProgram
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.simulate import simulate
 
+    check_output(args.out, overwrite=args.overwrite)
+    check_flag_limits(args, {"seconds": "seconds", "fps": "fps"})
     if not args.seconds > 0:
         raise UserError(f"--seconds: expected a positive duration, got {args.seconds}")
     if not args.fps > 0:

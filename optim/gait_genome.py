@@ -1,0 +1,160 @@
+"""The gait-structured controller's genome: a few tens of numbers that decode to a periodic controller.
+
+A legged animal moves every leg with the same stroke, shifted in time: a trot is one stroke with the
+diagonal legs half a cycle apart. The gait genome says exactly that and no more:
+
+- one stride frequency *f* [Hz] for the whole body;
+- one phase offset per leg; with ``symmetric`` (a *symmetrical* gait in Hildebrand's sense: walk, trot,
+  pace), one per left–right pair, the right leg of each pair half a stride after the left;
+- one **stroke**: for the *k*-th muscle of every leg (the same role in each, see
+  :mod:`crawlies.creatures.limbs`) an amplitude, a phase and an offset, and for the *k*-th claw of every
+  leg a phase and an offset;
+- for every channel outside the legs (body muscles, actuated joints, body claws) its own amplitude, phase
+  and offset.
+
+It decodes to a :class:`~crawlies.kernels.controllers.CpgProgram` with one shared frequency, channel *j*
+of leg *ℓ* in role *r* being ``u_j(t) = clip(o_r + a_r · sin(2π f t + φ_r + θ_ℓ), −1, 1)``: the stance
+share of a stroke (how long a muscle is held past its mid-length) is set by how far the offset pushes
+the clipped sine to one side. Because the decoding is linear in the genome (phases are not wrapped), the
+CPG's gradients from the differentiable rollout map back through its transpose exactly, and every
+optimizer that takes a vector — the GA's blend crossover, CMA-ES, NLopt, ``grad`` — works on it. A run's
+``best.json`` holds the decoded CPG program, so replays, renders and exports need nothing new.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from crawlies.creatures.limbs import Leg, mirror_pairs, require_legs
+from crawlies.creatures.spec import CreatureSpec
+from crawlies.kernels.controllers import CpgProgram
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    """Bounds of the gait genome.
+
+    Attributes:
+        min_frequency, max_frequency: Stride frequency bounds [Hz].
+        max_amplitude: Largest stroke amplitude, as a share of a muscle's command range [-]. Strokes much
+            larger than half the range throw the body into hops and bounds rather than steps.
+        symmetric: The right leg of each left–right pair moves half a stride after the left (Hildebrand's
+            symmetrical gaits); else every leg has a free phase (bounds and gallops become possible).
+    """
+
+    min_frequency: float = 0.5
+    max_frequency: float = 3.0
+    max_amplitude: float = 0.6
+    symmetric: bool = False
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.min_frequency) and math.isfinite(self.max_frequency)
+                and 0 < self.min_frequency <= self.max_frequency):
+            raise ValueError("gait: expected 0 < min_frequency <= max_frequency, "
+                             f"got {self.min_frequency!r}, {self.max_frequency!r}")
+        if not (math.isfinite(self.max_amplitude) and 0 < self.max_amplitude <= 2):
+            raise ValueError(f"gait.max_amplitude: expected a number in (0, 2], got {self.max_amplitude!r}")
+        if not isinstance(self.symmetric, bool):
+            raise ValueError(f"gait.symmetric: expected true or false, got {self.symmetric!r}")
+
+
+@dataclass(frozen=True)
+class GaitLayout:
+    """How a gait genome of one creature maps onto its CPG channels: ``cpg = matrix · x + bias``.
+
+    ``cpg`` stacks the CPG program's per-channel frequency, amplitude, phase and offset (shape
+    (4 · channel_count,)); ``x`` is the genome in the unit box (shape (dimension,)).
+
+    Attributes:
+        legs: The creature's legs.
+        names: One name per genome entry (``frequency``, ``leg 2 phase``, ``role 0 amplitude``, ...).
+        matrix: Shape (4 · channel_count, dimension).
+        bias: Shape (4 · channel_count,).
+    """
+
+    legs: tuple[Leg, ...]
+    names: tuple[str, ...]
+    matrix: NDArray[np.float64]
+    bias: NDArray[np.float64]
+
+    @property
+    def dimension(self) -> int:
+        return len(self.names)
+
+    @property
+    def channel_count(self) -> int:
+        return self.bias.shape[0] // 4
+
+    def program(self, x: NDArray[np.float64]) -> CpgProgram:
+        """The CPG program of genome ``x`` (clipped into the unit box)."""
+        x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+        if x.shape != (self.dimension,):
+            raise ValueError(f"gait: genome shape: expected ({self.dimension},), got {x.shape}")
+        f, a, p, o = (self.matrix @ x + self.bias).reshape(4, self.channel_count)
+        return CpgProgram(*(tuple(float(v) for v in row) for row in (f, a, p, o)))
+
+    def vector_gradient(self, grad: NDArray[np.float64]) -> NDArray[np.float64]:
+        """d fitness / d genome from d fitness / d (frequency, amplitude, phase, offset), shape (4, channels)."""
+        return self.matrix.T @ np.asarray(grad, dtype=np.float64).reshape(-1)
+
+
+class _Builder:
+    """Accumulates genome entries and their columns of the layout matrix."""
+
+    def __init__(self, channel_count: int) -> None:
+        self.c = channel_count
+        self.columns: list[NDArray[np.float64]] = []
+        self.names: list[str] = []
+        self.bias = np.zeros(4 * channel_count)
+
+    def entry(self, name: str, targets: list[tuple[int, int]], scale: float) -> None:
+        """A genome entry that adds ``scale`` × x to each (field, channel) target (field 0-3: f, a, p, o)."""
+        column = np.zeros(4 * self.c)
+        for fld, channel in targets:
+            column[fld * self.c + channel] += scale
+        self.columns.append(column)
+        self.names.append(name)
+
+    def stroke(self, name: str, channels: list[int], *, amplitude: float | None) -> None:
+        """Amplitude (unless ``None``: fixed at 1), phase and offset entries shared by ``channels``."""
+        if amplitude is not None:
+            self.entry(f"{name} amplitude", [(1, j) for j in channels], amplitude)
+        else:
+            self.bias[[self.c + j for j in channels]] = 1.0
+        self.entry(f"{name} phase", [(2, j) for j in channels], 2.0 * math.pi)
+        self.entry(f"{name} offset", [(3, j) for j in channels], 2.0)
+        self.bias[[3 * self.c + j for j in channels]] = -1.0
+
+
+def gait_layout(spec: CreatureSpec, config: GaitConfig | None = None) -> GaitLayout:
+    """The gait genome layout of a legged creature (``ValueError`` for one without legs)."""
+    config = config or GaitConfig()
+    legs = require_legs(spec, advice="the gait controller drives legs: use opcodes, trees or cpg")
+    claw_channel0 = spec.channel_count - len(spec.claws)
+    b = _Builder(spec.channel_count)
+    b.entry("frequency", [(0, j) for j in range(spec.channel_count)], config.max_frequency - config.min_frequency)
+    b.bias[: spec.channel_count] = config.min_frequency
+    channels_of = [list(leg.muscles) + [claw_channel0 + k for k in leg.claws] for leg in legs]
+    pairs = mirror_pairs(legs) if config.symmetric else []
+    paired = {i for pair in pairs for i in pair}
+    for p, (left, right) in enumerate(pairs):
+        b.entry(f"pair {p} phase", [(2, j) for j in channels_of[left] + channels_of[right]], 2.0 * math.pi)
+        b.bias[[2 * b.c + j for j in channels_of[right]]] += math.pi  # half a stride after the left
+    for i, channels in enumerate(channels_of):
+        if i not in paired:
+            b.entry(f"leg {i} phase", [(2, j) for j in channels], 2.0 * math.pi)
+    for r in range(max(len(leg.muscles) for leg in legs)):
+        b.stroke(f"role {r}", [leg.muscles[r] for leg in legs if r < len(leg.muscles)],
+                 amplitude=config.max_amplitude)
+    for r in range(max(len(leg.claws) for leg in legs)):
+        b.stroke(f"claw role {r}", [claw_channel0 + leg.claws[r] for leg in legs if r < len(leg.claws)],
+                 amplitude=None)
+    in_legs = {j for channels in channels_of for j in channels}
+    for j in range(spec.channel_count):
+        if j not in in_legs:
+            b.stroke(f"channel {j}", [j], amplitude=None if j >= claw_channel0 else config.max_amplitude)
+    return GaitLayout(legs, tuple(b.names), np.stack(b.columns, axis=1), b.bias)

@@ -1,0 +1,189 @@
+"""Gait quality: what the evolved motions look like, measured as an animator would, per creature × task ×
+controller × seed at the default budget (64 individuals × 250 generations × 10 s), against the natural-walk
+targets of issue 36.
+
+    python scripts/bench_gait.py --out benchmarks/gait --jobs 16      # the full table (parallel processes)
+    python scripts/bench_gait.py --report benchmarks/gait             # re-tabulate the runs already there
+    python scripts/bench_gait.py --smoke --out /tmp/g                 # seconds-long sanity run (tests)
+
+Tasks: ``walk`` (plain COM distance), ``walk-loop`` (walk with loop weight 40, the old demo's), ``natural-walk``
+(:mod:`crawlies.kernels.gait_objective`). Every run's best genome is replayed at 50 frames per second and
+measured by :func:`crawlies.gait_report` (feet: the legs' feet for a legged creature, else the nodes that
+touch the ground), then nudged 31 times (relative noise 1e-6, as ``crawlies replay --perturb 31``) for the
+median distance. Finished runs are skipped on a rerun, so an interrupted benchmark continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+LEGGED = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
+LIMBLESS = ("worm-2d", "inchworm-2d", "snake-3d", "starfish-3d")
+TASKS = {"walk": "walk", "walk-loop": "walk:loop_weight=40", "natural-walk": "natural-walk"}
+CONTROLLERS = ("opcodes", "cpg", "gait")
+FIELDS = ("creature", "task", "controller", "seed", "fitness", "body_lengths", "nudged_body_lengths",
+          "heading_error_deg", "net_yaw_deg", "straightness", "stance_slip", "tilt_mean_deg", "foot_contact_share",
+          "foot_down_share", "duty_min", "duty_max", "loop_error_pct", "gait", "stride_frequency", "froude",
+          "cost_of_transport", "jitter", "meets", "misses", "wall_seconds")
+
+
+def targets(r: dict) -> list[str]:
+    """The natural-walk targets a result row misses (issue 36); an empty list means all are met."""
+    checks = [
+        ("heading", r["heading_error_deg"] is not None and r["heading_error_deg"] <= 15.0),
+        ("yaw", r["net_yaw_deg"] is None or abs(r["net_yaw_deg"]) <= 20.0),
+        ("straightness", r["straightness"] is not None and r["straightness"] >= 0.9),
+        ("slip", r["stance_slip"] is not None and r["stance_slip"] <= 0.15),
+        ("tilt", r["tilt_mean_deg"] <= 10.0),
+        ("foot contacts", r["foot_contact_share"] >= 0.9),
+        ("foot down", r["foot_down_share"] >= 0.9),
+        ("loop", r["loop_error_pct"] is not None and r["loop_error_pct"] <= 1.0),
+        ("duty", 0.3 <= r["duty_min"] and r["duty_max"] <= 0.8),
+        ("distance", r["body_lengths"] >= 3.0),
+    ]
+    return [name for name, ok in checks if not ok]
+
+
+def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
+    """Evolve (or reuse) one run and measure its best gait; returns a result row."""
+    import crawlies
+    from crawlies.creatures.limbs import find_legs
+    from crawlies.evolve import replay
+
+    creature, task, controller, seed, root, budget = cell
+    run_dir = Path(root) / "runs" / f"{creature}-{task}-{controller}-s{seed}"
+    t0 = time.perf_counter()
+    if (run_dir / "best.json").exists() and (run_dir / "gait.json").exists():
+        return json.loads((run_dir / "gait.json").read_text())
+    resume = (run_dir / "config.toml").exists()
+    result = crawlies.evolve(out=run_dir, resume=True) if resume else crawlies.evolve(
+        creature, task=TASKS[task], controller=controller, seed=seed, device="cpu", out=run_dir, **budget)
+    replayed = replay(run_dir / "best.json", record=True, fps=50.0)
+    nudged = replay(run_dir / "best.json", perturb=31, sigma=1e-6)
+    spec = replayed.creature
+    legs = find_legs(spec)
+    report = crawlies.gait_report(replayed.trajectory, feet=[leg.foot for leg in legs] or None,
+                                  work=float(replayed.score.work[0]), controller_period=_period(replayed.program))
+    duties = [f.duty_factor for f in report.feet]
+    row = {"creature": creature, "task": task, "controller": controller, "seed": seed, "fitness": result.fitness,
+           "body_lengths": report.body_lengths,
+           "nudged_body_lengths": statistics.median(nudged.perturbed.body_lengths.tolist()),
+           **{k: getattr(report, k) for k in ("heading_error_deg", "net_yaw_deg", "straightness", "stance_slip",
+                                              "tilt_mean_deg", "foot_contact_share", "foot_down_share", "gait",
+                                              "stride_frequency", "froude", "cost_of_transport", "jitter")},
+           "duty_min": min(duties), "duty_max": max(duties),
+           "loop_error_pct": None if report.loop_error is None else 100.0 * report.loop_error,
+           "wall_seconds": result.wall_seconds if not resume else time.perf_counter() - t0}
+    misses = targets(row)
+    row.update(meets=not misses, misses=" ".join(misses))
+    (run_dir / "gait.json").write_text(json.dumps(row, indent=1))
+    return row
+
+
+def _period(program) -> float | None:
+    from crawlies.kernels.tasks import controller_period
+
+    return controller_period(program)
+
+
+def _fmt(value, spec: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return format(value, spec)
+
+
+def summary(rows: list[dict], *, command: str, budget: dict, commit: str | None = None) -> str:
+    """The results page: device, commit, command, table, reading."""
+    commit = commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                      cwd=Path(__file__).resolve().parents[1]).stdout.strip() or "unknown"
+    head = ("| creature | task | controller | seed | BL | nudged BL | heading° | yaw° | straight | slip | tilt° | "
+            "feet-only | foot down | duty | loop % | gait | misses |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in sorted(rows, key=lambda r: (r["creature"], list(TASKS).index(r["task"]), r["controller"], r["seed"])):
+        lines.append(
+            f"| {r['creature']} | {r['task']} | {r['controller']} | {r['seed']} | {_fmt(r['body_lengths'], '.2f')} | "
+            f"{_fmt(r['nudged_body_lengths'], '.2f')} | {_fmt(r['heading_error_deg'], '.0f')} | "
+            f"{_fmt(r['net_yaw_deg'], '+.0f')} | {_fmt(r['straightness'], '.2f')} | {_fmt(r['stance_slip'], '.2f')} | "
+            f"{_fmt(r['tilt_mean_deg'], '.0f')} | {_fmt(100 * r['foot_contact_share'], '.0f')} % | "
+            f"{_fmt(100 * r['foot_down_share'], '.0f')} % | {r['duty_min']:.2f}–{r['duty_max']:.2f} | "
+            f"{_fmt(r['loop_error_pct'], '.2f')} | {r['gait']} | {r['misses'] or '**all met**'} |")
+    met = {(t, c): sum(1 for r in rows if r["task"] == t and r["controller"] == c and r["meets"]) for t in TASKS
+           for c in CONTROLLERS}
+    counts = {(t, c): sum(1 for r in rows if r["task"] == t and r["controller"] == c) for t in TASKS
+              for c in CONTROLLERS}
+    tally = ["| task | " + " | ".join(CONTROLLERS) + " |", "|---|" + "---|" * len(CONTROLLERS)]
+    for t in TASKS:
+        tally.append(f"| {t} | " + " | ".join(f"{met[t, c]} / {counts[t, c]}" for c in CONTROLLERS) + " |")
+    return (f"# Gait quality of evolved motion\n\nMeasured {datetime.date.today()} on {platform.processor() or 'cpu'} "
+            f"({os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}), device cpu, "
+            f"commit {commit}; budget {budget or 'the defaults (GA, 64 x 250 x 10 s)'}; command:\n\n    {command}\n\n"
+            "Runs that meet every natural-walk target (heading ≤ 15°, |yaw| ≤ 20°, straightness ≥ 0.9, slip ≤ 0.15, "
+            "tilt ≤ 10°, ≥ 90 % of contacts by feet, a foot down in ≥ 90 % of frames, loop error ≤ 1 % BL, every "
+            "duty factor in 0.3–0.8, ≥ 3 body lengths):\n\n" + "\n".join(tally) + "\n\nEvery run:\n\n"
+            + "\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--creatures", default=",".join(LEGGED))
+    p.add_argument("--tasks", default=",".join(TASKS))
+    p.add_argument("--controllers", default=",".join(CONTROLLERS))
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--generations", type=int, default=None, help="GA generations (default: the GA's own)")
+    p.add_argument("--jobs", type=int, default=1, help="runs in parallel, one process each (default 1)")
+    p.add_argument("--out", type=Path, default=Path("benchmarks/gait"))
+    p.add_argument("--report", type=Path, default=None, help="tabulate the gait.json files under this folder")
+    p.add_argument("--smoke", action="store_true", help="one tiny run, for tests")
+    p.add_argument("--commit", default=None, help="the commit to name (default: git's HEAD, for a copy without .git)")
+    args = p.parse_args(argv)
+    command = "python scripts/bench_gait.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    budget = {} if args.generations is None else {"generations": args.generations}
+    if args.smoke:
+        args.creatures, args.tasks, args.controllers, args.seeds = "quadruped-2d", "natural-walk", "gait", "0"
+        budget = {"population": 6, "generations": 1, "seconds": 1.0}
+    if args.report is not None:
+        rows = [json.loads(f.read_text()) for f in sorted(args.report.glob("runs/*/gait.json"))]
+        out = args.report
+    else:
+        if not 1 <= args.jobs <= 256:
+            p.error(f"--jobs: expected 1 to 256, got {args.jobs}")
+        # Tasks outermost, in the order given: a benchmark cut short has whole tasks done first.
+        cells = [(c, t, k, int(s), str(args.out), budget) for t in args.tasks.split(",")
+                 for k in args.controllers.split(",") for c in args.creatures.split(",") for s in args.seeds.split(",")]
+        if unknown := {t for _, t, *_ in cells} - set(TASKS):
+            p.error(f"--tasks: unknown {sorted(unknown)}; expected some of {','.join(TASKS)}")
+        rows = []
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            for k, row in enumerate(pool.map(run_cell, cells), 1):
+                rows.append(row)
+                eta = (time.perf_counter() - t0) / k * (len(cells) - k)
+                print(f"[{k}/{len(cells)}, ETA {eta / 60:.0f} min] {row['creature']} {row['task']} {row['controller']} "
+                      f"seed {row['seed']}: {row['body_lengths']:.2f} BL, misses: {row['misses'] or 'none'}",
+                      file=sys.stderr, flush=True)
+        out = args.out
+    text = summary(rows, command=command, budget=budget, commit=args.commit)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.md").write_text(text)
+    with open(out / "results.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
