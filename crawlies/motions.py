@@ -139,11 +139,11 @@ def _measure(out: Path, motion: str, run_dir: Path, period: float | None):
     """The clip's gait report (as evaluated: the run's own duration) and diagram; (None, None) without feet."""
     from crawlies.commands.gait import plot_gait_diagram
     from crawlies.creatures.atomic import atomic_output
-    from crawlies.creatures.gait import gait_report
+    from crawlies.creatures.gait import ANALYSIS_FPS, gait_report
     from crawlies.creatures.limbs import find_legs
     from crawlies.evolve import replay
 
-    replayed = replay(run_dir / "best.json", record=True, fps=50.0)
+    replayed = replay(run_dir / "best.json", record=True, fps=ANALYSIS_FPS)
     feet = [leg.foot for leg in find_legs(replayed.creature)] or None
     try:
         report = gait_report(replayed.recorded(), feet=feet, work=float(replayed.score.work[0]),

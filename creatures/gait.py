@@ -44,6 +44,10 @@ GRAVITY = 9.81
 #: The COM is averaged over this window before its velocity is taken [s]: it removes vibration (the first
 #: zero of the moving average's response is at 10 Hz) and passes strides (98 % of a 1 Hz sway).
 MOTION_WINDOW = 0.1
+#: Frames per second a run is replayed at for its gait metrics: the rate the natural-gait objectives score
+#: (:data:`crawlies.kernels.loop_fitness.LOOP_FPS`). Slip speeds are taken frame to frame, so the numbers of
+#: a motion depend a little on its frame rate; measuring at one rate everywhere keeps them comparable.
+ANALYSIS_FPS = 50.0
 #: Below this mean horizontal COM speed [body lengths/s] the body does not travel: ratios to the speed are None.
 MIN_TRAVEL_SPEED = 1e-3
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from crawlies.creatures.gait import ANALYSIS_FPS
 from crawlies.creatures.gait_batch import gait_terms
 from crawlies.creatures.limbs import require_legs
 from crawlies.creatures.spec import CreatureSpec
@@ -34,7 +35,7 @@ from crawlies.kernels.tasks import (
 
 #: Frames recorded per second for the loop penalty and the gait objectives (poses between frames are
 #: interpolated by the loop term).
-LOOP_FPS = 50.0
+LOOP_FPS = ANALYSIS_FPS
 
 
 def make_evaluator(creature: CreatureSpec, task: Task, **kwargs) -> Evaluator:

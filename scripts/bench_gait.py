@@ -59,6 +59,7 @@ def targets(r: dict) -> list[str]:
 def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
     """Evolve (or reuse) one run and measure its best gait; returns a result row."""
     import crawlies
+    from crawlies.creatures.gait import ANALYSIS_FPS
     from crawlies.creatures.limbs import find_legs
     from crawlies.evolve import replay
 
@@ -70,7 +71,7 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
     resume = (run_dir / "config.toml").exists()
     result = crawlies.evolve(out=run_dir, resume=True) if resume else crawlies.evolve(
         creature, task=TASKS[task], controller=controller, seed=seed, device="cpu", out=run_dir, **budget)
-    replayed = replay(run_dir / "best.json", record=True, fps=50.0)
+    replayed = replay(run_dir / "best.json", record=True, fps=ANALYSIS_FPS)
     nudged = replay(run_dir / "best.json", perturb=31, sigma=1e-6)
     spec = replayed.creature
     legs = find_legs(spec)
@@ -87,7 +88,7 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
            "loop_error_pct": None if report.loop_error is None else 100.0 * report.loop_error,
            "wall_seconds": result.wall_seconds if not resume else time.perf_counter() - t0}
     misses = targets(row)
-    row.update(meets=not misses, misses=" ".join(misses))
+    row.update(meets=not misses, misses=", ".join(misses))
     (run_dir / "gait.json").write_text(json.dumps(row, indent=1))
     return row
 
@@ -104,7 +105,35 @@ def _fmt(value, spec: str) -> str:
     return format(value, spec)
 
 
-def summary(rows: list[dict], *, command: str, budget: dict, commit: str | None = None) -> str:
+TARGET_NAMES = ("heading", "yaw", "straightness", "slip", "tilt", "foot contacts", "foot down", "loop", "duty",
+                "distance")
+
+
+def _medians(rows: list[dict]) -> str:
+    """One row per task × controller: run count, median metrics, then misses per target."""
+    head = ("| task | controller | runs | BL | slip | heading° | tilt° | feet-only | foot down | "
+            + " | ".join(TARGET_NAMES) + " |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for t in TASKS:
+        for c in CONTROLLERS:
+            group = [r for r in rows if r["task"] == t and r["controller"] == c]
+            if not group:
+                continue
+
+            def med(key: str, group=group) -> float | None:
+                values = [r[key] for r in group if r[key] is not None]
+                return statistics.median(values) if values else None
+
+            missed = [sum(name in r["misses"].split(", ") for r in group) for name in TARGET_NAMES]
+            lines.append(f"| {t} | {c} | {len(group)} | {_fmt(med('body_lengths'), '.1f')} | "
+                         f"{_fmt(med('stance_slip'), '.2f')} | {_fmt(med('heading_error_deg'), '.0f')} | "
+                         f"{_fmt(med('tilt_mean_deg'), '.0f')} | {_fmt(100 * med('foot_contact_share'), '.0f')} % | "
+                         f"{_fmt(100 * med('foot_down_share'), '.0f')} % | " + " | ".join(map(str, missed)) + " |")
+    return "\n".join(lines)
+
+
+def summary(rows: list[dict], *, command: str, budget: dict, commit: str | None = None,
+            measured: str | None = None) -> str:
     """The results page: device, commit, command, table, reading."""
     commit = commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                       cwd=Path(__file__).resolve().parents[1]).stdout.strip() or "unknown"
@@ -126,9 +155,12 @@ def summary(rows: list[dict], *, command: str, budget: dict, commit: str | None 
     tally = ["| task | " + " | ".join(CONTROLLERS) + " |", "|---|" + "---|" * len(CONTROLLERS)]
     for t in TASKS:
         tally.append(f"| {t} | " + " | ".join(f"{met[t, c]} / {counts[t, c]}" for c in CONTROLLERS) + " |")
-    return (f"# Gait quality of evolved motion\n\nMeasured {datetime.date.today()} on {platform.processor() or 'cpu'} "
-            f"({os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}), device cpu, "
-            f"commit {commit}; budget {budget or 'the defaults (GA, 64 x 250 x 10 s)'}; command:\n\n    {command}\n\n"
+    tally += ["", "Medians over the runs of each task and controller, and how many runs miss each target:", "",
+              _medians(rows)]
+    measured = measured or (f"Measured {datetime.date.today()} on {platform.processor() or 'cpu'} ({os.cpu_count()} "
+                            f"cores, {platform.system()}, Python {platform.python_version()}), device cpu")
+    return (f"# Gait quality of evolved motion\n\n{measured}, commit {commit}; budget "
+            f"{budget or 'the defaults (GA, 64 x 250 x 10 s)'}; command:\n\n    {command}\n\n"
             "Runs that meet every natural-walk target (heading ≤ 15°, |yaw| ≤ 20°, straightness ≥ 0.9, slip ≤ 0.15, "
             "tilt ≤ 10°, ≥ 90 % of contacts by feet, a foot down in ≥ 90 % of frames, loop error ≤ 1 % BL, every "
             "duty factor in 0.3–0.8, ≥ 3 body lengths):\n\n" + "\n".join(tally) + "\n\nEvery run:\n\n"
@@ -155,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
         budget = {"population": 6, "generations": 1, "seconds": 1.0}
     if args.report is not None:
         rows = [json.loads(f.read_text()) for f in sorted(args.report.glob("runs/*/gait.json"))]
+        for row in rows:  # judged again, so a change of targets() applies to runs measured before it
+            misses = targets(row)
+            row.update(meets=not misses, misses=", ".join(misses))
         out = args.report
     else:
         if not 1 <= args.jobs <= 256:
@@ -174,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"seed {row['seed']}: {row['body_lengths']:.2f} BL, misses: {row['misses'] or 'none'}",
                       file=sys.stderr, flush=True)
         out = args.out
-    text = summary(rows, command=command, budget=budget, commit=args.commit)
+    measured = None if args.report is None else (f"Tabulated {datetime.date.today()} from the runs under {out} (each "
+                                                 "run's gait.json, measured where it ran: see README.md there)")
+    text = summary(rows, command=command, budget=budget, commit=args.commit, measured=measured)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.md").write_text(text)
     with open(out / "results.csv", "w", newline="") as fh:

@@ -13,9 +13,11 @@ that reads such a file:
     best        crawlies replay best.json
     checkpoint  crawlies evolve --resume --out RUN   (the newest checkpoint mutated)
 
-A case ends in one of: ``ok`` (exit 0), ``clean`` (a non-zero exit with one ``crawlies: error:`` line, warnings
-aside), ``noisy`` (a non-zero exit whose stderr is not one error line), ``traceback`` (an exception escaped the
-CLI) ``hang`` (still running after ``--case-timeout`` seconds) or, for a checkpoint, ``diverged`` (the resume
+A case ends in one of: ``ok`` (exit 0), ``flagged`` (exit 1 with a verdict and no error: ``validate``'s
+"unstable" or "not at rest", ``replay``'s "differs from the logged fitness"), ``clean`` (a non-zero exit with
+one ``crawlies: error:`` line, warnings aside), ``noisy`` (a non-zero exit whose stderr is not one error
+line), ``traceback`` (an exception escaped the CLI, or a traceback was printed), ``hang`` (still running
+after ``--case-timeout`` seconds) or, for a checkpoint, ``diverged`` (the resume
 succeeded but its ``best.json`` differs from the uninterrupted run's: a damaged checkpoint must be skipped,
 not trusted). The targets are 0 tracebacks, 0 hangs and 0 divergences.
 tests/test_fuzz.py runs the same strategies for a bounded number of examples.
@@ -49,7 +51,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 KINDS = ("creature", "config", "best", "checkpoint")
-OUTCOMES = ("ok", "clean", "noisy", "traceback", "hang", "diverged")
+OUTCOMES = ("ok", "flagged", "clean", "noisy", "traceback", "hang", "diverged")
 #: Share of the examples each kind gets (creature files are the most shared, and the cheapest to check).
 WEIGHTS = {"creature": 0.55, "config": 0.2, "best": 0.15, "checkpoint": 0.1}
 
@@ -211,11 +213,15 @@ def run_cli(argv: list[str], *, timeout: float) -> tuple[str, str]:
         signal.signal(signal.SIGALRM, previous)
     quiet = ("WARNING", "crawlies: warn")
     lines = [ln for ln in err.getvalue().splitlines() if ln.strip() and not ln.startswith(quiet)]
+    if "Traceback (most recent call last)" in err.getvalue():
+        return "traceback", " | ".join(lines[-2:])[:300]
     if code == 0:
         return "ok", ""
     errors = [ln for ln in lines if ln.startswith("crawlies")]
-    if len(errors) == 1 and "Traceback" not in err.getvalue():
+    if len(errors) == 1:
         return "clean", errors[0][:200]
+    if not errors and code == 1:  # a verdict, not an error: validate's "unstable", replay's "differs"
+        return "flagged", " | ".join(lines[-2:])[:200]
     return "noisy", " | ".join(lines[-3:])[:300]
 
 
@@ -347,9 +353,10 @@ def summary(tally: Tally, *, command: str, seconds: float) -> str:
             f"({os.cpu_count()} cores, {platform.system()}), commit {commit}, Python {platform.python_version()}; "
             f"command:\n\n    {command}\n\n" + "\n".join(rows)
             + f"\n\nTargets 0 tracebacks, 0 hangs, 0 diverged resumes: **{verdict}**. 'clean' is a one-line "
-            "`crawlies: error:`; "
-            "'ok' a file the command accepted (most mutations keep the file valid: a value in range, a byte "
-            "flipped inside a float). 'noisy' is a refusal that printed more than one line.\n\n"
+            "`crawlies: error:`; 'flagged' a verdict with exit code 1 (validate: unstable or not at rest; replay: "
+            "the fitness differs from the logged one); 'ok' a file the command accepted (many mutations keep the "
+            "file valid: a value in range, a byte flipped inside a float). 'noisy' is a refusal that printed more "
+            "than one line.\n\n"
             f"Cases that were not clean (first {len(tally.examples)}):\n\n{found}\n")
 
 

@@ -70,3 +70,15 @@ def arm_creature(dims: int, height: float = 0.2, *, claw: bool = False):
 def unstable_spec():
     """See :func:`unstable_creature`."""
     return unstable_creature()
+
+
+def gradient_error(problem, x, *, h: float = 1e-3) -> float:
+    """|g − fd| / |fd| of a gradient problem at one point x (1, D): its gradient against central differences of
+    its true fitness, every coordinate probed at ± h in one batch."""
+    import numpy as np
+
+    g = problem.gradient(x)[0]
+    probes = np.concatenate([x + h * np.eye(problem.dimension), x - h * np.eye(problem.dimension)])
+    f = problem.evaluate(probes)
+    fd = (f[: problem.dimension] - f[problem.dimension :]) / (2 * h)
+    return float(np.linalg.norm(g - fd) / np.linalg.norm(fd))

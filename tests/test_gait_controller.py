@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import gradient_error
 
 from crawlies.creatures.builder import CreatureBuilder
 from crawlies.creatures.format import load_creature
@@ -155,9 +156,4 @@ def test_gait_problem_gradient_matches_differences_of_the_true_fitness():
     # Small amplitudes and mid offsets keep the commands off the ±1 clamp, where the gradient is zero.
     x = np.array([rng.uniform(0.2, 0.35) if n.endswith("amplitude") else rng.uniform(0.45, 0.55)
                   if n.endswith("offset") else rng.random() for n in names])[None]
-    g = problem.gradient(x)[0]
-    h = 1e-3
-    probes = np.concatenate([x + h * np.eye(problem.dimension), x - h * np.eye(problem.dimension)])
-    f = problem.evaluate(probes)
-    fd = (f[: problem.dimension] - f[problem.dimension :]) / (2 * h)
-    assert np.linalg.norm(g - fd) / np.linalg.norm(fd) < 0.05
+    assert gradient_error(problem, x) < 0.05

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import gradient_error
 
 from crawlies.creatures.library import builtin_creature
 from crawlies.kernels.controllers import OpcodeConfig, OpcodeProgram
@@ -46,12 +47,7 @@ def test_cpg_problem_gradient_matches_differences_of_the_true_fitness(biped_eval
     rng = np.random.default_rng(0)
     # Small amplitudes and offsets keep the commands off the ±1 clamp, where the gradient is zero.
     x = np.concatenate([[0.5], rng.uniform(0.2, 0.35, c), rng.random(c), rng.uniform(0.45, 0.55, c)])[None]
-    g = problem.gradient(x)[0]
-    h = 1e-3
-    probes = np.concatenate([x + h * np.eye(problem.dimension), x - h * np.eye(problem.dimension)])
-    f = problem.evaluate(probes)
-    fd = (f[: problem.dimension] - f[problem.dimension :]) / (2 * h)
-    assert np.linalg.norm(g - fd) / np.linalg.norm(fd) < 0.05
+    assert gradient_error(problem, x) < 0.05
 
 
 def test_evaluate_with_grad_counts_two_rollouts_per_candidate(biped_evaluator):

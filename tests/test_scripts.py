@@ -23,11 +23,12 @@ def _script(name: str):
         sys.path.remove(str(ROOT / "scripts"))
 
 
-@pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py", "bench_robustness.py", "bench_caps.py"])
+@pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py", "bench_robustness.py", "bench_caps.py",
+                                    "bench_gait.py"])
 def test_smoke_mode(script, tmp_path):
     """`python scripts/<script> --smoke` exits 0 and prints a result line."""
     args = [sys.executable, str(ROOT / "scripts" / script), "--smoke"]
-    if script in ("bench_evolve.py", "bench_robustness.py", "bench_caps.py"):
+    if script in ("bench_evolve.py", "bench_robustness.py", "bench_caps.py", "bench_gait.py"):
         args += ["--out", str(tmp_path)]
     if script == "bench_evolve.py":
         args += ["--report-at", "0,1"]
@@ -52,6 +53,12 @@ def test_smoke_mode(script, tmp_path):
             first = next(csv.DictReader(fh))
         assert first["generation"] == "0"
         assert f"| worm-2d | {float(first['best_body_lengths']):.2f} |" in tables[1], summary
+    if script == "bench_gait.py":  # the run is measured and tabulated, and a rerun only re-reads it
+        row = (tmp_path / "runs" / "quadruped-2d-natural-walk-gait-s0" / "gait.json").read_text()
+        assert '"stance_slip"' in row and "| quadruped-2d | natural-walk | gait | 0 |" in res.stdout
+        again = subprocess.run(args, capture_output=True, text=True, timeout=600)
+        assert again.returncode == 0 and (tmp_path / "runs" / "quadruped-2d-natural-walk-gait-s0" /
+                                          "gait.json").read_text() == row
     if script == "bench_caps.py":  # every cap and seed of the first creature, and a mean per cap
         summary = (tmp_path / "summary.md").read_text()
         for cap in ("none", "1 ×", "0.5 ×", "0.25 ×"):

@@ -146,7 +146,7 @@ def _run(args) -> int:
     unit = "m/J" if args.task == "walk-efficient" else "m"
     title = f"{replayed.creature.name}: {traj.metadata['task']}"
     plot = plot_fitness(out / "log.csv", out / "fitness.png", title=title, unit=unit)
-    report = _gait(replayed, out)
+    report = _gait(replayed, out, device=args.device)
     print(f"{replayed.creature.name} evolved to {label}: fitness {result.fitness:.3f} {unit} in "
           f"{time.perf_counter() - start:.0f} s")
     if report is not None:
@@ -171,20 +171,22 @@ def gait_line(report) -> str:
             f"{100 * report.foot_down_share:.0f} % of the time, gait: {report.gait}")
 
 
-def _gait(replayed, out: Path):
+def _gait(replayed, out: Path, *, device: str | None):
     """Measure the replayed gait and write gait.md, gait.json and the diagram into ``out`` (None: no feet)."""
     import json
 
     from crawlies.commands.gait import plot_gait_diagram
     from crawlies.creatures.atomic import atomic_output
-    from crawlies.creatures.gait import gait_report
+    from crawlies.creatures.gait import ANALYSIS_FPS, gait_report
     from crawlies.creatures.limbs import find_legs
+    from crawlies.evolve import replay
     from crawlies.kernels.tasks import controller_period
 
     feet = [leg.foot for leg in find_legs(replayed.creature)] or None
+    measured = replay(out, device=device, record=True, fps=ANALYSIS_FPS)  # at the objectives' frame rate
     try:
-        report = gait_report(replayed.recorded(), feet=feet, work=float(replayed.score.work[0]),
-                             controller_period=controller_period(replayed.program))
+        report = gait_report(measured.recorded(), feet=feet, work=float(measured.score.work[0]),
+                             controller_period=controller_period(measured.program))
     except ValueError:  # no foot ever touches the ground (a tumble): nothing to measure
         return None
     for name, text in (("gait.md", report.to_markdown()), ("gait.json", json.dumps(report.to_dict(), indent=1))):

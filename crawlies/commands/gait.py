@@ -87,6 +87,7 @@ def load_for_gait(source: str, *, device: str | None = None):
     """
     from crawlies.cli import UserError
     from crawlies.commands.export import load_gait
+    from crawlies.creatures.gait import ANALYSIS_FPS
 
     path = Path(source)
     if path.is_dir() and not (path / "best.json").is_file():
@@ -95,7 +96,7 @@ def load_for_gait(source: str, *, device: str | None = None):
         from crawlies.evolve import replay
         from crawlies.kernels.tasks import controller_period
 
-        result = replay(path, device=device, record=True, fps=100.0)
+        result = replay(path, device=device, record=True, fps=ANALYSIS_FPS)
         return result.recorded(), float(result.score.work[0]), controller_period(result.program)
     traj, period = load_gait(source)
     return traj, None, period
