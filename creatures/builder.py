@@ -85,6 +85,14 @@ def _default_damping(stiffness: float, mass: float) -> float:
     return 2.0 * DAMPING_RATIO * math.sqrt(product) if product >= 0.0 else math.nan
 
 
+def _forward(forward: Sequence[float]) -> tuple:
+    """The forward axis as a tuple of floats where it can be one; anything else is passed on for validation."""
+    try:
+        return tuple(float(c) for c in forward)
+    except (TypeError, ValueError):
+        return tuple(forward) if isinstance(forward, (list, tuple)) else (forward,)
+
+
 class CreatureBuilder:
     """Accumulates nodes and elements and builds a validated :class:`CreatureSpec`.
 
@@ -92,14 +100,17 @@ class CreatureBuilder:
         dims: 2 (x–y plane) or 3.
         name: Creature name.
         description: One line for humans.
+        forward: The body's forward axis at rest (default +x); see :class:`CreatureSpec`.
     """
 
-    def __init__(self, dims: int = 3, name: str = "creature", *, description: str = "") -> None:
+    def __init__(self, dims: int = 3, name: str = "creature", *, description: str = "",
+                 forward: Sequence[float] = (1.0, 0.0, 0.0)) -> None:
         if dims not in (2, 3):
             raise ValueError(f"CreatureBuilder: dims: expected 2 or 3, got {dims!r}")
         self.dims = dims
         self.name = name
         self.description = description
+        self.forward = forward
         self._nodes: list[Node] = []
         self._bones: list[Bone] = []
         self._muscles: list[Muscle] = []
@@ -225,6 +236,7 @@ class CreatureBuilder:
             angular_springs=tuple(self._angular),
             claws=tuple(self._claws),
             description=self.description,
+            forward=_forward(self.forward),
         )
         return validate_spec(spec, source=source or f"builder {self.name!r}")
 

@@ -1,7 +1,8 @@
 """Creature files: TOML/JSON plain-data form of a :class:`CreatureSpec`, with strict validation.
 
 A file is a table with ``format_version`` (= :data:`FORMAT_VERSION`), ``name``, ``dims``, an optional
-``description`` and the arrays of tables ``nodes`` (required), ``bones``, ``muscles``, ``angular_springs``
+``description``, an optional ``forward`` (the body's forward axis at rest, ``[x, 0, z]``, default
+``[1, 0, 0]``: what gait analysis and the natural-gait tasks call forward) and the arrays of tables ``nodes`` (required), ``bones``, ``muscles``, ``angular_springs``
 and ``claws``. Element fields are those of the spec dataclasses. Only ``position`` (nodes), ``a``/``b``
 (/``c``) (springs) and ``node``/``strength`` (claws) are required: omitted optional fields take the
 dataclass defaults (``max_force`` of muscles and ``max_torque`` of angular springs: ``inf``, no limit, and
@@ -55,7 +56,9 @@ from crawlies.creatures.textfile import DataFileError, check_data, parse_json, p
 SUFFIXES = (".toml", ".json")
 
 _TOP_REQUIRED = ("format_version", "name", "dims", "nodes")
-_TOP_OPTIONAL = ("description", "bones", "muscles", "angular_springs", "claws")
+_TOP_OPTIONAL = ("description", "forward", "bones", "muscles", "angular_springs", "claws")
+#: The forward axis a file that names none has.
+DEFAULT_FORWARD = (1.0, 0.0, 0.0)
 #: Element kind as named in messages, its spec dataclass and its required fields, per top-level array.
 _ELEMENTS: dict[str, tuple[str, type, tuple[str, ...]]] = {
     "nodes": ("node", Node, ("position",)),
@@ -94,6 +97,8 @@ def spec_to_dict(spec: CreatureSpec) -> dict[str, Any]:
         "dims": int(spec.dims),
         "description": str(spec.description),
     }
+    if tuple(spec.forward) != DEFAULT_FORWARD:  # written only when declared: other files stay as they were
+        out["forward"] = [float(c) for c in spec.forward]
     for key in _ELEMENTS:
         out[key] = [_element_to_dict(item) for item in getattr(spec, key)]
     return out
@@ -196,6 +201,9 @@ def spec_from_dict(data: Any, *, source: str = "<dict>") -> CreatureSpec:
     for fld, value in (("name", name), ("description", description)):
         if not isinstance(value, str):
             raise _fail(source, "creature", fld, "a string", _show(value))
+    forward = data.get("forward", list(DEFAULT_FORWARD))
+    if not (isinstance(forward, list) and len(forward) == 3 and all(_is_number(c) for c in forward)):
+        raise _fail(source, "creature", "forward", "three numbers [x, 0, z]", _show(forward))
 
     tables: dict[str, list[dict[str, Any]]] = {}
     for key, (kind, cls, required) in _ELEMENTS.items():
@@ -215,12 +223,13 @@ def spec_from_dict(data: Any, *, source: str = "<dict>") -> CreatureSpec:
             for fld in (f for f in row if f in _INDEX_FIELDS):
                 if not 0 <= row[fld] < node_count:
                     raise _fail(source, f"{kind} {k}", fld, f"a node index in [0, {node_count - 1}]", repr(row[fld]))
-    return _build(tables, dims=dims, name=name, description=description, source=source)
+    return _build(tables, dims=dims, name=name, description=description, forward=forward, source=source)
 
 
-def _build(tables: dict[str, list[dict[str, Any]]], *, dims: int, name: str, description: str, source: str):
+def _build(tables: dict[str, list[dict[str, Any]]], *, dims: int, name: str, description: str,
+           forward: list[float], source: str):
     """Feed checked rows to the builder, so omitted fields get exactly the builder's defaults."""
-    b = CreatureBuilder(dims=dims, name=name, description=description)
+    b = CreatureBuilder(dims=dims, name=name, description=description, forward=forward)
     for row in tables["nodes"]:
         b.node(row["position"], **{k: v for k, v in row.items() if k != "position"})
     for row in tables["bones"]:
@@ -293,9 +302,10 @@ _TOML_ESCAPES = {chr(c): f"\\u{c:04X}" for c in (*range(0x20), 0x7F)} | {'"': '\
 
 def _toml_text(data: dict[str, Any]) -> str:
     """TOML for a :func:`spec_to_dict` dict: scalars first, then one inline table per element and line."""
-    lines = [f"{key} = {_toml_value(value)}" for key, value in data.items() if not isinstance(value, list)]
+    tables = [key for key in _ELEMENTS if key in data]
+    lines = [f"{key} = {_toml_value(value)}" for key, value in data.items() if key not in tables]
     for key, rows in data.items():
-        if isinstance(rows, list):
+        if key in tables:
             body = "".join(
                 "    { " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in row.items()) + " },\n" for row in rows
             )

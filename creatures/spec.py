@@ -166,6 +166,8 @@ class CreatureSpec:
         dims: 2 (lives in the x–y plane) or 3.
         nodes, bones, muscles, angular_springs, claws: The elements.
         description: One line for humans.
+        forward: The body's forward axis at rest, a horizontal unit vector (x, 0, z); ±x for a 2D creature.
+            What the gait analysis and the natural-gait tasks call forward (a crab's may be sideways, +z).
     """
 
     name: str
@@ -176,6 +178,7 @@ class CreatureSpec:
     angular_springs: tuple[AngularSpring, ...] = ()
     claws: tuple[Claw, ...] = ()
     description: str = ""
+    forward: tuple[float, float, float] = (1.0, 0.0, 0.0)
 
     @property
     def node_count(self) -> int:
@@ -318,6 +321,16 @@ class _Checker:
         self.names[name] = element
 
 
+def _check_forward(spec: CreatureSpec, check) -> None:
+    """The forward axis: three finite numbers, horizontal (y = 0), of unit length; along ±x in 2D."""
+    f = spec.forward
+    rule = "[1, 0, 0] or [-1, 0, 0] for a 2D creature" if spec.dims == 2 else "a horizontal unit vector [x, 0, z]"
+    ok = (isinstance(f, tuple) and len(f) == 3 and all(isinstance(c, float) and math.isfinite(c) for c in f)
+          and f[1] == 0.0 and abs(math.hypot(f[0], f[2]) - 1.0) <= 1e-9 and (spec.dims == 3 or f[2] == 0.0))
+    if not ok:
+        check.fail("creature", "forward", rule, f)
+
+
 def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureSpec:
     """Check a spec's invariants; raise :class:`CreatureFormatError` naming source, element and field.
 
@@ -333,6 +346,7 @@ def validate_spec(spec: CreatureSpec, *, source: str = "<builder>") -> CreatureS
         check.fail("creature", "name", NAME_RULE, spec.name)
     if check.node_count < 1:
         check.fail("creature", "nodes", "at least one node", check.node_count)
+    _check_forward(spec, check)
     _check_nodes(spec, check)
     edges = _check_springs(spec, check)
     edges.extend(_check_angular_springs(spec, check))

@@ -207,3 +207,34 @@ def test_distance_past_the_walking_cap_earns_a_tenth():
     run = GaitObjective.for_task("run")
     fast, penalties = gait_fitness(run, _terms(forward_distance=30.0, mean_speed=3.0), body_length=1.0, duration=10.0)
     assert fast[0] == pytest.approx(30.0) and penalties["speed"][0] == 0.0
+
+
+def test_a_declared_forward_axis_turns_sideways_travel_into_forward_travel():
+    """A body sliding along +z is broadside (90°) for a +x creature and straight ahead for one declaring +z."""
+    spec = load_creature("crab-3d")
+    times = np.arange(101) * 0.02
+    positions = spec.rest_positions[None] + np.outer(0.1 * times, [0.0, 0.0, 1.0])[:, None, :]
+    feet = [leg.foot for leg in find_legs(spec)]
+    default = gait_terms(spec, times, positions[None], feet)
+    sideways = gait_terms(dataclasses.replace(spec, forward=(0.0, 0.0, 1.0)), times, positions[None], feet)
+    assert default.heading_error_deg[0] == pytest.approx(90.0, abs=1e-6)
+    assert default.forward_distance[0] == pytest.approx(0.0, abs=1e-9)
+    assert sideways.heading_error_deg[0] == pytest.approx(0.0, abs=1e-6)
+    assert sideways.forward_distance[0] == pytest.approx(0.2, rel=1e-6)
+
+
+def test_forward_axis_round_trips_through_files_and_is_validated(tmp_path):
+    """A declared forward axis survives TOML and JSON; the default is not written; bad axes name the field."""
+    from crawlies.creatures.format import save_creature, spec_from_dict, spec_to_dict
+    from crawlies.creatures.spec import CreatureFormatError
+
+    spec = dataclasses.replace(load_creature("crab-3d"), forward=(0.0, 0.0, 1.0))
+    for suffix in (".toml", ".json"):
+        path = save_creature(spec, tmp_path / f"crab{suffix}")
+        assert load_creature(path).forward == (0.0, 0.0, 1.0)
+    assert "forward" not in spec_to_dict(load_creature("crab-3d"))
+    data = spec_to_dict(load_creature("worm-2d"))
+    for bad in ([0, 1, 0], [2, 0, 0], [1, 0], ["x", 0, 0], [0, 0, 1]):  # the last: a 2D creature must face ±x
+        data["forward"] = bad
+        with pytest.raises(CreatureFormatError, match="field 'forward'"):
+            spec_from_dict(data)
