@@ -72,6 +72,7 @@ def motion_set(
     population: int | None = None,
     generations: int | None = None,
     seed: int = 0,
+    seconds: float | None = None,
     device: str | None = None,
     size: tuple[int, int] = (640, 480),
     on_motion: Callable[[str, int, int], None] | None = None,
@@ -80,7 +81,8 @@ def motion_set(
     """Evolve (or reuse) one run per motion of ``creature`` into ``out/runs/<motion>`` and export the set.
 
     A run directory already there is resumed (so a finished one is only re-read, and an interrupted one
-    continues); ``on_motion(name, index, count)`` is called as each motion starts.
+    continues); ``on_motion(name, index, count)`` is called as each motion starts. ``seconds`` is each
+    evaluation's duration (default 10 s); the videos show the evaluated motion.
 
     Raises:
         ValueError: an unknown motion, or a creature the natural-gait tasks cannot score (no legs; 2D and
@@ -102,13 +104,15 @@ def motion_set(
         if on_motion is not None:
             on_motion(motion, k, len(motions))
         results.append(_motion(creature, out, motion, controller=controller, population=population,
-                               generations=generations, seed=seed, device=device, size=size, callbacks=callbacks))
+                               generations=generations, seed=seed, seconds=seconds, device=device, size=size,
+                               callbacks=callbacks))
     glb = _export(out, results)
     summary = _summary(out, spec.name, results, glb)
     return MotionSetResult(glb, summary, tuple(r[0] for r in results))
 
 
-def _motion(creature, out: Path, motion: str, *, controller, population, generations, seed, device, size, callbacks):
+def _motion(creature, out: Path, motion: str, *, controller, population, generations, seed, seconds, device, size,
+            callbacks):
     """Evolve or resume one motion's run; replay it, cut its loop, render it, measure it."""
     from crawlies.commands.export import load_gait
     from crawlies.evolve import evolve
@@ -120,7 +124,8 @@ def _motion(creature, out: Path, motion: str, *, controller, population, generat
         result = evolve(out=run_dir, resume=True, generations=generations, device=device, callbacks=callbacks)
     else:
         result = evolve(creature, task=MOTION_TASKS[motion], controller=controller, population=population,
-                        generations=generations, seed=seed, device=device, out=run_dir, callbacks=callbacks)
+                        generations=generations, seed=seed, seconds=seconds, device=device, out=run_dir,
+                        callbacks=callbacks)
     traj, period = load_gait(str(run_dir), device=device, loop=motion in LOOPING)
     window = None
     if motion in LOOPING:
@@ -128,15 +133,17 @@ def _motion(creature, out: Path, motion: str, *, controller, population, generat
         if not window.periodic:
             log.warning("%s: no periodic window (%s): exporting the whole clip", motion, window.reason)
             window = None
-    video = render_trajectory(traj, out / f"{motion}.mp4", fps=30, size=size, caption=f"{traj.creature.name}: {motion}")
-    diagram, report = _measure(out, motion, run_dir, period)
+    evaluated, diagram, report = _measure(out, motion, run_dir, period)
+    video = render_trajectory(evaluated, out / f"{motion}.mp4", fps=30, size=size,
+                              caption=f"{evaluated.creature.name}: {motion}")
     clip = MotionClipResult(motion, run_dir, result.fitness, video, diagram, report, window is not None,
                             None if window is None else window.loop_error)
     return clip, traj, window
 
 
 def _measure(out: Path, motion: str, run_dir: Path, period: float | None):
-    """The clip's gait report (as evaluated: the run's own duration) and diagram; (None, None) without feet."""
+    """(the evaluated motion's trajectory, its gait diagram, its gait report as a dict); no diagram and no
+    report without feet on the ground."""
     from crawlies.commands.gait import plot_gait_diagram
     from crawlies.creatures.atomic import atomic_output
     from crawlies.creatures.gait import ANALYSIS_FPS, gait_report
@@ -144,17 +151,17 @@ def _measure(out: Path, motion: str, run_dir: Path, period: float | None):
     from crawlies.evolve import replay
 
     replayed = replay(run_dir / "best.json", record=True, fps=ANALYSIS_FPS)
+    traj = replayed.recorded()
     feet = [leg.foot for leg in find_legs(replayed.creature)] or None
     try:
-        report = gait_report(replayed.recorded(), feet=feet, work=float(replayed.score.work[0]),
-                             controller_period=period)
+        report = gait_report(traj, feet=feet, work=float(replayed.score.work[0]), controller_period=period)
     except ValueError as exc:  # no foot touches the ground: nothing to measure
         log.warning("%s: no gait to measure: %s", motion, exc)
-        return None, None
+        return traj, None, None
     path = out / f"{motion}-gait.png"
     with atomic_output(path) as tmp:
         plot_gait_diagram(report, tmp)
-    return path, report.to_dict()
+    return traj, path, report.to_dict()
 
 
 def _export(out: Path, results) -> Path:

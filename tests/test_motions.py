@@ -59,7 +59,8 @@ def test_motion_set_refuses_bad_clip_lists(clips, match):
 def test_motions_evolves_and_exports_every_motion(tmp_path):
     """motion_set writes one .glb with an animation per motion, an MP4 and a diagram each, and a summary row each."""
     out = tmp_path / "set"
-    result = motion_set("quadruped-3d", out, motions=("walk", "jump"), population=4, generations=1, device="cpu")
+    result = motion_set("quadruped-3d", out, motions=("walk", "jump"), population=4, generations=1, seconds=2.0,
+                        device="cpu", size=(160, 120))
     loaded = pygltflib.GLTF2.load(str(result.glb))
     assert [anim.name for anim in loaded.animations] == ["walk", "jump"]
     for motion in ("walk", "jump"):
@@ -69,7 +70,8 @@ def test_motions_evolves_and_exports_every_motion(tmp_path):
     assert "| walk |" in summary and "| jump |" in summary
     rows = json.loads((out / "summary.json").read_text())
     assert [r["motion"] for r in rows] == ["walk", "jump"]
-    again = motion_set("quadruped-3d", out, motions=("walk", "jump"), population=4, generations=1, device="cpu")
+    again = motion_set("quadruped-3d", out, motions=("walk", "jump"), population=4, generations=1, seconds=2.0,
+                       device="cpu", size=(160, 120))
     assert [c.fitness for c in again.clips] == [c.fitness for c in result.clips]  # the runs are reused
 
 

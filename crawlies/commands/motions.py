@@ -24,6 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--population", type=int, default=None, help="individuals per generation (default 64)")
     p.add_argument("--generations", type=int, default=None, help="generations per motion (default 250)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seconds", type=float, default=None, help="evaluation length [s] (default 10)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
     p.set_defaults(func=_run)
 
@@ -35,7 +36,7 @@ def _run(args) -> int:
     from crawlies.commands.evolve import ProgressLine
     from crawlies.motions import motion_set, parse_motions
 
-    check_flag_limits(args, {"population": "population", "generations": "generations"})
+    check_flag_limits(args, {"population": "population", "generations": "generations", "seconds": "seconds"})
     motions = parse_motions(args.motions)
     progress: list[ProgressLine] = []
 
@@ -51,7 +52,7 @@ def _run(args) -> int:
     try:
         result = motion_set(args.creature, args.out, motions=motions, controller=args.controller,
                             population=args.population, generations=args.generations, seed=args.seed,
-                            device=args.device, on_motion=on_motion, callbacks=[forward])
+                            seconds=args.seconds, device=args.device, on_motion=on_motion, callbacks=[forward])
     finally:
         for line in progress:
             line.close()
