@@ -115,9 +115,9 @@ def _motion(creature, out: Path, motion: str, *, controller, population, generat
             callbacks):
     """Evolve or resume one motion's run; replay it, cut its loop, render it, measure it."""
     from crawlies.commands.export import load_gait
+    from crawlies.creatures.loop import find_loop
     from crawlies.evolve import evolve
     from crawlies.render import render_trajectory
-    from crawlies.render.loop import find_loop
 
     run_dir = out / "runs" / motion
     if (run_dir / "config.toml").exists():

@@ -40,7 +40,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from crawlies.creatures.format import temp_file_beside
+from crawlies.creatures.atomic import atomic_write_text
 from crawlies.creatures.limits import LIMITS
 from crawlies.creatures.textfile import DataFileError, decode_text, parse_json, read_data_bytes, read_data_text
 from crawlies.run_config import (
@@ -119,37 +119,6 @@ def checkpoint_text(payload: Mapping[str, Any], *, format_version: int = CHECKPO
 
 
 # -- files ------------------------------------------------------------------------------------------------
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` so that ``path`` holds either the old or the new content, never a mix (temp file in
-    the same directory, fsync, ``os.replace``, fsync of the directory)."""
-    path = Path(path)
-    fd, tmp = temp_file_beside(path)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_directory(path.parent)
-    return path
-
-
-def _fsync_directory(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return  # not every platform opens directories
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _format_float(v: float) -> str:
     return repr(float(v))  # exact round trip: resumed and uninterrupted logs compare equal as text
 

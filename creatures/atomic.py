@@ -12,7 +12,7 @@ from pathlib import Path
 
 from crawlies.creatures.format import temp_file_beside
 
-__all__ = ["AtomicOutput", "atomic_output"]
+__all__ = ["AtomicOutput", "atomic_output", "atomic_write_text"]
 
 
 class AtomicOutput:
@@ -71,3 +71,34 @@ class AtomicOutput:
 def atomic_output(path: str | os.PathLike[str]) -> AtomicOutput:
     """An :class:`AtomicOutput` for ``path`` (its directory is created if missing)."""
     return AtomicOutput(path)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` so that ``path`` holds either the old or the new content, never a mix (temp file in
+    the same directory, fsync, ``os.replace``, fsync of the directory)."""
+    path = Path(path)
+    fd, tmp = temp_file_beside(path)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_directory(path.parent)
+    return path
+
+
+def _fsync_directory(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return  # not every platform opens directories
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

@@ -1,13 +1,14 @@
 """Creature files: TOML/JSON plain-data form of a :class:`CreatureSpec`, with strict validation.
 
 A file is a table with ``format_version`` (= :data:`FORMAT_VERSION`), ``name``, ``dims``, an optional
-``description``, an optional ``forward`` (the body's forward axis at rest, ``[x, 0, z]``, default
-``[1, 0, 0]``: what gait analysis and the natural-gait tasks call forward) and the arrays of tables ``nodes`` (required), ``bones``, ``muscles``, ``angular_springs``
-and ``claws``. Element fields are those of the spec dataclasses. Only ``position`` (nodes), ``a``/``b``
-(/``c``) (springs) and ``node``/``strength`` (claws) are required: omitted optional fields take the
-dataclass defaults (``max_force`` of muscles and ``max_torque`` of angular springs: ``inf``, no limit, and
-left out when written), and omitted ``rest_length``, ``stiffness``, ``damping`` and angular ``target`` take
-the same defaults as :class:`CreatureBuilder`, because a file is loaded *through* the builder.
+``description``, an optional ``forward`` (the body's forward axis at rest, ``[x, 0, z]``, default ``[1, 0,
+0]``: what gait analysis and the natural-gait tasks call forward) and the arrays of tables ``nodes``
+(required), ``bones``, ``muscles``, ``angular_springs`` and ``claws``. Element fields are those of the spec
+dataclasses. Only ``position`` (nodes), ``a``/``b`` (/``c``) (springs) and ``node``/``strength`` (claws) are
+required: omitted optional fields take the dataclass defaults (``max_force`` of muscles and ``max_torque`` of
+angular springs: ``inf``, no limit, and left out when written), and omitted ``rest_length``, ``stiffness``,
+``damping`` and angular ``target`` take the same defaults as :class:`CreatureBuilder`, because a file is
+loaded *through* the builder.
 
 Example (TOML)::
 

@@ -207,7 +207,7 @@ class GaitReport:
         work: Positive actuator work [J]; cost_of_transport [-]; jitter: motion energy share above twice the
             stride frequency [-].
         loop_error: RMS seam mismatch of the most periodic window in body lengths, with its ``loop_period``
-            [s] and whether it is ``loop_periodic`` (:func:`crawlies.render.loop.find_loop`).
+            [s] and whether it is ``loop_periodic`` (:func:`crawlies.creatures.loop.find_loop`).
         series: The per-frame data the plots draw (not in :meth:`to_dict`).
     """
 
@@ -480,7 +480,7 @@ def _loop(traj: Trajectory, controller_period: float | None) -> tuple[float | No
     """Loop error [body lengths], period [s] and periodicity of the most periodic window; None if too short."""
     # The loop finder is NumPy-only; DESIGN §1 puts it in creatures/ beside the root frame it already imports
     # from here, so until it moves this import is lazy and crosses into render/ only at call time.
-    from crawlies.render.loop import find_loop
+    from crawlies.creatures.loop import find_loop
 
     try:
         window = find_loop(traj, controller_period=controller_period)

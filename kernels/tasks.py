@@ -25,7 +25,7 @@ MIN_WORK = 0.5
 #: Shortest lag [s] the loop penalty compares poses over (shorter "periods" are jitter, not gait cycles).
 MIN_LOOP_LAG = 0.25
 #: The loop term asks a gait's final window to move at least this multiple of the exporter's floor
-#: (:data:`crawlies.render.loop.MIN_MOTION` of body length): a cycle that spreads less is "standing
+#: (:data:`crawlies.creatures.loop.MIN_MOTION` of body length): a cycle that spreads less is "standing
 #: still" to the exporter, however well it closes, and a single cycle spreads less than the whole window.
 LOOP_MOTION_MARGIN = 1.25
 #: Most nudged copies a robust task may score each genome with.
@@ -357,7 +357,7 @@ def loop_mismatch(
     """How far one rollout's final ``window`` seconds are from repeating themselves [m].
 
     The body-relative poses b(t) (node positions in the root frame of
-    :func:`crawlies.render.loop.root_motion`, the frame loop errors are measured in) over the last
+    :func:`crawlies.creatures.bodyframe.root_motion`, the frame loop errors are measured in) over the last
     ``window`` seconds are compared with those a lag L earlier: RMS over those frames and the nodes of
     |b(t) − b(t − L)|, minimised over the lags L = k · ``period`` (k = 1, 2, …) that fit before the
     window, so that only gaits locked to their controller score well; without a period, over every
@@ -365,7 +365,7 @@ def loop_mismatch(
     unrelated poses give). Poses between frames are interpolated linearly.
 
     A window that hardly moves closes trivially, but the exporter does not call it a gait (its poses
-    must spread at least :data:`~crawlies.render.loop.MIN_MOTION` of the body length). With
+    must spread at least :data:`~crawlies.creatures.loop.MIN_MOTION` of the body length). With
     f = :data:`LOOP_MOTION_MARGIN` × that floor, a window whose pose spread is below f gets
     √2 × (f − spread) added — what unrelated poses of the missing spread would give — so the term
     pulls near-still gaits towards clips the exporter can cut.
@@ -377,7 +377,8 @@ def loop_mismatch(
         period: The controller's period [s], or None.
         window: Final duration compared [s].
     """
-    from crawlies.render.loop import MIN_MOTION, BodyFacts, body_pose, root_motion
+    from crawlies.creatures.bodyframe import BodyFacts, body_pose, root_motion
+    from crawlies.creatures.loop import MIN_MOTION
 
     facts = BodyFacts(spec.masses, spec.rest_positions, spec.dims == 2, spec.body_length)
     p = np.nan_to_num(np.asarray(positions, dtype=np.float64))

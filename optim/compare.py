@@ -213,7 +213,7 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
 
 def _write_result(spec: RunSpec, doc: Mapping[str, Any]) -> None:
     """Write (or rewrite) a run's result file atomically."""
-    from crawlies.runs import atomic_write_text
+    from crawlies.creatures.atomic import atomic_write_text
 
     path = Path(spec.result_path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -336,7 +336,7 @@ class _CheckpointSaver:
         every = self.spec.checkpoint_seconds
         if every <= 0 or time.perf_counter() - self.last < every:
             return
-        from crawlies.runs import atomic_write_text
+        from crawlies.creatures.atomic import atomic_write_text
 
         doc = {"key": self.spec.key(), "run": progress.checkpoint().to_dict()}
         path = self.spec.checkpoint_path

@@ -572,7 +572,7 @@ def write_reports(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequenc
     ``call`` (when, runs done and skipped, load average) joins the earlier calls of ``calls.json`` with
     its wall time, so ``summary.md`` states how a resumed comparison's time was spent.
     """
-    from crawlies.runs import atomic_write_text
+    from crawlies.creatures.atomic import atomic_write_text
 
     started = time.perf_counter() if started is None else started
     calls = _read_calls(out / "calls.json")

@@ -33,10 +33,11 @@ from numpy.typing import NDArray
 
 from crawlies.creatures.atomic import atomic_output
 from crawlies.creatures.limits import LIMITS, check_number
+from crawlies.creatures.loop import LoopWindow
 from crawlies.creatures.spec import Bone, CreatureSpec, Muscle
 from crawlies.creatures.trajectory import Trajectory
 from crawlies.render import geometry
-from crawlies.render.loop import ClipSamples, LoopWindow, clip_samples
+from crawlies.render.loop import ClipSamples, clip_samples
 from crawlies.render.scene import BONE_RADIUS, CLAW_SCALE, MUSCLE_RADIUS, PALETTE, srgb_to_linear
 
 CLIP_FORMAT_VERSION = 1
@@ -263,7 +264,7 @@ def build_gltf(traj: Trajectory, *, fps: float = 30.0, loop: LoopWindow | None =
     Args:
         traj: A recorded rollout with its creature.
         fps: Key rate [1/s].
-        loop: Export only this loop window (from :func:`~crawlies.render.loop.find_loop`), closed so that
+        loop: Export only this loop window (from :func:`~crawlies.creatures.loop.find_loop`), closed so that
             it loops seamlessly.
         root_motion: ``"keep"`` (world positions on the parts), ``"separate"`` (travel and turning on the
             root node), or ``"strip"`` (in place); default ``"separate"`` for a loop, else ``"keep"``.
@@ -412,9 +413,14 @@ def _sample_columns(times, values, at) -> NDArray[np.float64]:
 
 
 def _version() -> str:
-    from crawlies import __version__
+    """The installed crawlies' version (``"unknown"`` for a copy that is not installed): read from the package
+    metadata, since render/ may not import the ``crawlies`` facade above it."""
+    from importlib import metadata
 
-    return __version__
+    try:
+        return metadata.version("crawlies")
+    except metadata.PackageNotFoundError:
+        return "unknown"
 
 
 def export_gltf(traj: Trajectory, path: str | Path, *, fps: float = 30.0, loop: LoopWindow | None = None,

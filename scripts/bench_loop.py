@@ -57,7 +57,7 @@ class Row:
 
 def _measure(traj, creature: str, source: str, controller_period: float | None,
              body_lengths: float | None = None) -> Row:
-    from crawlies.render.loop import find_loop
+    from crawlies.creatures.loop import find_loop
 
     t0 = time.perf_counter()
     window = find_loop(traj, controller_period=controller_period)
@@ -135,7 +135,7 @@ def from_random_cpg(creatures, *, seeds: int, seconds: float, device: str | None
 
 def meets_target(window) -> bool:
     """Loop error below the target, for a body that moves (standing still loops trivially)."""
-    from crawlies.render.loop import MIN_MOTION
+    from crawlies.creatures.loop import MIN_MOTION
 
     return window.loop_error < TARGET and window.motion >= MIN_MOTION
 

@@ -13,6 +13,8 @@ import pygltflib
 import pytest
 
 from crawlies.creatures import CreatureBuilder
+from crawlies.creatures.bodyframe import BodyFacts, body_pose, root_motion, sample_positions, yaw_matrices
+from crawlies.creatures.loop import find_loop
 from crawlies.creatures.trajectory import Trajectory
 from crawlies.render.gltf_export import (
     arc_quaternions,
@@ -21,7 +23,6 @@ from crawlies.render.gltf_export import (
     quaternion_rotate,
     trajectory_from_gltf,
 )
-from crawlies.render.loop import BodyFacts, body_pose, find_loop, root_motion, sample_positions, yaw_matrices
 
 ROOT = Path(__file__).resolve().parents[1]
 JS_DIR = ROOT / "tests" / "js"

@@ -63,8 +63,9 @@ def test_loop_mismatch_is_large_for_motion_that_does_not_repeat(spec):
 def test_loop_mismatch_adds_the_missing_motion_of_a_near_still_gait(spec):
     """A perfectly periodic gait that spreads less than the margin over the exporter's floor is charged
     √2 × the missing spread (linear in it); one that moves enough is not."""
+    from crawlies.creatures.bodyframe import BodyFacts, body_pose, root_motion
+    from crawlies.creatures.loop import MIN_MOTION
     from crawlies.kernels.tasks import LOOP_MOTION_MARGIN
-    from crawlies.render.loop import MIN_MOTION, BodyFacts, body_pose, root_motion
 
     facts = BodyFacts(spec.masses, spec.rest_positions, spec.dims == 2, spec.body_length)
     floor = LOOP_MOTION_MARGIN * MIN_MOTION * spec.body_length

@@ -52,8 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _run(args) -> int:
     from crawlies.cli import UserError
     from crawlies.commands.checks import check_flag_limits, check_output
+    from crawlies.creatures.loop import find_loop
     from crawlies.render.gltf_export import SUFFIXES, export_gltf
-    from crawlies.render.loop import find_loop
 
     out = Path(args.out)
     if out.suffix.lower() not in SUFFIXES:
