@@ -12,7 +12,7 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 def _tour() -> str:
     text = README.read_text()
-    section = text.split("## A short API tour", 1)[1]
+    section = text.split("### Python API", 1)[1]
     return section.split("```python\n", 1)[1].split("```", 1)[0]
 
 
