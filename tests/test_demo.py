@@ -23,7 +23,16 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
     assert frames.shape[1:] == (360, 480, 3) and frames.shape[0] >= 100
     assert frames.std() > 5  # not a blank video
     # The demo's walk must also repeat itself (a loopable gait, not a tumble): the run records the weight.
-    assert "loop_weight = 40.0" in (out / "config.toml").read_text()
+    config = (out / "config.toml").read_text()
+    assert "loop_weight = 40.0" in config
+    assert 'controller = "gait"' in config and 'name = "natural-walk"' in config
     assert "walked" in text and "loop weight 40" in text
+    # The summary prints the gait numbers of the same replay that gait.json and the diagram describe.
+    import json
+
+    gait = json.loads((out / "gait.json").read_text())
+    assert (out / "gait-diagram.png").stat().st_size > 0 and "| stance slip |" in (out / "gait.md").read_text()
+    assert f"walked {gait['forward_distance']:.2f} m along its heading" in text
+    assert f"gait: {gait['gait']}" in text
     # Running again continues the same run directory instead of failing or starting over.
     assert main(argv) == 0
