@@ -1,5 +1,5 @@
 """``python -m crawlies.creatures --write`` regenerates the shipped built-in creature files."""
 
-from crawlies.creatures.library import main
+from crawlies.creatures.shipped import main
 
 raise SystemExit(main())

@@ -24,7 +24,6 @@ import dataclasses
 import inspect
 import itertools
 import math
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -38,7 +37,6 @@ from crawlies.creatures.builder import (
     is_strength,
     norm,
 )
-from crawlies.creatures.format import save_creature
 from crawlies.creatures.spec import CreatureSpec
 
 #: Gravity [m/s²], used to size claw strengths as multiples of body weight.
@@ -464,27 +462,3 @@ def builtin_creature(name: str) -> CreatureSpec:
     if name not in BUILTIN_CREATURES:
         raise KeyError(f"built-in creature {name!r}: expected one of {sorted(BUILTIN_CREATURES)}")
     return BUILTIN_CREATURES[name].build()
-
-
-def library_file_header(name: str) -> str:
-    """The comment written at the top of a shipped creature file."""
-    return (f"crawlies built-in creature {name!r}, generated from crawlies.creatures.library.\n"
-            "Do not edit: change the builder and run `python -m crawlies.creatures --write`.")
-
-
-def write_library_files(directory: str | Path = DATA_DIR) -> list[Path]:
-    """Write every built-in creature as ``<directory>/<name>.toml``; return the paths written."""
-    directory = Path(directory)
-    return [save_creature(entry.build(), directory / f"{name}.toml", header=library_file_header(name))
-            for name, entry in BUILTIN_CREATURES.items()]
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m crawlies.creatures --write``: regenerate the shipped files; anything else prints usage."""
-    if list(sys.argv[1:] if argv is None else argv) != ["--write"]:
-        sys.stderr.write("usage: python -m crawlies.creatures --write\n"
-                         f"  regenerates the shipped creature files in {DATA_DIR}\n")
-        return 2
-    for path in write_library_files():
-        sys.stdout.write(f"wrote {path}\n")
-    return 0

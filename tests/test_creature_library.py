@@ -14,7 +14,8 @@ import pytest
 
 from crawlies.creatures import BUILTIN_CREATURES, CreatureSpec, chain, legged, list_creatures, load_creature, radial
 from crawlies.creatures.builder import CreatureBuilder, dot, norm
-from crawlies.creatures.library import DATA_DIR, GRAVITY, builtin_creature, main, write_library_files
+from crawlies.creatures.library import DATA_DIR, GRAVITY, builtin_creature
+from crawlies.creatures.shipped import main, write_library_files
 from crawlies.creatures.spec import validate_spec
 
 NAMES = list(BUILTIN_CREATURES)

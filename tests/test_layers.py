@@ -1,4 +1,5 @@
-"""The package's layers hold: no module imports a layer above its own (DESIGN.md §1's table).
+"""The package's layers hold: no module imports a layer above its own (DESIGN.md §1's table), and no two
+modules import each other.
 
 creatures/ (specs, files, motion analysis) is the bottom; kernels/ may import creatures/; optim/ kernels/ and
 creatures/; render/ creatures/; the crawlies/ facade and CLI everything. Imports inside functions count too:
@@ -28,9 +29,9 @@ def _layer(module: str) -> str:
     return parts[1] if len(parts) > 1 and parts[1] in ALLOWED else "crawlies"
 
 
-def upward_imports() -> set[tuple[str, str]]:
-    """(importer, imported) pairs of crawlies modules that cross a layer upward."""
-    found = set()
+def import_edges() -> set[tuple[str, str]]:
+    """(importer, imported) pairs of crawlies modules, imports inside functions included."""
+    edges = set()
     for folder, package in PACKAGES.items():
         for path in (ROOT / folder).rglob("*.py"):
             module = ".".join([package, *path.relative_to(ROOT / folder).with_suffix("").parts]).removesuffix(
@@ -38,10 +39,35 @@ def upward_imports() -> set[tuple[str, str]]:
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
                 names = [node.module] if isinstance(node, ast.ImportFrom) and node.module else (
                     [a.name for a in node.names] if isinstance(node, ast.Import) else [])
-                for name in names:
-                    if name.startswith("crawlies") and _layer(name) not in ALLOWED[_layer(module)]:
-                        found.add((module, name))
-    return found
+                edges |= {(module, name) for name in names if name.startswith("crawlies")}
+    return edges
+
+
+def upward_imports() -> set[tuple[str, str]]:
+    """(importer, imported) pairs of crawlies modules that cross a layer upward."""
+    return {(a, b) for a, b in import_edges() if _layer(b) not in ALLOWED[_layer(a)]}
+
+
+def import_cycles() -> list[list[str]]:
+    """Cycles among the package's modules, leaving out the package facades (``__init__``: they re-export their
+    own modules by design); each cycle once, as the list of its modules."""
+    facades = {"crawlies", *(f"crawlies.{p}" for p in ALLOWED if p != "crawlies")}
+    graph: dict[str, set[str]] = {}
+    for a, b in import_edges():
+        if a not in facades and b not in facades and a != b:
+            graph.setdefault(a, set()).add(b)
+    cycles, seen = [], set()
+    for start in sorted(graph):
+        stack = [(start, [start])]
+        while stack:
+            node, path = stack.pop()
+            for nxt in sorted(graph.get(node, ())):
+                if nxt == start and frozenset(path) not in seen:
+                    seen.add(frozenset(path))
+                    cycles.append(path)
+                elif nxt not in path and nxt > start:
+                    stack.append((nxt, [*path, nxt]))
+    return cycles
 
 
 def test_no_module_imports_a_layer_above_its_own():
@@ -49,6 +75,11 @@ def test_no_module_imports_a_layer_above_its_own():
     found = upward_imports()
     assert found - set(KNOWN) == set(), sorted(found - set(KNOWN))
     assert set(KNOWN) <= found, f"no longer upward (drop from KNOWN): {sorted(set(KNOWN) - found)}"
+
+
+def test_no_import_cycles():
+    """No module imports (directly or through others) a module that imports it back."""
+    assert import_cycles() == []
 
 
 def test_the_checker_sees_an_upward_import(tmp_path, monkeypatch):
@@ -59,3 +90,14 @@ def test_the_checker_sees_an_upward_import(tmp_path, monkeypatch):
     monkeypatch.setattr("test_layers.ROOT", tmp_path)
     monkeypatch.setattr("test_layers.PACKAGES", {"kernels": "crawlies.kernels"})
     assert upward_imports() == {("crawlies.kernels.planted", "crawlies.evolve")}
+
+
+def test_the_checker_sees_a_cycle(tmp_path, monkeypatch):
+    """Two modules importing each other (one inside a function) are a cycle."""
+    fake = tmp_path / "creatures"
+    fake.mkdir()
+    (fake / "a.py").write_text("from crawlies.creatures.b import x\n")
+    (fake / "b.py").write_text("def x():\n    from crawlies.creatures.a import y\n")
+    monkeypatch.setattr("test_layers.ROOT", tmp_path)
+    monkeypatch.setattr("test_layers.PACKAGES", {"creatures": "crawlies.creatures"})
+    assert import_cycles() == [["crawlies.creatures.a", "crawlies.creatures.b"]]
