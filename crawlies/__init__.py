@@ -17,7 +17,7 @@ _LAZY = {
     "Evaluator": "crawlies.kernels.evaluate",
     "Trajectory": "crawlies.creatures.trajectory",
     "gait_report": "crawlies.creatures.gait",
-    "compare": "crawlies.optim.compare",
+    "compare": "crawlies.comparison",
     "CompareConfig": "crawlies.optim.compare",
 }
 

@@ -424,6 +424,7 @@ def compare(
     notes: Sequence[str] = (),
     progress: Callable[[CompareEvent], None] | None = None,
     executor: Executor | None = None,
+    render_video: Callable[[Any, Path], Path | None] | None = None,
     **overrides: Any,
 ) -> CompareResult:
     """Run the comparison (what is not finished yet) and write its outputs into ``out``.
@@ -436,6 +437,8 @@ def compare(
         notes: Lines for the notes section of ``summary.md`` (e.g. what was left out and why).
         progress: Called after every run (done or skipped).
         executor: How runs are executed (default: in this process, or ``config.workers`` processes).
+        render_video: Renders best_grid.mp4 from a :class:`~crawlies.optim.compare_report.VideoGrid` (``None``:
+            no video; ``crawlies.compare`` passes :func:`crawlies.comparison.render_best_grid`).
         **overrides: :class:`CompareConfig` fields that replace the file's or object's values
             (``None`` values are ignored).
 
@@ -485,7 +488,8 @@ def compare(
     runs = tuple(docs[s.result_path] for s in specs)
     call = {"started": started_at, "ran": len(todo), "skipped": len(specs) - len(todo),
             "load_average": load_at_start}
-    files = report.write_reports(config, specs, runs, out, command=command, started=started, notes=notes, call=call)
+    files = report.write_reports(config, specs, runs, out, command=command, started=started, notes=notes, call=call,
+                                 render_video=render_video)
     summary = report.summarize(config, specs, runs)
     return CompareResult(config, out, runs, tuple(summary), files, len(todo), len(specs) - len(todo),
                          time.perf_counter() - started)

@@ -15,7 +15,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -498,15 +498,33 @@ def _style(k: int) -> tuple[Any, str]:
 
 
 # -- best_grid.mp4 ------------------------------------------------------------------------------------------
-def render_best_grid(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequence[Mapping[str, Any]],
-                     path: str | os.PathLike[str]) -> Path | None:
-    """Each optimizer's best run (over seeds) replayed and rendered side by side, one row per creature × task;
-    ``None`` (with a logged warning) when rendering is unavailable or nothing finished."""
-    try:
-        from crawlies.render import RenderError, render_grid
-    except ImportError as exc:
-        log.warning("best_grid.mp4 skipped: the renderer cannot be imported (%s)", exc)
-        return None
+@dataclass(frozen=True, eq=False)
+class VideoGrid:
+    """What best_grid.mp4 shows: each optimizer's best run (over seeds) replayed, one row per creature × task.
+
+    Attributes:
+        trajectories: One replayed trajectory per cell.
+        labels: One caption per cell.
+        columns: Cells per row (one per optimizer) when the grid is full, else ``None`` (the renderer chooses).
+        seconds: Seconds of each replay shown (``None``: all).
+        fps, cell_size: Frame rate and cell size [px] of the video.
+    """
+
+    trajectories: tuple
+    labels: tuple[str, ...]
+    columns: int | None
+    seconds: float | None
+    fps: int = VIDEO_FPS
+    cell_size: tuple[int, int] = VIDEO_CELL
+
+
+#: Renders a :class:`VideoGrid` to a path and returns it (``None`` when it cannot). The comparison computes
+#: the grid; the caller, above this layer, supplies the renderer (``crawlies.comparison.render_best_grid``).
+VideoRenderer = Callable[[VideoGrid, Path], "Path | None"]
+
+
+def best_grid(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequence[Mapping[str, Any]]) -> VideoGrid | None:
+    """The best-grid video's cells, or ``None`` (with a logged warning) when no run has a best genome."""
     trajectories, labels = [], []
     for (creature, task, optimizer), members in _groups(specs, runs).items():
         cell = _best_trajectory(config, members)
@@ -517,12 +535,8 @@ def render_best_grid(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequ
         log.warning("best_grid.mp4 skipped: no run has a best genome")
         return None
     full = len(trajectories) == len(config.optimizers) * len(config.creatures) * len(config.tasks)
-    try:
-        return render_grid(trajectories, labels, Path(path), fps=VIDEO_FPS, cell_size=VIDEO_CELL,
-                           columns=len(config.optimizers) if full else None, seconds=config.video_seconds)
-    except (RenderError, OSError) as exc:
-        log.warning("best_grid.mp4 skipped: rendering failed (%s)", exc)
-        return None
+    return VideoGrid(tuple(trajectories), tuple(labels), len(config.optimizers) if full else None,
+                     config.video_seconds)
 
 
 def _best_trajectory(config: CompareConfig, members):
@@ -566,8 +580,10 @@ def config_toml(config: CompareConfig) -> str:
 
 def write_reports(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequence[Mapping[str, Any]], out: Path, *,
                   command: str | None = None, started: float | None = None, notes: Sequence[str] = (),
-                  call: Mapping[str, Any] | None = None) -> dict[str, Path]:
-    """Write every output file into ``out``; returns name -> path (``video`` only when rendered).
+                  call: Mapping[str, Any] | None = None,
+                  render_video: VideoRenderer | None = None) -> dict[str, Path]:
+    """Write every output file into ``out``; returns name -> path (``video`` only when rendered, which needs
+    ``render_video``).
 
     ``call`` (when, runs done and skipped, load average) joins the earlier calls of ``calls.json`` with
     its wall time, so ``summary.md`` states how a resumed comparison's time was spent.
@@ -579,11 +595,15 @@ def write_reports(config: CompareConfig, specs: Sequence[RunSpec], runs: Sequenc
     files = {"config": atomic_write_text(out / "compare.toml", config_toml(config)),
              "results": atomic_write_text(out / "results.csv", results_csv(config, specs, runs))}
     files["convergence"] = plot_convergence(config, specs, runs, out / "convergence.png")
-    video = render_best_grid(config, specs, runs, out / "best_grid.mp4") if config.video else None
+    video = None
+    if not config.video:
+        log.info("best_grid.mp4 skipped (video off)")
+    elif render_video is None:
+        log.info("best_grid.mp4 skipped (no renderer given)")
+    elif (grid := best_grid(config, specs, runs)) is not None:
+        video = render_video(grid, out / "best_grid.mp4")
     if video is not None:
         files["video"] = video
-    elif not config.video:
-        log.info("best_grid.mp4 skipped (video off)")
     rows = summarize(config, specs, runs)
     if call is not None:
         calls.append({**call, "seconds": round(time.perf_counter() - started, 1), "load_average_end": _load()})

@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
 
     from crawlies.commands.compare import ProgressLines
-    from crawlies.optim.compare import compare
+    from crawlies.comparison import compare
 
     config, notes = comparison_config(smoke=args.smoke, workers=args.workers)
     given = list(argv if argv is not None else sys.argv[1:])

@@ -16,12 +16,9 @@ PACKAGES = {"crawlies": "crawlies", "creatures": "crawlies.creatures", "kernels"
             "optim": "crawlies.optim", "render": "crawlies.render"}
 ALLOWED = {"creatures": {"creatures"}, "kernels": {"kernels", "creatures"}, "optim": {"optim", "kernels", "creatures"},
            "render": {"render", "creatures"}, "crawlies": {"crawlies", "creatures", "kernels", "optim", "render"}}
-#: Upward imports not yet removed, each with why it is still there (issue 29 removes them). The test fails when
-#: one of them goes away, so that this list stays true.
-KNOWN = {
-    ("crawlies.optim.compare_report", "crawlies.render"):
-        "compare's best_grid.mp4 is rendered by the harness; the renderer call belongs in crawlies/",
-}
+#: Upward imports not yet removed, each with why it is still there. The test fails when one of them goes away,
+#: so that this list stays true. (Empty: the last, compare's best-grid video, is rendered by crawlies.comparison.)
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def _layer(module: str) -> str:
@@ -71,7 +68,7 @@ def import_cycles() -> list[list[str]]:
 
 
 def test_no_module_imports_a_layer_above_its_own():
-    """Every crawlies module imports only its own layer and those below (apart from the listed exceptions)."""
+    """Every crawlies module imports only its own layer and those below (apart from any listed exception)."""
     found = upward_imports()
     assert found - set(KNOWN) == set(), sorted(found - set(KNOWN))
     assert set(KNOWN) <= found, f"no longer upward (drop from KNOWN): {sorted(set(KNOWN) - found)}"

@@ -139,8 +139,8 @@ def _run(args) -> int:
         v = getattr(args, name)
         if v is not None and v < 1:
             raise UserError(f"--{name}: expected an integer >= 1, got {v}")
+    from crawlies.comparison import compare
     from crawlies.distributed import check_ray_flag, ray_executor
-    from crawlies.optim.compare import compare
 
     check_ray_flag(args.ray)
     overrides = {
