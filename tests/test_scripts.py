@@ -209,3 +209,13 @@ def test_sanitize_cuda_paths_agree_with_the_fused_kernel(device):
                        for line in lines), (controller, path, res.stdout)
     assert any(" gradient " in line and line.rstrip().endswith("ok") for line in lines), res.stdout
     assert "every path agrees" in res.stdout
+
+
+def test_api_reference_builds(tmp_path):
+    """scripts/build_api_docs.sh writes one page per module from the docstrings, the gait analysis among them."""
+    res = subprocess.run(["bash", str(ROOT / "scripts" / "build_api_docs.sh"), str(tmp_path)], capture_output=True,
+                         text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    page = (tmp_path / "crawlies" / "creatures" / "gait.html").read_text()
+    assert "gait_report" in page and "heading_error" in page
+    assert len(list(tmp_path.rglob("*.html"))) > 60
