@@ -35,20 +35,14 @@ from crawlies.kernels.physics import (
 wp.set_module_options({"enable_backward": False})
 
 #: Default layout of :func:`build_incidence` (its ``split`` argument): ``True`` split, ``False`` gather,
-#: ``None`` chosen per population by :func:`auto_split`. The split layout first ran on a GPU on 2026-12-18
-#: (NVIDIA H200: 256 quadruped-3d worlds × 10 s in 25.7 ms of kernel against the gather layout's 69.2 ms);
-#: the automatic choice comes from the H100 sweep of 2026-12-22 (benchmarks/sim-gpu.md).
+#: ``None`` chosen per population by :func:`auto_split`.
 SPLIT: bool | None = None
-#: Wave model of the automatic layout (:func:`auto_split`), from the H100 sweeps of 2026-12-22
-#: (benchmarks/sim-gpu.md; quadruped-2d and -3d, 64 split and 16 gather lanes, 64-thread blocks, kernel of a
-#: 10 s rollout). Both kernels take 209–221 registers a thread, so an SM holds 256 of their threads (4 blocks of
-#: 64): the blocks run in waves of ``RESIDENT_LANES_PER_SM / block threads × SMs`` blocks, and each wave takes
-#: about as long as the first (split 27.5 ms: 55/80/107/136/165 ms for 2–6 waves; gather 73 ms: 70–76 ms for
-#: one wave, 142–150 ms for two). A split world takes a block to itself, four gather worlds share one, so with
-#: :data:`GATHER_WAVE_RATIO` = 73 / 27.5 the split layout wins while it needs fewer than 2.65 waves per gather
-#: wave: up to 1,024 worlds (2 waves against 1), from 2,113 to 2,640 (5 against 2), not at 1,280–2,112 or from
-#: 2,641. Populations whose split worlds take under :data:`SPLIT_GATHER_RATIO` × the gather lanes ran split
-#: faster or within 4 % at every size up to 4,096 and always take it.
+#: Wave model of the automatic layout (:func:`auto_split`). The kernels' register use lets an SM hold
+#: ``RESIDENT_LANES_PER_SM`` of their threads, so blocks run in waves of ``RESIDENT_LANES_PER_SM / block
+#: threads × SMs``, each about as long as the first. A split world takes a block to itself, four gather worlds
+#: share one, so the split layout wins while it needs fewer than :data:`GATHER_WAVE_RATIO` waves per gather
+#: wave (the ratio of their wave times); populations whose split worlds take under :data:`SPLIT_GATHER_RATIO` ×
+#: the gather lanes always take it. The sweeps these numbers come from are in benchmarks/sim-gpu.md.
 RESIDENT_LANES_PER_SM = 256
 GATHER_WAVE_RATIO = 2.65
 SPLIT_GATHER_RATIO = 4

@@ -45,8 +45,8 @@ _LOCK = threading.RLock()
 
 
 #: Springs + angular springs + claws above which "auto" paths do not generate an unrolled kernel: its
-#: compile time grows faster than linearly (CPU, measured: 106 springs 8.5 s, 183 springs 22 s, 363 springs
-#: 81 s), while the generic kernels need none. ``path="unrolled"`` still builds it for any size.
+#: compile time grows faster than linearly (docs/performance.md), while the generic kernels need none.
+#: ``path="unrolled"`` still builds it for any size.
 MAX_UNROLLED_ELEMENTS = 128
 
 
