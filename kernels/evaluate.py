@@ -54,15 +54,12 @@ class Evaluator:
         seconds: Evaluation duration [s].
         device: Warp device (``None``: CUDA if present).
         tree_config: Size limits expression trees are compiled against (default :class:`TreeConfig`).
-        path: ``"auto"`` (the morphology-specialised unrolled kernel on the CPU; on CUDA the unrolled
-            kernel for batches of at least :data:`CUDA_UNROLLED_MIN_WORLDS` worlds, else the block-per-world
-            tiled kernel; morphologies beyond :data:`~crawlies.kernels.unrolled.MAX_UNROLLED_ELEMENTS`
-            elements take the fused kernel on the CPU and the tiled one on CUDA, or the fused one where a
-            block cannot hold a lane per node; should the tiled kernel fail to compile or launch on its
-            first batch, a warning is logged and "auto" takes the fused kernel from then on), ``"unrolled"``
-            (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one generic thread-per-world kernel),
-            ``"tiled"`` (CUDA; on the CPU only under ``warp.config.enable_cpu_blocks``, unsharded, for tests)
-            or ``"per-step"`` (the one-launch-per-step reference).
+        path: The forward rollout path: ``"unrolled"`` (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one
+            generic thread-per-world kernel), ``"tiled"`` (block per world, CUDA; on the CPU only under
+            ``warp.config.enable_cpu_blocks``, for tests), ``"per-step"`` (the reference), or ``"auto"``:
+            - CPU: unrolled, or fused beyond :data:`~crawlies.kernels.unrolled.MAX_UNROLLED_ELEMENTS` elements;
+            - CUDA: unrolled from :data:`CUDA_UNROLLED_MIN_WORLDS` worlds, else tiled (fused where a block
+              cannot hold a lane per node, and from then on if the tiled kernel fails on its first batch).
             On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
         threads: CPU only: shard each batch over this many threads (Warp's CPU backend runs a launch
             on one core; launches release the GIL). ``None``: one per core. Results are identical
