@@ -348,7 +348,9 @@ def _make_problem(cfg: EvolveConfig, spec: CreatureSpec) -> ControllerProblem:
     from crawlies.optim.problem import ControllerProblem
 
     evaluator = make_evaluator(spec, cfg.task, options=cfg.sim, seconds=cfg.seconds, device=cfg.device)
-    if cfg.controller in ("cpg", "gait"):  # with gradients from the differentiable rollout, for the optimizers
+    from crawlies.optim.problem import VECTOR_CONTROLLERS
+
+    if cfg.controller in VECTOR_CONTROLLERS:  # with gradients from the differentiable rollout, for the optimizers
         from crawlies.optim.parameter_problem import CpgParameterProblem  # that use them
 
         return CpgParameterProblem(evaluator, cpg=cfg.cpg, controller=cfg.controller, gait=cfg.gait)
@@ -601,6 +603,19 @@ class ReplayResult:
         if self.trajectory is None:
             raise ValueError(f"{self.path}: replay recorded no trajectory (pass record=True or out=...)")
         return self.trajectory
+
+    def gait_report(self, **kwargs: Any):
+        """:func:`crawlies.creatures.gait.gait_report` of the recorded trajectory, with the replay's positive work,
+        its controller's period and, for a legged creature, its legs' feet (the feet the natural-gait tasks
+        score); ``kwargs`` go to it (``forward``, ``settle``, ...)."""
+        from crawlies.creatures.gait import gait_report
+        from crawlies.creatures.limbs import find_legs
+        from crawlies.kernels.tasks import controller_period
+
+        kwargs.setdefault("feet", [leg.foot for leg in find_legs(self.creature)] or None)
+        kwargs.setdefault("work", float(self.score.work[0]))
+        kwargs.setdefault("controller_period", controller_period(self.program))
+        return gait_report(self.recorded(), **kwargs)
 
 
 def replay(

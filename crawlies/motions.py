@@ -133,7 +133,7 @@ def _motion(creature, out: Path, motion: str, *, controller, population, generat
         if not window.periodic:
             log.warning("%s: no periodic window (%s): exporting the whole clip", motion, window.reason)
             window = None
-    evaluated, diagram, report = _measure(out, motion, run_dir, period)
+    evaluated, diagram, report = _measure(out, motion, run_dir, device)
     video = render_trajectory(evaluated, out / f"{motion}.mp4", fps=30, size=size,
                               caption=f"{evaluated.creature.name}: {motion}")
     clip = MotionClipResult(motion, run_dir, result.fitness, video, diagram, report, window is not None,
@@ -141,20 +141,18 @@ def _motion(creature, out: Path, motion: str, *, controller, population, generat
     return clip, traj, window
 
 
-def _measure(out: Path, motion: str, run_dir: Path, period: float | None):
+def _measure(out: Path, motion: str, run_dir: Path, device: str | None):
     """(the evaluated motion's trajectory, its gait diagram, its gait report as a dict); no diagram and no
     report without feet on the ground."""
     from crawlies.commands.gait import plot_gait_diagram
     from crawlies.creatures.atomic import atomic_output
-    from crawlies.creatures.gait import ANALYSIS_FPS, gait_report
-    from crawlies.creatures.limbs import find_legs
+    from crawlies.creatures.gait import ANALYSIS_FPS
     from crawlies.evolve import replay
 
-    replayed = replay(run_dir / "best.json", record=True, fps=ANALYSIS_FPS)
+    replayed = replay(run_dir / "best.json", device=device, record=True, fps=ANALYSIS_FPS)
     traj = replayed.recorded()
-    feet = [leg.foot for leg in find_legs(replayed.creature)] or None
     try:
-        report = gait_report(traj, feet=feet, work=float(replayed.score.work[0]), controller_period=period)
+        report = replayed.gait_report()
     except ValueError as exc:  # no foot touches the ground: nothing to measure
         log.warning("%s: no gait to measure: %s", motion, exc)
         return traj, None, None
@@ -174,7 +172,7 @@ def _export(out: Path, results) -> Path:
 
 
 def _summary(out: Path, name: str, results, glb: Path) -> Path:
-    """summary.md: one row per clip, then each clip's gait table."""
+    """summary.md (one row per clip) and summary.json (each clip's gait metrics)."""
     from crawlies.creatures.atomic import atomic_output
 
     def num(value, spec: str) -> str:

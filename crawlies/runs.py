@@ -42,7 +42,14 @@ from typing import TYPE_CHECKING, Any
 
 from crawlies.creatures.atomic import atomic_write_text
 from crawlies.creatures.limits import LIMITS
-from crawlies.creatures.textfile import DataFileError, decode_text, parse_json, read_data_bytes, read_data_text
+from crawlies.creatures.textfile import (
+    DataFileError,
+    decode_text,
+    load_json_file,
+    parse_json,
+    read_data_bytes,
+    read_data_text,
+)
 from crawlies.run_config import (
     LOG_COLUMNS,
     RESUMABLE_CHANGES,
@@ -317,7 +324,7 @@ class RunDirectory:
         ``trace.jsonl``); raises :class:`CheckpointError` naming the file and the problem (a file that is not
         a regular one, too large, not UTF-8 or nested too deeply is unreadable, as a truncated one is)."""
         try:
-            body = parse_json(read_data_text(path), source=str(path), depth=LIMITS.genome_nesting_depth)
+            body = load_json_file(path, depth=LIMITS.genome_nesting_depth)
         except (OSError, DataFileError) as exc:
             raise CheckpointError(f"checkpoint {path} is unreadable ({str(exc).removeprefix(f'{path}: ')})") from exc
         if not isinstance(body, dict) or body.get("kind") != "crawlies-checkpoint":
@@ -451,7 +458,7 @@ def read_best_file(path: str | os.PathLike[str]) -> Any:
     """Parse a ``best.json`` as :mod:`~crawlies.creatures.textfile` reads data (a regular file, within
     ``LIMITS.file_bytes``, UTF-8, nested at most ``LIMITS.genome_nesting_depth`` levels); raises ``ValueError``
     naming the file (``FileNotFoundError`` when there is none)."""
-    return parse_json(read_data_text(path), source=str(path), depth=LIMITS.genome_nesting_depth)
+    return load_json_file(path, depth=LIMITS.genome_nesting_depth)
 
 
 def read_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:

@@ -20,6 +20,8 @@ from crawlies.kernels.options import SimOptions, Terrain
 
 FAILED_FITNESS = -1000.0
 TASK_NAMES = ("walk", "walk-efficient", "jump", "climb", "reach", *GAIT_TASKS)
+#: The tasks the loop term applies to.
+LOOP_TASKS = ("walk", *GAIT_TASKS)
 #: Work below this [J] counts as this much in walk-efficient, so idle creatures cannot divide by ~0.
 MIN_WORK = 0.5
 #: Shortest lag [s] the loop penalty compares poses over (shorter "periods" are jitter, not gait cycles).
@@ -87,7 +89,7 @@ class Task:
             raise ValueError(f"task.target: expected three finite coordinates [m], got {self.target!r}")
         if not (math.isfinite(self.loop_weight) and self.loop_weight >= 0):
             raise ValueError(f"task.loop_weight: expected a weight >= 0, got {self.loop_weight!r}")
-        if self.loop_weight > 0 and self.name not in ("walk", *GAIT_TASKS):
+        if self.loop_weight > 0 and self.name not in LOOP_TASKS:
             raise ValueError(f"task.loop_weight: applies to the walk tasks only, got task {self.name!r}")
         if not (math.isfinite(self.loop_window) and self.loop_window > 0):
             raise ValueError(f"task.loop_window: expected a positive duration [s], got {self.loop_window!r}")
@@ -291,9 +293,7 @@ def _gait_from_dict(name: str, table: Any) -> GaitObjective:
     allowed = {f.name for f in fields(GaitObjective)}
     if unknown := set(table) - allowed:
         raise ValueError(f"task.gait: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
-    if name not in GAIT_TASKS:
-        raise ValueError(f"task.gait: applies to the tasks {GAIT_TASKS} only, got task {name!r}")
-    return replace(GaitObjective.for_task(name), **table)
+    return replace(GaitObjective.for_task(name), **table)  # Task refuses a gait table on another task
 
 
 def _lengths(v: NDArray[np.float64]) -> NDArray[np.float64]:

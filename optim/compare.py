@@ -267,12 +267,12 @@ def make_problem(spec: RunSpec):
     from crawlies.creatures.format import load_creature
     from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.kernels.tasks import Task
-    from crawlies.optim.problem import ControllerProblem
+    from crawlies.optim.problem import VECTOR_CONTROLLERS, ControllerProblem
 
     creature = load_creature(spec.creature)
     evaluator = make_evaluator(creature, Task.parse(spec.task), seconds=spec.seconds, device=spec.device,
                                threads=spec.threads)
-    if spec.controller in ("cpg", "gait"):
+    if spec.controller in VECTOR_CONTROLLERS:
         try:
             from crawlies.optim.parameter_problem import CpgParameterProblem
         except ImportError:

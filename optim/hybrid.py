@@ -38,7 +38,7 @@ from crawlies.optim.parameter_problem import (
     OpcodeParameterProblem,
     diff_simulator_for,
 )
-from crawlies.optim.problem import ControllerProblem
+from crawlies.optim.problem import VECTOR_CONTROLLERS, ControllerProblem
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,7 @@ class HybridOptimizer(Optimizer):
     def _setup(self) -> None:
         p = self.problem
         controller = getattr(p, "controller", None)
-        if controller not in ("opcodes", "cpg", "gait") or not hasattr(p, "evaluator"):
+        if controller not in ("opcodes", *VECTOR_CONTROLLERS) or not hasattr(p, "evaluator"):
             raise ValueError(f"hybrid: expected a ControllerProblem for opcodes, cpg or gait, got {type(p).__name__} "
                              f"with controller {controller!r}")
         self.diff = diff_simulator_for(p.evaluator, self.config.gradient)

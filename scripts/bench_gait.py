@@ -60,7 +60,6 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
     """Evolve (or reuse) one run and measure its best gait; returns a result row."""
     import crawlies
     from crawlies.creatures.gait import ANALYSIS_FPS
-    from crawlies.creatures.limbs import find_legs
     from crawlies.evolve import replay
 
     creature, task, controller, seed, root, budget = cell
@@ -73,10 +72,7 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
         creature, task=TASKS[task], controller=controller, seed=seed, device="cpu", out=run_dir, **budget)
     replayed = replay(run_dir / "best.json", record=True, fps=ANALYSIS_FPS)
     nudged = replay(run_dir / "best.json", perturb=31, sigma=1e-6)
-    spec = replayed.creature
-    legs = find_legs(spec)
-    report = crawlies.gait_report(replayed.trajectory, feet=[leg.foot for leg in legs] or None,
-                                  work=float(replayed.score.work[0]), controller_period=_period(replayed.program))
+    report = replayed.gait_report()
     duties = [f.duty_factor for f in report.feet]
     row = {"creature": creature, "task": task, "controller": controller, "seed": seed, "fitness": result.fitness,
            "body_lengths": report.body_lengths,
@@ -91,12 +87,6 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
     row.update(meets=not misses, misses=", ".join(misses))
     (run_dir / "gait.json").write_text(json.dumps(row, indent=1))
     return row
-
-
-def _period(program) -> float | None:
-    from crawlies.kernels.tasks import controller_period
-
-    return controller_period(program)
 
 
 def _fmt(value, spec: str) -> str:

@@ -262,9 +262,11 @@ def test_demo_rerun_rewrites_its_own_outputs(tmp_path, capsys):
     argv = ["demo", "--quick", "--out", str(out), "--generations", "1", "--population", "4", "--seconds", "0.2",
             "--device", "cpu"]
     assert main(argv) == 0
-    first = (out / "best.mp4").stat().st_mtime_ns
+    for name in ("best.mp4", "fitness.png"):  # stale stand-ins: the rerun must replace them, not keep them
+        (out / name).write_bytes(b"stale")
     assert main(argv) == 0
-    assert (out / "best.mp4").stat().st_mtime_ns >= first and (out / "fitness.png").stat().st_size > 0
+    assert all((out / name).read_bytes()[:5] != b"stale" and (out / name).stat().st_size > 1000
+               for name in ("best.mp4", "fitness.png"))
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
     capsys.readouterr()
 

@@ -31,8 +31,6 @@ class DemoPreset:
 
 FULL = DemoPreset("quadruped-3d", "gait", population=64, generations=80, seconds=10.0, size=(640, 480))
 QUICK = DemoPreset("quadruped-3d", "gait", population=16, generations=4, seconds=4.0, size=(480, 360))
-#: The tasks the loop weight applies to.
-WALK_TASKS = ("walk", "natural-walk", "run", "turn-left", "turn-right")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -103,15 +101,17 @@ def _run(args) -> int:
     from crawlies.commands.checks import check_flag_limits
     from crawlies.commands.evolve import ProgressLine
     from crawlies.commands.render import ProgressBar, caption_for
+    from crawlies.creatures.gait import ANALYSIS_FPS
     from crawlies.creatures.limits import InputLimitError
     from crawlies.evolve import evolve, replay
+    from crawlies.kernels.tasks import LOOP_TASKS
     from crawlies.render import render_trajectory
 
     check_flag_limits(args, {"population": "population", "generations": "generations", "seconds": "seconds"})
     preset = QUICK if args.quick else FULL
     loop_weight = args.loop_weight
     if loop_weight is None:
-        loop_weight = preset.loop_weight if args.task in WALK_TASKS else 0.0
+        loop_weight = preset.loop_weight if args.task in LOOP_TASKS else 0.0
     task = {"name": args.task, "loop_weight": loop_weight} if loop_weight else args.task
     label = f"{args.task} (loop weight {loop_weight:g})" if loop_weight else args.task
     creature = args.creature or preset.creature
@@ -138,7 +138,8 @@ def _run(args) -> int:
         raise UserError(f"{exc} (use --out for a new run directory)") from exc
     finally:
         progress.close()
-    replayed = replay(out, device=args.device, record=True, fps=100.0)
+    # One replay, at the frame rate the gait objectives score, feeds the video and the gait report.
+    replayed = replay(out, device=args.device, record=True, fps=ANALYSIS_FPS)
     traj = replayed.recorded()
     traj.metadata["fitness"] = replayed.fitness  # replay's metadata names the task (with its loop weight)
     video = render_trajectory(traj, out / "best.mp4", fps=30, size=preset.size, caption=caption_for(traj, creature),
@@ -146,7 +147,7 @@ def _run(args) -> int:
     unit = "m/J" if args.task == "walk-efficient" else "m"
     title = f"{replayed.creature.name}: {traj.metadata['task']}"
     plot = plot_fitness(out / "log.csv", out / "fitness.png", title=title, unit=unit)
-    report = _gait(replayed, out, device=args.device)
+    report = _gait(replayed, out)
     print(f"{replayed.creature.name} evolved to {label}: fitness {result.fitness:.3f} {unit} in "
           f"{time.perf_counter() - start:.0f} s")
     if report is not None:
@@ -171,27 +172,13 @@ def gait_line(report) -> str:
             f"{100 * report.foot_down_share:.0f} % of the time, gait: {report.gait}")
 
 
-def _gait(replayed, out: Path, *, device: str | None):
-    """Measure the replayed gait and write gait.md, gait.json and the diagram into ``out`` (None: no feet)."""
-    import json
+def _gait(replayed, out: Path):
+    """Measure the replayed gait and write its report and plots into ``out`` (None: no foot on the ground)."""
+    from crawlies.commands.gait import write_gait_outputs
 
-    from crawlies.commands.gait import plot_gait_diagram
-    from crawlies.creatures.atomic import atomic_output
-    from crawlies.creatures.gait import ANALYSIS_FPS, gait_report
-    from crawlies.creatures.limbs import find_legs
-    from crawlies.evolve import replay
-    from crawlies.kernels.tasks import controller_period
-
-    feet = [leg.foot for leg in find_legs(replayed.creature)] or None
-    measured = replay(out, device=device, record=True, fps=ANALYSIS_FPS)  # at the objectives' frame rate
     try:
-        report = gait_report(measured.recorded(), feet=feet, work=float(measured.score.work[0]),
-                             controller_period=controller_period(measured.program))
+        report = replayed.gait_report()
     except ValueError:  # no foot ever touches the ground (a tumble): nothing to measure
         return None
-    for name, text in (("gait.md", report.to_markdown()), ("gait.json", json.dumps(report.to_dict(), indent=1))):
-        with atomic_output(out / name) as tmp:
-            tmp.write_text(text + "\n", encoding="utf-8")
-    with atomic_output(out / "gait-diagram.png") as tmp:
-        plot_gait_diagram(report, tmp)
+    write_gait_outputs(report, out, source=str(out / "best.json"))
     return report

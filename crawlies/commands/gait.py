@@ -41,7 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _run(args) -> int:
     from crawlies.cli import UserError
-    from crawlies.creatures.atomic import atomic_output
     from crawlies.creatures.gait import gait_report
 
     source = Path(args.source)
@@ -53,18 +52,25 @@ def _run(args) -> int:
     forward = _parse_forward(args.forward)
     traj, work, period = load_for_gait(args.source, device=args.device)
     report = gait_report(traj, forward=forward, settle=args.settle, work=work, controller_period=period)
-    table = report.to_markdown()
-    print(table, end="")
-    doc = {"source": str(source), **report.to_dict()}
-    with atomic_output(out / "gait.json") as tmp:
-        tmp.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    with atomic_output(out / "gait.md") as tmp:
-        tmp.write_text(table, encoding="utf-8")
+    print(report.to_markdown(), end="")
+    write_gait_outputs(report, out, source=str(source))
+    print(f"wrote {', '.join(str(out / name) for name in OUTPUTS)}")
+    return 0
+
+
+def write_gait_outputs(report, out: Path, *, source: str | None = None) -> list[Path]:
+    """gait.json, gait.md, gait-diagram.png and gait-path.png of a report into ``out``, each written whole."""
+    from crawlies.creatures.atomic import atomic_output, atomic_write_text
+
+    out.mkdir(parents=True, exist_ok=True)
+    doc = ({"source": source} if source is not None else {}) | report.to_dict()
+    paths = [atomic_write_text(out / "gait.json", json.dumps(doc, indent=2, allow_nan=False) + "\n"),
+             atomic_write_text(out / "gait.md", report.to_markdown())]
     for name, draw in (("gait-diagram.png", plot_gait_diagram), ("gait-path.png", plot_com_path)):
         with atomic_output(out / name) as tmp:
             draw(report, tmp)
-    print(f"wrote {', '.join(str(out / name) for name in OUTPUTS)}")
-    return 0
+        paths.append(out / name)
+    return paths
 
 
 def _parse_forward(text: str | None) -> tuple[float, float, float] | None:

@@ -35,6 +35,7 @@ def _run(args) -> int:
     from crawlies.commands.checks import check_flag_limits
     from crawlies.commands.evolve import ProgressLine
     from crawlies.motions import motion_set, parse_motions
+    from crawlies.runs import TOP_LEVEL_DEFAULTS
 
     check_flag_limits(args, {"population": "population", "generations": "generations", "seconds": "seconds"})
     motions = parse_motions(args.motions)
@@ -43,7 +44,7 @@ def _run(args) -> int:
     def on_motion(name: str, k: int, count: int) -> None:
         for line in progress:
             line.close()
-        progress[:] = [ProgressLine(args.generations or 250)]
+        progress[:] = [ProgressLine(args.generations or TOP_LEVEL_DEFAULTS["generations"])]
         print(f"crawlies motions: [{k + 1}/{count}] {name} -> {Path(args.out) / 'runs' / name}", file=sys.stderr)
 
     def forward(p):
