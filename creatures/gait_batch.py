@@ -7,7 +7,10 @@ clearances, the loop search). tests/test_gait_objective.py checks that the two a
 
 Each world is computed on its own, from its own contiguous copy of its frames: a world's score must not
 depend on which other worlds share its batch (NumPy's reductions may group a batched sum differently), or a
-replay of one genome would not reproduce the fitness its generation logged. The feet are given (a
+replay of one genome would not reproduce the fitness its generation logged (tests/test_gait_batch.py).
+A 3D world's terms still depend on the NumPy release: the body rotation is an SVD from the LAPACK that
+NumPy's wheel bundles, whose last bits changed between NumPy 2.4.6 (OpenBLAS 0.3.31) and 2.5.2 (0.3.34), so
+a logged fitness replays bit for bit under the NumPy it was logged with. The feet are given (a
 creature's legs' feet, :mod:`crawlies.creatures.limbs`), not read from the motion, so an objective cannot
 be gamed by touching the ground with something else.
 """
