@@ -3,7 +3,8 @@
 from crawlies.creatures import CreatureBuilder, CreatureFormatError, CreatureSpec
 from crawlies.creatures.format import list_creatures, load_creature, save_creature
 from crawlies.creatures.library import chain, legged, radial
-from crawlies.evolve import EvolveResult, ReplayResult, RunStart, check_config, evolve, replay
+from crawlies.evolve import EvolveResult, RunStart, check_config, evolve
+from crawlies.replays import ReplayResult, replay
 
 __version__ = "0.1.0"
 

@@ -1,5 +1,5 @@
-"""``crawlies.evolve``: evolve a controller for a creature, with a resumable run directory; and
-``crawlies.replay``: re-simulate a run's ``best.json``.
+"""``crawlies.evolve``: evolve a controller for a creature, with a resumable run directory (its ``best.json``
+is :mod:`crawlies.replays`' to write and replay).
 
 Heavy modules (Warp, the optimizers) load inside the functions, so ``import crawlies`` stays fast.
 """
@@ -10,7 +10,6 @@ import contextlib
 import hashlib
 import json
 import logging
-import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -18,15 +17,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeGuard
 
-from crawlies.run_limits import check_replay_limits, check_run_limits
+from crawlies.replays import best_document
+from crawlies.run_limits import check_run_limits
 from crawlies.runs import (
-    BEST_FORMAT_VERSION,
     CheckpointError,
     EvolveConfig,
     RunDirectory,
     WriteBehind,
     build_config,
-    read_best_file,
     read_config_file,
     resume_config,
     trace_line,
@@ -35,10 +33,8 @@ from crawlies.runs import (
 
 if TYPE_CHECKING:
     from crawlies.creatures.spec import CreatureSpec
-    from crawlies.creatures.trajectory import Trajectory
-    from crawlies.kernels.controllers import Program
-    from crawlies.kernels.tasks import Score
     from crawlies.optim.base import IterationRecord, Progress, RunCheckpoint, Status
+    from crawlies.optim.genomes import Program
     from crawlies.optim.problem import ControllerProblem
 
 log = logging.getLogger(__name__)
@@ -151,7 +147,7 @@ def evolve(
         task: Task name (``walk``, ``walk-efficient``, ``jump``, ``climb``, ``reach``, or a natural-gait task:
             ``natural-walk``, ``run``, ``turn-left``, ``turn-right``), ``NAME:KEY=VALUE...``, or a task table.
         controller: ``"opcodes"``, ``"trees"``, ``"cpg"`` or ``"gait"`` (legged creatures: one stroke shared by
-            every leg, shifted per leg; :mod:`crawlies.optim.gait_genome`).
+            every leg, shifted per leg; :mod:`crawlies.optim.genomes.gait`).
         optimizer: ``"ga"``.
         population: Individuals per generation (>= 2).
         generations: Generations after the random initial population.
@@ -397,12 +393,12 @@ def _find_checkpoint(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec
 
 def _check_island_state(cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem, state) -> None:
     from crawlies.distributed import island_pool
-    from crawlies.optim.islands import IslandModel
+    from crawlies.optim.islands import IslandModel, IslandProblem
 
     if cfg.islands is None:
         raise ValueError("islands: expected an island configuration (count >= 2), got none")
     with island_pool(cfg, spec, problem) as pool:
-        IslandModel(cfg.islands, pool, problem).load_state_dict(problem, state)
+        IslandModel(cfg.islands).load_state_dict(IslandProblem(pool, problem), state)
 
 
 def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks, resumed_from, skipped, *, ray=None,
@@ -429,11 +425,11 @@ def _run(cfg, spec, problem, rundir, checkpoint: RunCheckpoint | None, callbacks
             result = run(problem, optimizer, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
         else:
             from crawlies.distributed import island_pool
-            from crawlies.optim.islands import IslandModel, run_islands
+            from crawlies.optim.islands import IslandModel, IslandProblem
 
             with island_pool(cfg, spec, problem, ray=ray) as pool:
-                model = IslandModel(cfg.islands, pool, problem)
-                result = run_islands(problem, model, seed=cfg.seed, callbacks=callbacks, resume=checkpoint)
+                result = run(IslandProblem(pool, problem), IslandModel(cfg.islands), seed=cfg.seed,
+                             callbacks=callbacks, resume=checkpoint)
     if result.best_genome is None:
         raise RuntimeError("evolve: every fitness was NaN; no best genome")  # the evaluator never returns NaN
     if rundir is not None:
@@ -514,200 +510,3 @@ class _RunWriter:
         if run.checkpoint_seconds is None or self.last_checkpoint is None:  # the first due in this process
             return True
         return time.monotonic() - self.last_checkpoint >= run.checkpoint_seconds
-
-
-def best_document(
-    cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem, genome, fitness: float, metrics: Mapping
-) -> dict[str, Any]:
-    """The ``best.json`` content: the genome and everything needed to replay it (no wall times, so
-    resumed and uninterrupted runs write identical files)."""
-    from crawlies.creatures.format import spec_to_dict
-    from crawlies.kernels.controllers import program_to_dict
-
-    doc: dict[str, Any] = {
-        "format_version": BEST_FORMAT_VERSION,
-        "kind": "crawlies-best",
-        **{f"{name}_version": version for name, version in _replay_versions().items()},
-        "fitness": fitness,
-        "score": {k: (bool(v) if k == "failed" else v) for k, v in metrics.items()},
-        "controller": cfg.controller,
-        "genome": program_to_dict(problem.decode(genome)),
-    }
-    if problem.genome_kind == "vector":
-        doc["genome_vector"] = problem.genome_to_json(genome)
-    doc.update(
-        {
-            "task": cfg.task.to_dict(),
-            "creature": spec_to_dict(spec),
-            "sim": cfg.sim.to_dict(),
-            "seconds": cfg.seconds,
-            "seed": cfg.seed,
-            "device": problem.evaluator.device,
-            "optimizer": cfg.optimizer,
-        }
-    )
-    return doc
-
-
-# -- replay ------------------------------------------------------------------------------------------------
-def _replay_versions() -> dict[str, str]:
-    """The versions a replay's numbers depend on: crawlies' model and Warp's compiled kernels."""
-    import warp as wp
-
-    from crawlies import __version__
-
-    return {"crawlies": __version__, "warp": wp.__version__}
-
-
-@dataclass(frozen=True)
-class ReplayResult:
-    """What :func:`replay` returns.
-
-    Attributes:
-        path: The ``best.json`` replayed.
-        fitness: Fitness of the re-simulation.
-        logged_fitness: Fitness recorded in the file.
-        score: The full score of the re-simulation (arrays of one world).
-        program: The replayed controller.
-        creature: The creature.
-        trajectory: The recorded trajectory (when ``out`` or ``record`` asked for it), else ``None``.
-        trajectory_path: Where the trajectory was saved, if anywhere.
-        device: The device it was re-simulated on.
-        perturbed: With ``perturb``: the score of the nudged copies, else ``None``.
-        sigma: The nudge's relative size.
-        version_drift: What the file was written with that differs from here, e.g. ``("warp 1.19.0 (here
-            1.20.1)",)``; empty when the versions agree (or the file does not record them): only then is a
-            replay on the CPU expected to be exact.
-    """
-
-    path: Path
-    fitness: float
-    logged_fitness: float
-    score: Score
-    program: Program
-    creature: CreatureSpec
-    trajectory: Trajectory | None = None
-    trajectory_path: Path | None = None
-    device: str = "cpu"
-    perturbed: Score | None = None
-    sigma: float = 0.0
-    version_drift: tuple[str, ...] = ()
-
-    @property
-    def matches(self) -> bool:
-        """Whether the re-simulation reproduced the logged fitness exactly."""
-        return self.fitness == self.logged_fitness
-
-    def recorded(self) -> Trajectory:
-        """:attr:`trajectory`; raises ``ValueError`` when none was recorded (replay without ``record`` or ``out``)."""
-        if self.trajectory is None:
-            raise ValueError(f"{self.path}: replay recorded no trajectory (pass record=True or out=...)")
-        return self.trajectory
-
-    def gait_report(self, **kwargs: Any):
-        """:func:`crawlies.creatures.gait.gait_report` of the recorded trajectory, with the replay's positive work,
-        its controller's period and, for a legged creature, its legs' feet (the feet the natural-gait tasks
-        score); ``kwargs`` go to it (``forward``, ``settle``, ...)."""
-        from crawlies.creatures.gait import gait_report
-        from crawlies.creatures.limbs import find_legs
-        from crawlies.kernels.tasks import controller_period
-
-        kwargs.setdefault("feet", [leg.foot for leg in find_legs(self.creature)] or None)
-        kwargs.setdefault("work", float(self.score.work[0]))
-        kwargs.setdefault("controller_period", controller_period(self.program))
-        return gait_report(self.recorded(), **kwargs)
-
-
-def replay(
-    path: str | os.PathLike[str],
-    *,
-    out: str | os.PathLike[str] | None = None,
-    device: str | None = None,
-    record: bool = False,
-    fps: float = 100.0,
-    perturb: int = 0,
-    sigma: float = 1e-6,
-) -> ReplayResult:
-    """Re-simulate the genome of a ``best.json`` (on its recorded device unless ``device`` is given).
-
-    Args:
-        path: A ``best.json`` written by :func:`evolve` (or its run directory).
-        out: Save the recorded trajectory here (``.npz``).
-        device: Warp device (default: the one the run used).
-        record: Return the trajectory even without ``out``.
-        fps: Recorded frames per second of the trajectory.
-        perturb: Also score this many copies of the genome with every continuous parameter nudged by
-            relative noise ``sigma`` (:func:`~crawlies.kernels.controllers.perturbed_copies`, seeded, one
-            batch): how robust the gait is. The result's ``perturbed`` holds their score.
-        sigma: The nudge's relative size.
-
-    Raises:
-        ValueError: the file is malformed (the message names it and the field).
-    """
-    from crawlies.creatures.format import spec_from_dict
-    from crawlies.kernels.controllers import check_sigma, perturbed_copies, program_from_dict
-    from crawlies.kernels.loop_fitness import make_evaluator
-    from crawlies.kernels.options import SimOptions
-    from crawlies.kernels.tasks import Task
-
-    path = Path(path)
-    if path.is_dir():
-        path = path / "best.json"
-    source = str(path)
-    try:
-        doc = read_best_file(path)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{source}: invalid JSON: {exc}") from exc
-    if not isinstance(doc, dict) or doc.get("kind") != "crawlies-best":
-        raise ValueError(f"{source}: expected a crawlies best.json (kind 'crawlies-best')")
-    if doc.get("format_version") != BEST_FORMAT_VERSION:
-        raise ValueError(
-            f"{source}: format_version: expected {BEST_FORMAT_VERSION}, got {doc.get('format_version')!r}"
-        )
-    try:
-        creature = spec_from_dict(doc["creature"], source=f"{source}: creature")
-        program = program_from_dict(doc["genome"], source=f"{source}: genome")
-        task = Task.from_dict(doc["task"])
-        options = SimOptions.from_dict(doc["sim"])
-        seconds, logged = float(doc["seconds"]), float(doc["fitness"])
-        device = device or doc.get("device")
-    except KeyError as exc:
-        raise ValueError(f"{source}: missing field {exc}") from exc
-    if not (isinstance(fps, (int, float)) and fps > 0):
-        raise ValueError(f"fps: expected a positive frame rate, got {fps!r}")
-    if not (isinstance(perturb, int) and perturb >= 0):
-        raise ValueError(f"perturb: expected a number of copies >= 0, got {perturb!r}")
-    check_replay_limits(source, fps=fps, perturb=perturb, seconds=seconds)
-    check_sigma(sigma)  # checked even without perturb: a bad --sigma is an error, not ignored
-    evaluator = make_evaluator(creature, task, options=options, seconds=seconds, device=_available(device))
-    trajectory, saved = None, None
-    if out is not None or record:
-        trajectory, score = evaluator.replay(program, record_every=max(1, round(1.0 / (fps * options.dt))))
-        trajectory = replace(trajectory, metadata={"source": source, "task": task.label,
-                                                   "fitness": float(score.fitness[0])})
-        if out is not None:
-            saved = trajectory.save(out)
-    else:
-        score = evaluator.evaluate([program])
-    fitness = float(score.fitness[0])
-    drift = tuple(f"{name} {doc[name + '_version']} (here {here})" for name, here in _replay_versions().items()
-                  if doc.get(name + "_version", here) != here)
-    if fitness != logged and not math.isnan(logged):
-        log.warning("%s: replayed fitness %r differs from the logged %r", source, fitness, logged)
-    perturbed = None
-    if perturb:
-        perturbed = evaluator.evaluate(perturbed_copies(program, perturb, sigma))
-    return ReplayResult(path, fitness, logged, score, program, creature, trajectory, saved, evaluator.device,
-                        perturbed, sigma, drift)
-
-
-def _available(device: str | None) -> str | None:
-    from crawlies.kernels.simulate import resolve_device
-
-    if device is None:
-        return None
-    try:
-        return resolve_device(device)
-    except ValueError:
-        log.warning("device %r is not available here; replaying on the default device", device)
-        return None

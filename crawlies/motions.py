@@ -147,7 +147,7 @@ def _measure(out: Path, motion: str, run_dir: Path, device: str | None):
     from crawlies.commands.gait import plot_gait_diagram
     from crawlies.creatures.atomic import atomic_output
     from crawlies.creatures.gait import ANALYSIS_FPS
-    from crawlies.evolve import replay
+    from crawlies.replays import replay
 
     replayed = replay(run_dir / "best.json", device=device, record=True, fps=ANALYSIS_FPS)
     traj = replayed.recorded()

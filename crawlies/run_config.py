@@ -20,10 +20,9 @@ from typing import TYPE_CHECKING, Any
 from crawlies.creatures.textfile import load_toml_file
 
 if TYPE_CHECKING:
-    from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.tasks import Task
-    from crawlies.optim.gait_genome import GaitConfig
+    from crawlies.optim.genomes import CpgConfig, GaitConfig, OpcodeConfig, TreeConfig
     from crawlies.optim.islands import IslandConfig
 
 LOG_COLUMNS = ("generation", "best", "median", "mean", "std", "rollouts", "wall_seconds", "best_body_lengths")
@@ -168,7 +167,7 @@ class EvolveConfig:
 
 
 def _default_gait() -> GaitConfig:
-    from crawlies.optim.gait_genome import GaitConfig
+    from crawlies.optim.genomes import GaitConfig
 
     return GaitConfig()
 
@@ -235,9 +234,9 @@ def build_config(
 
 
 def _resolve_top_level(table: Mapping[str, Any], overrides: Mapping[str, Any], source: str) -> dict[str, Any]:
-    from crawlies.kernels.controllers import CONTROLLER_KINDS
     from crawlies.kernels.tasks import Task
     from crawlies.optim import OPTIMIZERS, check_controller
+    from crawlies.optim.genomes import CONTROLLER_KINDS
 
     top = dict(TOP_LEVEL_DEFAULTS)
     top.update({k: v for k, v in table.items() if k in TOP_LEVEL_DEFAULTS})
@@ -272,10 +271,10 @@ def _resolve_top_level(table: Mapping[str, Any], overrides: Mapping[str, Any], s
 
 def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: str) -> dict[str, Any]:
     """The optimizer's config and the ``opcodes``/``trees``/``cpg``/``gait``/``sim``/``run`` sections."""
-    from crawlies.kernels.controllers import CpgConfig, OpcodeConfig, TreeConfig
     from crawlies.kernels.options import SimOptions
     from crawlies.optim import OPTIMIZERS
     from crawlies.optim.compare_config import build_dataclass
+    from crawlies.optim.genomes import CpgConfig, OpcodeConfig, TreeConfig
 
     for name, (config_class, _) in OPTIMIZERS.items():  # unused optimizer sections are validated too
         _check_optimizer_section(source, name, table.get(name, {}), config_class)
@@ -285,7 +284,7 @@ def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: 
     for key, path in _shared_paths(config_class).items():
         _set_path(opt_table, path, top[key])
     out = {"optimizer_config": build_dataclass(config_class, opt_table, f"{source}: [{name}]")}
-    from crawlies.optim.gait_genome import GaitConfig
+    from crawlies.optim.genomes import GaitConfig
 
     for name, cls in (("opcodes", OpcodeConfig), ("trees", TreeConfig), ("cpg", CpgConfig), ("gait", GaitConfig),
                       ("run", RunOptions)):

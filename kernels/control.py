@@ -1,36 +1,29 @@
 """Controllers executed on the device: one struct holds every world's compiled controller.
 
-:func:`compile_control` turns host programs (see :mod:`crawlies.kernels.controllers`) or command
-tables into flat arrays; :func:`eval_controller` writes ``State.channel_command`` for one world.
+:func:`compile_control` turns host programs (the genomes of :mod:`crawlies.optim.genomes`, read through the
+protocols of :mod:`crawlies.kernels.programs`) or command tables into flat arrays; :func:`eval_controller`
+writes ``State.channel_command`` for one world.
 """
 
 from __future__ import annotations
 
-import functools
-import itertools
-import operator
 from collections.abc import Sequence
 from typing import Any, cast
 
 import numpy as np
 import warp as wp
 
-from crawlies.kernels.controllers import (
-    OP_CLOSE,
-    OP_CONTRACT,
-    OP_EXTEND,
-    OP_KIND_COUNT,
-    OP_NOTHING,
-    OP_OPEN,
-    OP_WAVE_CONTRACT,
-    OP_WAVE_EXTEND,
-    CpgProgram,
-    OpcodeProgram,
-    TreeConfig,
-    TreeProgram,
-)
 from crawlies.kernels.model import CompiledModel, Model
-from crawlies.kernels.physics import TWO_PI, SimParams, State, penetration
+from crawlies.kernels.opcode_compile import opcode_batch_arrays, opcode_loop_arrays
+from crawlies.kernels.physics import TWO_PI, SimParams, State
+from crawlies.kernels.programs import (
+    DEVICE_TREE_LIMITS,
+    ExpressionProgram,
+    OpcodeSequence,
+    PeriodicProgram,
+    TreeLimits,
+)
+from crawlies.kernels.step import angular_sensor, body_tilt, claw_sensor, spring_sensor
 
 CONTROL_NONE, CONTROL_TABLE, CONTROL_CPG, CONTROL_OPCODES, CONTROL_TREES = range(5)
 
@@ -121,8 +114,7 @@ def body_sensors(m: Model, s: State, w: int):
     for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
         com_y += m.node_mass[i] * s.node_q[i][1]
     height = com_y / m.world_mass[w] - m.world_rest_com[w][1]
-    d = s.node_q[m.world_head_node[w]] - s.node_q[m.world_tail_node[w]]
-    tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
+    tilt = body_tilt(s.node_q[m.world_head_node[w]], s.node_q[m.world_tail_node[w]], m.world_rest_tilt[w])
     return height, tilt
 
 
@@ -136,22 +128,15 @@ def channel_sensors(m: Model, s: State, p: SimParams, gch: int):
     if kind == 0:
         a = m.spring_a[e]
         b = m.spring_b[e]
-        ratio = wp.length(s.node_q[b] - s.node_q[a]) / m.spring_rest_length[e]
-        from_a = penetration(p, s.node_q[a], m.node_radius[a])
-        from_b = penetration(p, s.node_q[b], m.node_radius[b])
-        if wp.max(from_a, from_b) > 0.0:
-            contact = 1.0
+        ratio, contact = spring_sensor(p, s.node_q[a], s.node_q[b], m.spring_rest_length[e], m.node_radius[a],
+                                       m.node_radius[b])
     elif kind == 1:
         a = m.angular_a[e]
-        b = m.angular_b[e]
         c = m.angular_c[e]
-        ratio = wp.length(s.node_q[a] - s.node_q[c]) / wp.length(m.node_rest[a] - m.node_rest[c])
+        ratio = angular_sensor(s.node_q[a], s.node_q[c], m.node_rest[a], m.node_rest[c])
     else:
         node = m.claw_node[e]
-        if penetration(p, s.node_q[node], m.node_radius[node]) > -p.claw_contact_margin:
-            contact = 1.0
-        if s.claw_grip[e] != 0:
-            ratio = 0.0
+        ratio, contact = claw_sensor(p, s.node_q[node], m.node_radius[node], s.claw_grip[e])
     return ratio, contact
 
 
@@ -376,7 +361,7 @@ def compile_table(cm: CompiledModel, tables: Sequence[np.ndarray], seconds: floa
     return c
 
 
-def compile_cpg(cm: CompiledModel, programs: Sequence[CpgProgram]) -> Control:
+def compile_cpg(cm: CompiledModel, programs: Sequence[PeriodicProgram]) -> Control:
     c = _empty_control(cm.device)
     c.kind = CONTROL_CPG
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("frequency", "amplitude", "phase", "offset")}
@@ -391,37 +376,14 @@ def compile_cpg(cm: CompiledModel, programs: Sequence[CpgProgram]) -> Control:
     return c
 
 
-def opcode_tables(prog: OpcodeProgram, actuator_count: int, claw_count: int) -> tuple[np.ndarray, np.ndarray]:
-    """(first-loop, later-loop) command tables of shape (slot_count, channel_count).
-
-    Row k holds the commands after slot k's writes (``OpcodeProgram.slot_writes``: single ops write at
-    their own slot, wave ops one member per slot along the group). The first loop starts from zeros; every
-    later loop from the end of the previous one, which is the same state each time (writes only set).
-    """
-    n_ch = actuator_count + claw_count
-    cmd = np.zeros(n_ch)
-    writes = prog.slot_writes(actuator_count)
-    first = np.zeros((len(prog.ops), n_ch))
-    for k, slot_writes in enumerate(writes):
-        for channel, u in slot_writes:
-            cmd[channel] = u
-        first[k] = cmd
-    steady = np.zeros_like(first)
-    for k, slot_writes in enumerate(writes):
-        for channel, u in slot_writes:
-            cmd[channel] = u
-        steady[k] = cmd
-    return first, steady
-
-
-def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeProgram]) -> Control:
+def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeSequence]) -> Control:
     c = _empty_control(cm.device)
     c.kind = CONTROL_OPCODES
     actuators = np.array([spec.actuator_count for spec in cm.specs], dtype=np.int64)
     claws = np.array([len(spec.claws) for spec in cm.specs], dtype=np.int64)
-    arrays = _opcode_batch(programs, actuators, claws)
+    arrays = opcode_batch_arrays(programs, actuators, claws)
     if arrays is None:  # one program much longer than the rest: the dense tables would not pay off
-        arrays = _opcode_loop(programs, cm.specs)
+        arrays = opcode_loop_arrays(programs, cm.specs)
     counts, period, starts, first, steady = arrays
     c.op_world_start = _i32(np.concatenate([[0], np.cumsum(counts)]), cm.device)
     c.op_period = _f32(period, cm.device)
@@ -432,136 +394,11 @@ def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeProgram]) -> Con
     return c
 
 
-def _opcode_loop(programs: Sequence[OpcodeProgram], specs) -> tuple[np.ndarray, ...]:
-    """(slot counts, periods, slot starts, first-loop tables, later-loop tables) of a batch, flattened in
-    world order, one program at a time: the reference :func:`_opcode_batch` is tested against."""
-    counts, period, starts, first, steady = [], [], [], [], []
-    for w, (prog, spec) in enumerate(zip(programs, specs, strict=True)):
-        _validate_world(w, prog, spec.actuator_count, len(spec.claws))
-        f, s = opcode_tables(prog, spec.actuator_count, len(spec.claws))
-        counts.append(len(prog.ops))
-        period.append(prog.period)
-        starts.append(prog.slot_starts())
-        first.append(f.ravel())
-        steady.append(s.ravel())
-    return (np.array(counts, dtype=np.int64), np.array(period), np.concatenate(starts), np.concatenate(first),
-            np.concatenate(steady))
-
-
-def _validate_world(w: int, prog: OpcodeProgram, actuator_count: int, claw_count: int) -> None:
-    try:
-        prog.validate(actuator_count, claw_count, _loose_opcode_config())
-    except ValueError as exc:
-        raise ValueError(f"world {w}: {exc}") from exc
-
-
-#: Getters of the Op fields _opcode_batch reads.
-_OP_FIELDS = tuple(
-    map(operator.attrgetter, ("kind", "target", "magnitude", "duration", "stride", "count", "shift", "hold"))
-)
-#: Largest dense (world, slot, channel) table :func:`_opcode_batch` builds before leaving it to the loop.
-_DENSE_LIMIT = 2**25
-#: Most slots :func:`_opcode_batch` forward-fills one at a time (beyond, a fixed number of NumPy calls).
-_FILL_LOOP_SLOTS = 64
-
-
-def _opcode_batch(programs: Sequence[OpcodeProgram], actuators: np.ndarray, claws: np.ndarray):
-    """:func:`_opcode_loop` for a whole batch in NumPy (a GA generation of 4,096 programs spent ~0.15 s in
-    the per-program loop): the same validation (a bad program is reported by ``OpcodeProgram.validate``'s
-    own message) and bit-identical arrays. ``None`` when the dense (world, slot, channel) tables would
-    exceed :data:`_DENSE_LIMIT` entries."""
-    w_count = len(programs)
-    counts = np.fromiter((len(p.ops) for p in programs), dtype=np.int64, count=w_count)
-    channels = actuators + claws
-    slots, width = int(counts.max(initial=0)), int(channels.max(initial=0))
-    config = _loose_opcode_config()
-    if (w_count == 0 or counts.min() < config.min_ops or slots > config.max_ops
-            or w_count * slots * max(width, 1) > _DENSE_LIMIT):
-        return None  # the loop reports bad lengths
-    flat = list(itertools.chain.from_iterable(p.ops for p in programs))
-    # One array per field (faster than one tuple per op through a single np.fromiter).
-    kind, target, magnitude, duration, *group = (
-        np.fromiter(map(get, flat), dtype=np.float64, count=len(flat)) for get in _OP_FIELDS)
-    stride, count, shift, hold = (x.astype(np.int64) for x in group)
-    world = np.repeat(np.arange(w_count), counts)
-    slot = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)
-    n, a, k = counts[world], actuators[world], claws[world]
-
-    # Validation: any doubt goes to the program's own validate(), which names the first bad op.
-    wave = (kind == OP_WAVE_CONTRACT) | (kind == OP_WAVE_EXTEND)
-    actuated = (kind == OP_CONTRACT) | (kind == OP_EXTEND) | wave
-    limit = np.where(kind == OP_NOTHING, 1, np.where(actuated, a, k))
-    ok = (np.isin(kind, np.arange(OP_KIND_COUNT)) & (target >= 0) & (target < np.maximum(limit, 1))
-          & ((kind == OP_NOTHING) | (limit > 0)) & (magnitude >= 0.0) & (magnitude <= 1.0)
-          & np.isfinite(duration) & (duration > 0.0))
-    ok &= np.where(wave, (stride >= 1) & (count >= 1) & (count <= a) & (np.abs(shift) <= config.max_shift)
-                   & (hold >= 0) & (hold <= config.max_hold),
-                   (stride == 1) & (count == 1) & (shift == 0) & (hold == 0))
-    if not ok.all():
-        for w in np.unique(world[~ok]):
-            _validate_world(int(w), programs[w], int(actuators[w]), int(claws[w]))
-        raise AssertionError("opcodes: the batch validation and OpcodeProgram.validate disagree")
-
-    # Writes, in the order OpcodeProgram.slot_writes applies them: by op, then member (and its antagonist).
-    members = np.where(wave, count * np.where(hold > 0, 2, 1), np.where(kind == OP_NOTHING, 0, 1))
-    e = np.repeat(np.arange(len(flat)), members)
-    j = np.arange(len(e)) - np.repeat(np.cumsum(members) - members, members)
-    ke, me, ne, we = kind[e], magnitude[e], n[e], wave[e]
-    held = we & (hold[e] > 0)
-    member, antagonist = np.where(held, j // 2, j), held & (j % 2 == 1)
-    claw_op = (ke == OP_CLOSE) | (ke == OP_OPEN)
-    # contract: -magnitude, extend: +magnitude (waves alike), close: +1, open: -1; antagonists the opposite.
-    u = np.where((ke == OP_CONTRACT) | (ke == OP_WAVE_CONTRACT), -me, me)
-    u = np.where(claw_op, np.where(ke == OP_CLOSE, 1.0, -1.0), u)
-    u = np.where(antagonist, -u, u)
-    at = (slot[e] + member * shift[e]) % ne
-    at = np.where(antagonist, (at + hold[e]) % ne, at)
-    t = target[e].astype(np.int64)
-    channel = np.where(we, (t + member * stride[e]) % np.maximum(a[e], 1), np.where(claw_op, a[e] + t, t))
-    # The last write of each (world, slot, channel) wins: stable sort by that key keeps write order.
-    key = (world[e] * slots + at) * width + channel
-    order = np.argsort(key, kind="stable")
-    sorted_key = key[order]
-    last = np.ones(len(order), dtype=bool)
-    last[:-1] = sorted_key[1:] != sorted_key[:-1]
-    first = np.full((w_count, slots, width), np.nan)  # NaN: not written in this slot (a write is never NaN)
-    first.reshape(-1)[sorted_key[last]] = u[order][last]
-    # Commands persist: each slot's row is the latest write at or before it (first loop from zeros; later
-    # loops from the end of the previous loop, the end state of the first).
-    if slots <= _FILL_LOOP_SLOTS:  # a forward fill, slot by slot
-        for s in range(1, slots):
-            row = first[:, s]
-            np.copyto(row, first[:, s - 1], where=np.isnan(row))
-        unwritten = np.isnan(first)  # not written at or before this slot
-    else:  # the same in a fixed number of NumPy calls
-        written = np.where(np.isnan(first), -1, np.arange(slots)[None, :, None])
-        source = np.maximum.accumulate(written, axis=1)
-        first = np.take_along_axis(first, np.maximum(source, 0), axis=1)
-        unwritten = source < 0
-    first[unwritten] = 0.0
-    end = first[np.arange(w_count), counts - 1][:, None, :]
-    steady = np.where(unwritten, end, first)
-
-    rows = np.arange(slots)[None, :] < counts[:, None]
-    keep = rows[:, :, None] & (np.arange(width)[None, None, :] < channels[:, None, None])
-    d = np.zeros((w_count, slots))
-    d[rows] = duration
-    elapsed = np.cumsum(d, axis=1)  # sequential, as OpcodeProgram.slot_starts / period sum them
-    starts = np.concatenate([np.zeros((w_count, 1)), elapsed[:, :-1]], axis=1)[rows]
-    period = elapsed[np.arange(w_count), counts - 1]
-    return counts, period, starts, first[keep], steady[keep]
-
-
-@functools.cache
-def _loose_opcode_config():
-    from crawlies.kernels.controllers import OpcodeConfig
-
-    # The device accepts any well-formed program; length bounds are the optimizer's business.
-    return OpcodeConfig(min_ops=1, max_ops=10_000, min_duration=1e-9, max_duration=1e9)
-
-
-def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: TreeConfig | None = None) -> Control:
-    config = config or TreeConfig()
+def compile_trees(
+    cm: CompiledModel, programs: Sequence[ExpressionProgram], limits: TreeLimits = DEVICE_TREE_LIMITS
+) -> Control:
+    """Postfix bytecode of every channel's tree; each program is first checked against ``limits`` by its own
+    ``validate`` (the interpreter's stack holds ``limits.stack_size`` values per channel)."""
     c = _empty_control(cm.device)
     c.kind = CONTROL_TREES
     ops: list[int] = []
@@ -569,7 +406,7 @@ def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: Tr
     lengths: list[int] = []
     for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
         try:
-            prog.validate(spec.channel_count, config)
+            prog.validate(spec.channel_count, limits)
         except ValueError as exc:
             raise ValueError(f"world {w}: {exc}") from exc
         for tree in prog.trees:
@@ -580,13 +417,19 @@ def compile_trees(cm: CompiledModel, programs: Sequence[TreeProgram], config: Tr
     c.tree_code_start = _i32(np.concatenate([[0], np.cumsum(lengths)]), cm.device)
     c.tree_op = _i32(ops, cm.device)
     c.tree_value = _f32(vals, cm.device)
-    c.tree_stack_size = int(config.stack_size)
-    c.tree_stack = wp.zeros(max(cm.channel_count, 1) * config.stack_size, dtype=wp.float32, device=cm.device)
+    c.tree_stack_size = int(limits.stack_size)
+    c.tree_stack = wp.zeros(max(cm.channel_count, 1) * limits.stack_size, dtype=wp.float32, device=cm.device)
     return c
 
 
-def compile_control(cm: CompiledModel, controls, seconds: float, *, tree_config: TreeConfig | None = None) -> Control:
-    """Dispatch on what the user passed: None, command tables, or a list of programs (one per world)."""
+def compile_control(
+    cm: CompiledModel, controls, seconds: float, *, tree_limits: TreeLimits = DEVICE_TREE_LIMITS
+) -> Control:
+    """Dispatch on what the user passed: None, command tables, or a list of programs (one per world).
+
+    Programs (:mod:`crawlies.kernels.programs`' protocols) are dispatched on their ``kind``: ``"opcodes"``,
+    ``"trees"`` or ``"cpg"``; trees are compiled against ``tree_limits``.
+    """
     if controls is None:
         return _empty_control(cm.device)
     if isinstance(controls, np.ndarray) and controls.ndim == 3:
@@ -600,12 +443,13 @@ def compile_control(cm: CompiledModel, controls, seconds: float, *, tree_config:
     first = items[0]
     if not all(type(x) is type(first) for x in items):
         raise TypeError("controls: every world must use the same kind of controller")
-    if isinstance(first, OpcodeProgram):
-        return compile_opcodes(cm, items)
-    if isinstance(first, TreeProgram):
-        return compile_trees(cm, items, tree_config)
-    if isinstance(first, CpgProgram):
-        return compile_cpg(cm, items)
     if isinstance(first, np.ndarray) or isinstance(first, (list, tuple)):
         return compile_table(cm, [np.asarray(x) for x in items], seconds)
+    kind = getattr(first, "kind", None)
+    if kind == "opcodes":
+        return compile_opcodes(cm, items)
+    if kind == "trees":
+        return compile_trees(cm, items, tree_limits)
+    if kind == "cpg":
+        return compile_cpg(cm, items)
     raise TypeError(f"controls: expected None, command arrays or controller programs, got {type(first).__name__}")

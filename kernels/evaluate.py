@@ -18,15 +18,15 @@ import numpy as np
 import warp as wp
 
 from crawlies.creatures.spec import CreatureSpec
+from crawlies.kernels.backends import backend, tiled, unrolled
+from crawlies.kernels.backends.contract import Recording, new_state
 from crawlies.kernels.control import compile_control
-from crawlies.kernels.controllers import Program, TreeConfig, perturbed_copies
 from crawlies.kernels.model import CompiledModel, compile_model
 from crawlies.kernels.options import SimOptions
-from crawlies.kernels.physics import sim_params
-from crawlies.kernels.rollout import new_state, rollout
+from crawlies.kernels.physics import State, sim_params
+from crawlies.kernels.programs import DEVICE_TREE_LIMITS, ControlProgram, TreeLimits
 from crawlies.kernels.simulate import resolve_device, simulate
 from crawlies.kernels.tasks import ROBUST_SEED, Score, Task, score
-from crawlies.kernels.unrolled import UnrolledModel, unrolled_suits
 
 log = logging.getLogger(__name__)
 
@@ -53,11 +53,11 @@ class Evaluator:
         options: Physics settings (the task may add terrain).
         seconds: Evaluation duration [s].
         device: Warp device (``None``: CUDA if present).
-        tree_config: Size limits expression trees are compiled against (default :class:`TreeConfig`).
-        path: The forward rollout path: ``"unrolled"`` (:mod:`~crawlies.kernels.unrolled`), ``"fused"`` (one
+        tree_limits: Size limits expression trees are compiled against (their interpreter stack too).
+        path: The forward rollout path: ``"unrolled"`` (:mod:`~crawlies.kernels.backends.unrolled`), ``"fused"`` (one
             generic thread-per-world kernel), ``"tiled"`` (block per world, CUDA; on the CPU only under
             ``warp.config.enable_cpu_blocks``, for tests), ``"per-step"`` (the reference), or ``"auto"``:
-            - CPU: unrolled, or fused beyond :data:`~crawlies.kernels.unrolled.MAX_UNROLLED_ELEMENTS` elements;
+            - CPU: unrolled, or fused beyond :data:`~crawlies.kernels.backends.unrolled.MAX_UNROLLED_ELEMENTS` elements;
             - CUDA: unrolled from :data:`CUDA_UNROLLED_MIN_WORLDS` worlds, else tiled (fused where a block
               cannot hold a lane per node, and from then on if the tiled kernel fails on its first batch).
             On the CPU ``unrolled`` and ``fused`` give bit-identical scores.
@@ -76,7 +76,7 @@ class Evaluator:
         device: str | None = None,
         threads: int | None = None,
         path: str = "auto",
-        tree_config: TreeConfig | None = None,
+        tree_limits: TreeLimits = DEVICE_TREE_LIMITS,
     ) -> None:
         self.creature = creature
         self.task = task
@@ -90,7 +90,7 @@ class Evaluator:
         # CUDA "auto" is resolved per batch size (see path_for); on the CPU it is the unrolled kernel unless
         # the morphology is too big to be worth generating and compiling straight-line code for.
         if path == "auto" and not self.device.startswith("cuda"):
-            path = "unrolled" if unrolled_suits(creature) else "fused"
+            path = "unrolled" if unrolled.suits(creature) else "fused"
         cpu_tiled = path == "tiled" and not self.device.startswith("cuda")
         if cpu_tiled and not wp.config.enable_cpu_blocks:
             # Without block emulation Warp's CPU backend runs one thread per block: the tiled kernel's scores
@@ -98,10 +98,9 @@ class Evaluator:
             raise ValueError("path 'tiled': the block-per-world kernel needs a CUDA device (on the CPU only with "
                              "warp.config.enable_cpu_blocks, as the tests set it); use 'unrolled' or 'fused'")
         self.path = path
-        self.tree_config = tree_config
+        self.tree_limits = tree_limits
         self._models: dict[int, CompiledModel] = {}
-        self._tiled: dict[int, object] = {}
-        self._unrolled: dict[int, UnrolledModel] = {}
+        self._prepared: dict[tuple[str, int], object] = {}  # (backend, batch size) -> its prepared model
         self._tiled_ran: set[int] = set()  # batch sizes the tiled kernel has run
         #: Why "auto" stopped using the tiled kernel (its first launch failed), or ``None``.
         self.tiled_failure: str | None = None
@@ -125,22 +124,22 @@ class Evaluator:
         """The forward path a batch of ``count`` worlds runs on."""
         if self.path != "auto":
             return self.path
-        from crawlies.kernels.tiled import tiled_suits
-
-        if count >= CUDA_UNROLLED_MIN_WORLDS and unrolled_suits(self.creature):
+        if count >= CUDA_UNROLLED_MIN_WORLDS and unrolled.suits(self.creature):
             return "unrolled"
-        return "tiled" if self.tiled_failure is None and tiled_suits(self.creature) else "fused"
+        return "tiled" if self.tiled_failure is None and tiled.suits(self.creature) else "fused"
 
     def _model(self, count: int) -> CompiledModel:
         if count not in self._models:
-            self._models[count] = cm = compile_model([self.creature] * count, self.device)
-            if self.path_for(count) == "unrolled":
-                from crawlies.kernels.unrolled import build_unrolled
-
-                self._unrolled[count] = build_unrolled(cm)
+            self._models[count] = compile_model([self.creature] * count, self.device)
         return self._models[count]
 
-    def evaluate(self, programs: Sequence[Program]) -> Score:
+    def _backend_model(self, path: str, count: int):
+        """Backend ``path``'s prepared model for batches of ``count`` worlds (built once)."""
+        if (path, count) not in self._prepared:
+            self._prepared[path, count] = backend(path).prepare(self._model(count))
+        return self._prepared[path, count]
+
+    def evaluate(self, programs: Sequence[ControlProgram]) -> Score:
         """Fitness and metrics for each program: one world each, or with a robust task
         (``task.robust_copies`` > 0) the median fitness of the program and its nudged copies."""
         if len(programs) == 0:
@@ -151,20 +150,21 @@ class Evaluator:
             return self._score(programs)
         worlds = []
         for p in programs:
-            worlds += [p, *perturbed_copies(p, k, self.task.robust_sigma, seed=ROBUST_SEED)]
+            worlds += [p, *p.perturbed_copies(k, self.task.robust_sigma, seed=ROBUST_SEED)]
         scored = self._score(worlds)
         own = np.arange(len(programs)) * (k + 1)
         fitness = np.median(scored.fitness.reshape(len(programs), k + 1), axis=1)
         return replace(scored.rows(own), fitness=fitness)
 
-    def _score(self, programs: list[Program]) -> Score:
+    def _score(self, programs: list[ControlProgram]) -> Score:
         """Fitness and metrics for each program, one world each."""
         start = time.perf_counter()
         shards = min(self.threads, max(1, len(programs) // 8))
         bounds = np.linspace(0, len(programs), shards + 1).round().astype(int)
         parts = [programs[a:b] for a, b in itertools.pairwise(bounds)]
-        for p in parts:
-            self._model(len(p))  # compile serially; the threads only read the cache
+        for p in parts:  # compile serially; the threads only read the caches
+            if self.path_for(len(p)) != "tiled":  # the tiled kernel's lists are built where its failure is caught
+                self._backend_model(self.path_for(len(p)), len(p))
         if self._pool is None or shards == 1:
             self._wait_hook = self.on_wait  # called by the first _run between its launch and its wait
             results = [self._run(p) for p in parts]
@@ -179,19 +179,24 @@ class Evaluator:
         self.last = EvaluationStats(len(programs), time.perf_counter() - start)
         return out
 
-    def _run(self, programs: list[Program]):
+    def _run(self, programs: list[ControlProgram]):
         cm = self._model(len(programs))
-        control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
-        path = self.path_for(len(programs))
-        state = self._rollout_tiled(cm, control) if path == "tiled" else None  # None: fall back to fused
-        if path == "unrolled":
-            from crawlies.kernels.unrolled import rollout_unrolled
-
-            state = rollout_unrolled(self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps)
-        elif state is None:
-            state = rollout(cm, control, self.params, self.steps, fused=path != "per-step").state
+        control = compile_control(cm, programs, self.seconds, tree_limits=self.tree_limits)
+        state = self._rollout(cm, control)
         self._wait()
         return self._accumulators(state, len(programs))
+
+    def _rollout(self, cm: CompiledModel, control, record: Recording | None = None) -> State:
+        """Launch the batch's rollout on the backend :meth:`path_for` chooses (the fused one where "auto"'s
+        tiled kernel failed)."""
+        path = self.path_for(cm.world_count)
+        if path == "tiled":
+            state = self._rollout_tiled(cm, control, record)
+            if state is not None:
+                return state
+            path = "fused"
+        model = self._backend_model(path, cm.world_count)
+        return backend(path).rollout(model, control, self.params, new_state(cm), self.steps, record=record)
 
     def _wait(self) -> None:
         """Wait for the launched rollouts, running the :attr:`on_wait` hook first (once per evaluate)."""
@@ -200,15 +205,14 @@ class Evaluator:
             hook()
         wp.synchronize_device(self.device)
 
-    def _rollout_tiled(self, cm: CompiledModel, control, **kwargs):
-        """The tiled kernel's rollout of ``cm`` (``kwargs`` go to ``rollout_tiled``); ``None`` when "auto"'s
-        first tiled launch of this batch size fails (the error is logged and the caller runs the fused kernel,
-        as "auto" does from then on) — a kernel that cannot be built for this GPU costs speed, not the run."""
-        from crawlies.kernels.tiled import rollout_tiled
-
+    def _rollout_tiled(self, cm: CompiledModel, control, record: Recording | None) -> State | None:
+        """The tiled backend's rollout of ``cm``; ``None`` when "auto"'s first tiled launch of this batch size
+        fails (the error is logged and the caller runs the fused kernel, as "auto" does from then on) — a kernel
+        that cannot be built for this GPU costs speed, not the run."""
         first = cm.world_count not in self._tiled_ran
         try:
-            state = rollout_tiled(self._tiled_model(cm), control, self.params, new_state(cm), self.steps, **kwargs)
+            model = self._backend_model("tiled", cm.world_count)
+            state = tiled.rollout(model, control, self.params, new_state(cm), self.steps, record=record)
             if first:
                 wp.synchronize_device(self.device)  # a launch error surfaces here, not in a later call
         except Exception as e:
@@ -220,14 +224,6 @@ class Evaluator:
             return None
         self._tiled_ran.add(cm.world_count)
         return state
-
-    def _tiled_model(self, cm: CompiledModel):
-        """The tiled kernel's incidence lists for this batch size's model (built once)."""
-        from crawlies.kernels.tiled import build_incidence
-
-        if cm.world_count not in self._tiled:
-            self._tiled[cm.world_count] = build_incidence(cm)
-        return self._tiled[cm.world_count]
 
     def _accumulators(self, state, count: int):
         """(final COM, peak COM height, work, failed) per world from a rollout's final state."""
@@ -241,7 +237,7 @@ class Evaluator:
             state.world_failed.numpy() != 0,
         )
 
-    def replay(self, program: Program, *, record_every: int = 10):
+    def replay(self, program: ControlProgram, *, record_every: int = 10):
         """Re-simulate one program with recording; returns (trajectory, score) — the score matches evaluate."""
         traj = simulate(
             self.creature,

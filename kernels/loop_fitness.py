@@ -13,17 +13,16 @@ the loop term (:func:`crawlies.kernels.tasks.loop_mismatch`) and the natural-gai
 from __future__ import annotations
 
 import numpy as np
-import warp as wp
 
 from crawlies.creatures.gait import ANALYSIS_FPS
 from crawlies.creatures.gait_batch import gait_terms
 from crawlies.creatures.limbs import require_legs
 from crawlies.creatures.spec import CreatureSpec
+from crawlies.kernels.backends.contract import check_memory_fits, new_recording
 from crawlies.kernels.control import compile_control
-from crawlies.kernels.controllers import Program
 from crawlies.kernels.evaluate import Evaluator
 from crawlies.kernels.gait_objective import gait_fitness
-from crawlies.kernels.rollout import check_memory_fits, new_state, rollout
+from crawlies.kernels.programs import ControlProgram
 from crawlies.kernels.tasks import (
     Score,
     Task,
@@ -47,9 +46,8 @@ def make_evaluator(creature: CreatureSpec, task: Task, **kwargs) -> Evaluator:
 class LoopScoringEvaluator(Evaluator):
     """An :class:`Evaluator` that also records frames and scores them: the loop term, a natural-gait objective.
 
-    Records with the kernel the plain evaluation would use — the unrolled one on the CPU, the tiled one
-    for CUDA batches below :data:`~crawlies.kernels.evaluate.CUDA_UNROLLED_MIN_WORLDS` — and with the
-    fused kernel for the per-step path; all give the same frames. A walk's score equals a plain
+    Records with the backend the plain evaluation uses (every backend records node positions, and all
+    give the same frames). A walk's score equals a plain
     evaluation's except for the loop term, ``fitness = distance − loop_weight × loop_mismatch``; a
     natural-gait task's fitness is :func:`~crawlies.kernels.gait_objective.gait_fitness` of the frames (its
     feet being the creature's legs' feet), less the loop term when it has one.
@@ -86,7 +84,7 @@ class LoopScoringEvaluator(Evaluator):
             "evaluate a shorter duration (--seconds), a smaller population or without the loop term (--loop-weight 0)",
         )
 
-    def _score(self, programs: list[Program]) -> Score:
+    def _score(self, programs: list[ControlProgram]) -> Score:
         """Fitness and metrics for each program, one world each, the frame-scored terms included."""
         self._mismatch, self._gait = {}, {}
         self.check_fits(len(programs))  # before any is simulated
@@ -101,28 +99,14 @@ class LoopScoringEvaluator(Evaluator):
             result = add_loop_penalty(self.task, result, np.array([self._mismatch[id(p)] for p in programs]))
         return result
 
-    def _run(self, programs: list[Program]):
+    def _run(self, programs: list[ControlProgram]):
         cm = self._model(len(programs))
-        control = compile_control(cm, programs, self.seconds, tree_config=self.tree_config)
-        path = self.path_for(len(programs))
-        state = None
-        if path in ("unrolled", "tiled"):
-            recorded = wp.zeros((self.frame_count, cm.node_count), dtype=wp.vec3, device=self.device)
-            record = (recorded, self.record_every)
-            if path == "unrolled":
-                from crawlies.kernels.unrolled import rollout_unrolled
-
-                state = rollout_unrolled(
-                    self._unrolled[len(programs)], control, self.params, new_state(cm), self.steps, record=record
-                )
-            else:
-                state = self._rollout_tiled(cm, control, record=record)  # None: fall back to the fused kernel
-        if state is None:
-            result = rollout(cm, control, self.params, self.steps, record_every=self.record_every, fused=True)
-            state, recorded = result.state, result.recorder.node_q
+        control = compile_control(cm, programs, self.seconds, tree_limits=self.tree_limits)
+        record = new_recording(cm, self.steps, self.record_every)
+        state = self._rollout(cm, control, record)
         self._wait()
         n = self.creature.node_count
-        frames = recorded.numpy().astype(np.float64)
+        frames = record.node_q.numpy().astype(np.float64)
         frames = frames.reshape(frames.shape[0], len(programs), n, 3)
         times = np.arange(frames.shape[0]) * (self.record_every * self.options.dt)
         if self.task.scores_loops:
@@ -134,7 +118,7 @@ class LoopScoringEvaluator(Evaluator):
             self._score_gait(programs, times, frames)
         return self._accumulators(state, len(programs))
 
-    def _score_gait(self, programs: list[Program], times: np.ndarray, frames: np.ndarray) -> None:
+    def _score_gait(self, programs: list[ControlProgram], times: np.ndarray, frames: np.ndarray) -> None:
         """The natural-gait fitness of every world from its frames (F, W, N, 3), kept per program."""
         per_world = np.nan_to_num(np.swapaxes(frames, 0, 1))  # a failed world's NaNs: it scores as failed anyway
         terms = gait_terms(self.creature, times, per_world, self.feet)

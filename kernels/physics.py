@@ -1,16 +1,16 @@
-"""Spring-mass physics as ``@wp.func`` building blocks, shared by every rollout path.
+"""The force laws as ``@wp.func``'s, shared by every rollout path; the simulation's parameters and state.
 
-One call of :func:`step_world` advances one world by one semi-implicit Euler step:
-forces (springs, angular springs, ground contact with regularised Coulomb friction, claws, gravity,
-air drag) → velocities → positions, then the failure check. A thread owns its world, so forces are
-accumulated without contention (``wp.atomic_add`` keeps the adjoint correct for the taped path).
+The laws take values, not the model: springs (with a force cap), angular springs (with a torque cap),
+ground contact with regularised Coulomb friction over the terrain, claws, and the semi-implicit Euler update
+of one node (:func:`integrate_node`, which adds contact, gravity and drag). What a step does besides them
+(muscle lag, control clock, sensors, work, the failure bound) is :mod:`crawlies.kernels.step`; how the laws
+are put together for a world is each backend's (:mod:`crawlies.kernels.backends`).
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from crawlies.kernels.model import Model
 from crawlies.kernels.options import TERRAIN_KINDS, SimOptions
 
 TWO_PI = wp.constant(6.283185307179586)
@@ -121,26 +121,6 @@ def penetration(p: SimParams, q: wp.vec3, radius: float):
 
 # -- forces ------------------------------------------------------------------------------------------
 @wp.func
-def muscle_target_ratio(command: float, min_ratio: float, max_ratio: float):
-    u = wp.clamp(command, -1.0, 1.0)
-    if u >= 0.0:
-        return 1.0 + u * (max_ratio - 1.0)
-    return 1.0 + u * (1.0 - min_ratio)
-
-
-@wp.func
-def muscle_natural_next(
-    natural: float, command: float, rest: float, min_ratio: float, max_ratio: float, time_constant: float, dt: float
-):
-    """Natural length [m] after one step of first-order activation toward the commanded length.
-
-    Backward-Euler discretisation of the lag: stable for any dt and free of exp.
-    """
-    target = muscle_target_ratio(command, min_ratio, max_ratio) * rest
-    return natural + (dt / (time_constant + dt)) * (target - natural)
-
-
-@wp.func
 def saturate(x: float, limit: float):
     """``x`` with its magnitude capped at ``limit`` > 0. ``limit = inf`` returns ``x`` bit for bit, and a NaN
     passes through (so a blown-up world is still flagged), which ``clamp`` would not guarantee."""
@@ -219,66 +199,6 @@ def angular_force(
 
 
 @wp.func
-def spring_forces(m: Model, s: State, p: SimParams, i: int, chan0: int):
-    """Advance muscle i's activation, accumulate spring i's force; return the actuator power [W]."""
-    a = m.spring_a[i]
-    b = m.spring_b[i]
-    ch = m.spring_channel[i]
-    natural = s.spring_natural[i]
-    if ch >= 0:
-        natural = muscle_natural_next(
-            natural,
-            s.channel_command[chan0 + ch],
-            m.spring_rest_length[i],
-            m.spring_min_ratio[i],
-            m.spring_max_ratio[i],
-            m.spring_time_constant[i],
-            p.dt,
-        )
-        s.spring_natural[i] = natural
-    fa, rel_v = spring_force(
-        s.node_q[a], s.node_q[b], s.node_qd[a], s.node_qd[b], natural, m.spring_stiffness[i], m.spring_damping[i],
-        m.spring_max_force[i],
-    )
-    wp.atomic_add(s.node_f, a, fa)
-    wp.atomic_sub(s.node_f, b, fa)
-    if ch >= 0:
-        return wp.abs(wp.length(fa) * rel_v)
-    return 0.0
-
-
-@wp.func
-def angular_forces(m: Model, s: State, i: int, dims: int, chan0: int):
-    """Accumulate angular spring i's forces; return the actuator power magnitude [W]."""
-    a = m.angular_a[i]
-    b = m.angular_b[i]
-    c = m.angular_c[i]
-    target = m.angular_target[i]
-    ch = m.angular_channel[i]
-    if ch >= 0:
-        target = target + wp.clamp(s.channel_command[chan0 + ch], -1.0, 1.0) * m.angular_range[i]
-    fa, fc, power = angular_force(
-        s.node_q[a],
-        s.node_q[b],
-        s.node_q[c],
-        s.node_qd[a],
-        s.node_qd[b],
-        s.node_qd[c],
-        target,
-        m.angular_stiffness[i],
-        m.angular_damping[i],
-        m.angular_max_torque[i],
-        dims,
-    )
-    wp.atomic_add(s.node_f, a, fa)
-    wp.atomic_add(s.node_f, c, fc)
-    wp.atomic_sub(s.node_f, b, fa + fc)
-    if ch >= 0:
-        return wp.abs(power)
-    return 0.0
-
-
-@wp.func
 def friction_force(p: SimParams, vt: wp.vec3, fn: float, mass: float, mu: float):
     """Regularised Coulomb friction [N] on a node sliding at tangential velocity ``vt`` under normal force
     ``fn``: μ · fn · |vt| / √(|vt|² + v₀²) against the motion (v₀: ``friction_velocity``)."""
@@ -332,36 +252,7 @@ def claw_force(p: SimParams, q: wp.vec3, qd: wp.vec3, anchor: wp.vec3, grip: int
     return f, anchor, grip
 
 
-@wp.func
-def claw_update(m: Model, s: State, p: SimParams, k: int, chan0: int):
-    """Grip, hold or release claw k (see :func:`claw_force`); accumulate its anchor force."""
-    node = m.claw_node[k]
-    closed = s.channel_command[chan0 + m.claw_channel[k]] > 0.0
-    f, anchor, grip = claw_force(p, s.node_q[node], s.node_qd[node], s.claw_anchor[k], s.claw_grip[k], closed,
-                                 m.node_radius[node], m.claw_stiffness[k], m.claw_damping[k], m.claw_strength[k])
-    s.claw_anchor[k] = anchor
-    s.claw_grip[k] = grip
-    wp.atomic_add(s.node_f, node, f)
-
-
-# -- step --------------------------------------------------------------------------------------------
-@wp.func
-def accumulate_forces(m: Model, s: State, p: SimParams, w: int):
-    """Zero, then accumulate every internal force of world w; return the actuator power [W]."""
-    chan0 = m.world_channel_start[w]
-    dims = m.world_dims[w]
-    for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
-        s.node_f[i] = wp.vec3(0.0)
-    power = float(0.0)
-    for i in range(m.world_spring_start[w], m.world_spring_start[w + 1]):
-        power += spring_forces(m, s, p, i, chan0)
-    for i in range(m.world_angular_start[w], m.world_angular_start[w + 1]):
-        power += angular_forces(m, s, i, dims, chan0)
-    for k in range(m.world_claw_start[w], m.world_claw_start[w + 1]):
-        claw_update(m, s, p, k, chan0)
-    return power
-
-
+# -- integration -------------------------------------------------------------------------------------
 @wp.func
 def integrate_node(
     p: SimParams, q: wp.vec3, qd: wp.vec3, f_internal: wp.vec3, mass: float, radius: float, friction: float, dims: int
@@ -373,43 +264,3 @@ def integrate_node(
     if dims == 2:
         qd_new = wp.vec3(qd_new[0], qd_new[1], 0.0)
     return qd_new * p.dt + q, qd_new
-
-
-@wp.func
-def integrate_nodes(m: Model, s: State, p: SimParams, w: int):
-    """Contact, gravity and drag, then the semi-implicit Euler update; return (failed, COM height)."""
-    dims = m.world_dims[w]
-    max_d2 = p.max_distance * p.max_distance
-    max_v2 = p.max_speed * p.max_speed
-    failed = int(0)
-    com_y = float(0.0)
-    for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
-        mass = m.node_mass[i]
-        q_new, qd_new = integrate_node(
-            p, s.node_q[i], s.node_qd[i], s.node_f[i], mass, m.node_radius[i], m.node_friction[i], dims
-        )
-        # A NaN fails both comparisons; the finite check on the sum below backs that up under fast-math.
-        if wp.dot(q_new, q_new) < max_d2 and wp.dot(qd_new, qd_new) < max_v2:
-            s.node_q[i] = q_new
-            s.node_qd[i] = qd_new
-            com_y += mass * q_new[1]
-        else:
-            failed = 1
-    if not wp.isfinite(com_y):
-        failed = 1
-    return failed, com_y / m.world_mass[w]
-
-
-@wp.func
-def step_world(m: Model, s: State, p: SimParams, w: int, step: int):
-    """Advance world w by one step (no-op once it has failed)."""
-    if s.world_failed[w] != 0:
-        return
-    power = accumulate_forces(m, s, p, w)
-    s.world_work[w] = s.world_work[w] + power * p.dt
-    failed, com_y = integrate_nodes(m, s, p, w)
-    if failed != 0:
-        s.world_failed[w] = 1
-        s.world_failed_step[w] = step
-    else:
-        s.world_com_max_y[w] = wp.max(s.world_com_max_y[w], com_y)

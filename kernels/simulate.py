@@ -14,11 +14,13 @@ import warp as wp
 
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.creatures.trajectory import Trajectory
+from crawlies.kernels.backends import fused as fused_backend
+from crawlies.kernels.backends import per_step
+from crawlies.kernels.backends.contract import Recording, new_recording, new_state
 from crawlies.kernels.control import compile_control
 from crawlies.kernels.model import CompiledModel, compile_model
 from crawlies.kernels.options import SimOptions
-from crawlies.kernels.physics import sim_params
-from crawlies.kernels.rollout import RolloutResult, new_state, rollout
+from crawlies.kernels.physics import State, sim_params
 
 log = logging.getLogger(__name__)
 _initialized = False
@@ -102,16 +104,16 @@ def resolve_device(device: str | None) -> str:
     return device
 
 
-def trajectories_from(result: RolloutResult, options: SimOptions, record_every: int) -> list[Trajectory]:
-    """Host copies of a recorded rollout, one :class:`Trajectory` per world."""
-    cm = result.model
-    q = result.recorder.node_q.numpy().astype(np.float64)
-    lengths = result.recorder.spring_length.numpy().astype(np.float64)
-    cmd = result.recorder.channel_command.numpy().astype(np.float64)
-    grip = result.recorder.claw_grip.numpy().astype(np.float64)
-    failed = result.state.world_failed.numpy()
-    failed_step = result.state.world_failed_step.numpy()
-    times = np.arange(q.shape[0]) * (record_every * options.dt)
+def trajectories_from(cm: CompiledModel, state: State, record: Recording, options: SimOptions) -> list[Trajectory]:
+    """Host copies of a rollout's full recording, one :class:`Trajectory` per world."""
+    assert record.spring_length is not None and record.channel_command is not None and record.claw_grip is not None
+    q = record.node_q.numpy().astype(np.float64)
+    lengths = record.spring_length.numpy().astype(np.float64)
+    cmd = record.channel_command.numpy().astype(np.float64)
+    grip = record.claw_grip.numpy().astype(np.float64)
+    failed = state.world_failed.numpy()
+    failed_step = state.world_failed_step.numpy()
+    times = np.arange(q.shape[0]) * (record.every * options.dt)
     out = []
     for w, spec in enumerate(cm.specs):
         springs = cm.world_slice("spring", w)
@@ -168,8 +170,10 @@ def simulate(
     state = new_state(cm)
     if initial_velocities is not None:
         state.node_qd = wp.array(_stack_velocities(cm, initial_velocities), dtype=wp.vec3, device=cm.device)
-    result = rollout(cm, control, sim_params(options), steps, record_every=record_every, fused=fused, state=state)
-    trajs = trajectories_from(result, options, record_every)
+    record = new_recording(cm, steps, record_every, full=True)
+    backend = fused_backend if fused else per_step
+    backend.rollout(backend.prepare(cm), control, sim_params(options), state, steps, record=record)
+    trajs = trajectories_from(cm, state, record, options)
     for w, t in enumerate(trajs):
         if t.failed:
             log.warning("world %d (%s) failed at step %d", w, cm.specs[w].name, t.failed_step)

@@ -34,7 +34,7 @@ LOOP_MOTION_MARGIN = 1.25
 MAX_ROBUST_COPIES = 64
 #: Seed of a robust task's nudges: the same for every genome (so a genome's fitness is a function of the
 #: genome, and a replay reproduces it), and not the robustness probe's (:data:`PERTURB_SEED` of
-#: :mod:`crawlies.kernels.controllers`), which would otherwise re-score the very copies evolution saw.
+#: :mod:`crawlies.optim.genomes`), which would otherwise re-score the very copies evolution saw.
 ROBUST_SEED = 1
 
 
@@ -55,7 +55,7 @@ class Task:
         loop_window: ``walk`` with ``loop_weight``: the final seconds whose poses must repeat [s].
         robust_copies: Score each genome as the median fitness of itself and this many copies with every
             continuous parameter nudged by relative noise ``robust_sigma``
-            (:func:`~crawlies.kernels.controllers.perturbed_copies`, seeded :data:`ROBUST_SEED`), so that
+            (the program's ``perturbed_copies``, seeded :data:`ROBUST_SEED`), so that
             evolution favours gaits that survive small changes over ones riding on chaotic contacts; each
             fitness then costs ``1 + robust_copies`` simulated worlds. The score's other metrics (distance,
             work, ...) are the genome's own. 0: the genome alone. Gradients (``grad``, the hybrid's
@@ -337,7 +337,9 @@ def add_loop_penalty(task: Task, result: Score, mismatch: NDArray[np.float64]) -
 
 
 def controller_period(program) -> float | None:
-    """The period [s] of a controller program that has one (op-codes: its loop; CPG: one shared frequency)."""
+    """The period [s] of a controller program that has one (op-codes: its loop; CPG: one shared frequency), read
+    from the fields of :mod:`crawlies.kernels.programs`' protocols (a ``PeriodicProgram``'s ``frequency``, an
+    ``OpcodeSequence``'s ``period``)."""
     frequency = getattr(program, "frequency", None)
     if frequency is not None:
         values = sorted(set(np.atleast_1d(frequency).tolist()))

@@ -40,7 +40,7 @@ def make_optimizer(name: str, config=None) -> Optimizer:
 def check_controller(optimizer: str, controller: str) -> None:
     """``ValueError`` unless ``optimizer`` can evolve ``controller``'s genomes (CMA-ES, NLopt and the gradient
     optimizer need the CPG's continuous vector, the hybrid op-codes or CPG), naming the pairings that fit."""
-    from crawlies.kernels.controllers import CONTROLLER_KINDS
+    from crawlies.optim.genomes import CONTROLLER_KINDS
     from crawlies.optim.problem import genome_kind_of
 
     def fits(name: str, kind: str) -> bool:

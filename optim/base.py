@@ -217,6 +217,10 @@ class Optimizer(ABC):
         """Fitness the trace summarises each iteration (default: the last told batch)."""
         return self._last_fitness
 
+    def trace_extra(self) -> Mapping[str, float]:
+        """Further values of this iteration for :attr:`IterationRecord.extra` (default: none)."""
+        return {}
+
     # -- checkpoints -----------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         """Everything needed to continue exactly: JSON-ready (genomes through the problem's codec)."""
@@ -297,8 +301,8 @@ class IterationRecord:
         rollouts: Rollouts spent so far (cumulative).
         wall_seconds: Wall time so far [s] (cumulative, across resumes).
         best_metrics: The problem's metrics of the best-so-far candidate (e.g. ``body_lengths``).
-        extra: Further values of this iteration, one ``log.csv`` column each (the island model's per-island
-            best and median); empty for a single optimizer.
+        extra: Further values of this iteration (:meth:`Optimizer.trace_extra`), one ``log.csv`` column each (the
+            island model's per-island best and median); empty for a single optimizer.
     """
 
     iteration: int
@@ -438,6 +442,7 @@ def _record(iteration: int, optimizer: Optimizer, rollouts: int, wall_seconds: f
         rollouts=rollouts,
         wall_seconds=wall_seconds,
         best_metrics=dict(best_metrics),
+        extra=dict(optimizer.trace_extra()),
     )
 
 

@@ -223,13 +223,13 @@ def _write_result(spec: RunSpec, doc: Mapping[str, Any]) -> None:
 def robustness(spec: RunSpec, doc: Mapping[str, Any], copies: int, sigma: float, problem=None) -> dict[str, Any]:
     """The ``robustness`` entry of a finished run's result: its best genome re-scored ``copies`` times with
     every continuous parameter nudged by relative noise ``sigma``
-    (:func:`~crawlies.kernels.controllers.perturbed_copies`, one batch: the numbers ``crawlies replay
+    (:func:`~crawlies.optim.genomes.perturbed_copies`, one batch: the numbers ``crawlies replay
     --perturb`` gives for the same genome, creature, task and device).
 
     Returns ``{"copies", "sigma", "fitness": [...], "median"}``; non-finite fitness is written as ``None``.
     ``problem``: the run's own (:func:`make_problem` otherwise).
     """
-    from crawlies.kernels.controllers import perturbed_copies
+    from crawlies.optim.genomes import perturbed_copies
 
     problem = problem if problem is not None else make_problem(spec)
     program = problem.decode(problem.genome_from_json(doc["best_genome"]))
@@ -399,7 +399,7 @@ class CompareResult:
         config: The resolved configuration.
         out: The output directory.
         runs: Every run's result document, in plan order.
-        summary: One row per optimizer × creature × task (see :func:`crawlies.optim.compare_report.summarize`).
+        summary: One row per optimizer × creature × task (see :func:`crawlies.optim.compare_summary.summarize`).
         files: Name -> path of the files written (``results``, ``summary``, ``convergence``, ``video``).
         ran, skipped: Runs done now, and runs found finished.
         wall_seconds: Wall time of this call [s].
@@ -446,6 +446,7 @@ def compare(
         ValueError: bad configuration (naming the file, the key, the expected and actual value).
     """
     from crawlies.optim import compare_report as report
+    from crawlies.optim import compare_summary
 
     started, started_at, load_at_start = time.perf_counter(), time.strftime("%Y-%m-%d %H:%M %Z"), _load_average()
     config = _resolve(config, overrides)
@@ -490,7 +491,7 @@ def compare(
             "load_average": load_at_start}
     files = report.write_reports(config, specs, runs, out, command=command, started=started, notes=notes, call=call,
                                  render_video=render_video)
-    summary = report.summarize(config, specs, runs)
+    summary = compare_summary.summarize(config, specs, runs)
     return CompareResult(config, out, runs, tuple(summary), files, len(todo), len(specs) - len(todo),
                          time.perf_counter() - started)
 

@@ -39,7 +39,7 @@ class CompareConfig:
             ``:key=value`` options (:meth:`crawlies.kernels.tasks.Task.parse`: ``walk:robust_copies=4``,
             ``walk:loop_weight=40``).
         seeds: One run per seed of every optimizer × creature × task. ``summary.md`` tests each lead by ranks
-            (:func:`~crawlies.optim.compare_report.rank_test`); below 4 seeds none can reach p < 0.05.
+            (:func:`~crawlies.optim.compare_summary.rank_test`); below 4 seeds none can reach p < 0.05.
         budget: Rollouts per run (a backward pass counts as one).
         seconds: Evaluation duration [s].
         checkpoints: Budget checkpoints per run in ``results.csv`` (evenly spaced, the last at the budget).
@@ -77,9 +77,9 @@ class CompareConfig:
     sections: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from crawlies.kernels.controllers import CONTROLLER_KINDS
         from crawlies.kernels.tasks import TASK_NAMES, Task
         from crawlies.optim import OPTIMIZERS, check_controller
+        from crawlies.optim.genomes import CONTROLLER_KINDS
 
         def fail(name: str, expected: str) -> None:
             raise ValueError(f"compare: {name}: expected {expected}, got {getattr(self, name)!r}")

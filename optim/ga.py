@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from crawlies.kernels.controllers import weighted_index
 from crawlies.optim import operators as ops
 from crawlies.optim.base import Optimizer, selection_fitness
+from crawlies.optim.genomes import weighted_index
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from typing import Any, ClassVar, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from crawlies.kernels.diff import GradientSettings
+from crawlies.kernels.gradient.simulator import GradientSettings
 from crawlies.optim.base import Optimizer, selection_fitness
 from crawlies.optim.ga import GAConfig, GeneticAlgorithm
 from crawlies.optim.gradient import GradientConfig, StepRule

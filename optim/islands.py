@@ -2,48 +2,40 @@
 each sends copies of its best individuals to its neighbour on a ring (Whitley, Rana & Heckendorn 1999;
 Cantú-Paz 2000).
 
-Every generation each island runs one GA generation (ask → evaluate on its own problem, i.e. its own
-evaluator and device → tell). After generation ``g`` with ``g % migration_interval == 0`` (``g >= 1``),
-migration is synchronous: first every island picks its ``migrants`` best, then island ``i``'s migrants
-replace the worst of island ``(i + 1) % count`` (the best migrant replaces the worst resident), keeping
-their fitness (CPU rollouts are deterministic, so they are not re-evaluated). Island ``i``'s generator
-is seeded from ``np.random.SeedSequence(seed).spawn(count)[i]``.
+Every generation each island runs one GA generation: the island model asks every island's GA for its
+batch, each island evaluates its own part (on its own problem, i.e. its own evaluator and device), and
+the island model tells every island its part's fitness. After generation ``g`` with
+``g % migration_interval == 0`` (``g >= 1``), migration is synchronous: first every island picks its
+``migrants`` best, then island ``i``'s migrants replace the worst of island ``(i + 1) % count`` (the best
+migrant replaces the worst resident), keeping their fitness (CPU rollouts are deterministic, so they are
+not re-evaluated). Island ``i``'s generator is seeded from ``np.random.SeedSequence(seed).spawn(count)[i]``.
+
+The archipelago runs on the one run loop, :func:`crawlies.optim.base.run`: :class:`IslandProblem` is the
+problem (it evaluates a batch island by island) and :class:`IslandModel` the optimizer (it asks and tells
+the islands' GAs, and migrates inside ``tell``), so budgets, callbacks, the trace, checkpoints and resume
+are the loop's::
+
+    run(IslandProblem(pool, problem), IslandModel(config), seed=seed, callbacks=callbacks)
 
 Where the islands live is the pool's business: :class:`LocalIslands` keeps them in this process, and
-:class:`crawlies.distributed.RayIslands` puts one on each Ray actor. Both are driven by the same
-:func:`run_islands` through :meth:`IslandPool.call`, and islands exchange genomes as JSON, so the two
-give identical results for the same seed.
-
-:func:`run_islands` mirrors :func:`crawlies.optim.base.run`: it returns a :class:`~crawlies.optim.base.Result`,
-calls callbacks with a :class:`~crawlies.optim.base.Progress` after every generation (its ``optimizer`` is
-the :class:`IslandModel`, whose ``state_dict`` holds every island's optimizer state), and resumes from a
-:class:`~crawlies.optim.base.RunCheckpoint` to end exactly as the uninterrupted run would.
+:class:`crawlies.distributed.RayIslands` puts one on each Ray actor. Both are addressed through
+:meth:`IslandPool.call`; migrants travel as JSON and batches exactly as the islands' GAs made them (Ray
+pickles them), so the two give identical results for the same seed.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from crawlies.creatures.limits import LIMITS, check_count
-from crawlies.optim.base import (
-    Callback,
-    IterationRecord,
-    Optimizer,
-    Progress,
-    Result,
-    RunCheckpoint,
-    Status,
-    collect_between_iterations,
-    selection_fitness,
-)
+from crawlies.optim.base import Optimizer, selection_fitness
 from crawlies.optim.ga import GeneticAlgorithm
 from crawlies.optim.problem import Problem
 
@@ -88,6 +80,10 @@ class IslandConfig:
                 f"IslandConfig.migrants: expected fewer than the population ({population}), got {self.migrants}"
             )
 
+    def migrates_after(self, generation: int) -> bool:
+        """Whether migration follows generation ``generation`` (0 is the initial population)."""
+        return self.count > 1 and self.migrants > 0 and generation >= 1 and generation % self.migration_interval == 0
+
 
 def island_seeds(seed: int, count: int) -> list[int]:
     """One 128-bit seed per island, spawned from ``seed`` (independent streams, stable across versions)."""
@@ -99,26 +95,18 @@ def island_seeds(seed: int, count: int) -> list[int]:
 
 # -- one island ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class IslandStep:
-    """What one island reports after a generation (small: it crosses process boundaries).
+class IslandStatus:
+    """What an island reports after it is started, restored or told (small: it crosses process boundaries).
 
     Attributes:
-        fitness: The island's population fitness after the generation, shape (population,).
-        rollouts: Rollouts this generation cost.
-        improved_index: Index in this generation's batch of a candidate that became the island's best, else None.
-        best_fitness: The island's best fitness so far.
-        best_genome: That candidate as JSON (only when ``improved_index`` is set, else None).
-        best_metrics: Its metrics (only when ``improved_index`` is set).
-        done: Whether the island's GA has spent its generations.
+        fitness: The island's population fitness, shape (population,) (empty before its first generation).
+        next_batch_size: Size of the batch its GA asks next.
+        done: Whether its GA has spent its generations.
     """
 
     fitness: NDArray[np.float64]
-    rollouts: int
-    improved_index: int | None
-    best_fitness: float
-    best_genome: Any = None
-    best_metrics: Mapping[str, float] = field(default_factory=dict)
-    done: bool = False
+    next_batch_size: int
+    done: bool
 
 
 class Island:
@@ -136,35 +124,33 @@ class Island:
         self.problem = problem
         self.optimizer: GeneticAlgorithm = optimizer
 
-    def start(self, seed: int) -> None:
+    def start(self, seed: int) -> IslandStatus:
         self.optimizer.setup(self.problem, seed=seed)
+        return self.status()
+
+    def status(self) -> IslandStatus:
+        opt = self.optimizer
+        return IslandStatus(np.array(opt.population_fitness(), dtype=np.float64), opt.next_batch_size, opt.done)
 
     def state_dict(self) -> dict:
         return self.optimizer.state_dict()
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+    def load_state_dict(self, state: Mapping[str, Any]) -> IslandStatus:
         """Raises ``ValueError`` when ``state`` is malformed."""
         self.optimizer.load_state_dict(self.problem, state)
+        return self.status()
 
-    def is_done(self) -> bool:
-        return self.optimizer.done
+    def ask(self) -> list | NDArray[np.float64]:
+        return self.optimizer.ask()
 
-    def step(self) -> IslandStep:
-        """One generation: ask, evaluate, tell."""
-        opt, problem = self.optimizer, self.problem
-        candidates = opt.ask()
-        before = problem.rollouts
-        opt.tell(candidates, problem.evaluate(candidates))
-        k = opt.last_improved_index
-        return IslandStep(
-            fitness=np.array(opt.population_fitness(), dtype=np.float64),
-            rollouts=problem.rollouts - before,
-            improved_index=k,
-            best_fitness=opt.best_fitness,
-            best_genome=None if k is None else problem.genome_to_json(opt.best_genome),
-            best_metrics={} if k is None else problem.metrics_of(k),
-            done=opt.done,
-        )
+    def evaluate(self, genomes: Sequence | NDArray[np.float64]) -> tuple[NDArray[np.float64], dict[str, NDArray]]:
+        """Fitness of ``genomes`` on this island's problem, and their metrics (name -> shape (batch,))."""
+        fitness = self.problem.evaluate(genomes)
+        return fitness, dict(self.problem.last_metrics)
+
+    def tell(self, genomes: Sequence | NDArray[np.float64], fitness: NDArray[np.float64]) -> IslandStatus:
+        self.optimizer.tell(genomes, fitness)
+        return self.status()
 
     def emigrants(self, count: int) -> list[tuple[Any, float]]:
         """Copies of the ``count`` best individuals (best first, ties by position) as (JSON genome, fitness)."""
@@ -222,185 +208,191 @@ class LocalIslands:
         self.close()
 
 
-# -- the driver ----------------------------------------------------------------------------------------------
-class IslandModel:
-    """The archipelago as the run loop sees it: global best, per-generation record, checkpoints.
-
-    It stands where :func:`~crawlies.optim.base.run` has an optimizer in :class:`~crawlies.optim.base.Progress`
-    (``best_genome``, ``best_fitness``, ``last_improved_index``, ``done``, ``state_dict``), but islands
-    evolve through :meth:`generation`, not ask/tell.
+# -- the archipelago on the run loop -------------------------------------------------------------------------
+class IslandBatch(list):
+    """One generation's batch of every island, as one list of genomes in island order; :attr:`parts` keeps
+    island ``i``'s part as its GA asked it (a list of genomes, or a ``(batch, dimension)`` array).
 
     Args:
-        config: Island settings (``config.count`` must match the pool).
+        parts: One batch per island, in island order.
+    """
+
+    def __init__(self, parts: Sequence[Sequence | NDArray[np.float64]]) -> None:
+        super().__init__(genome for part in parts for genome in part)
+        self.parts = tuple(parts)
+        #: Where each island's part starts in the list, and where the last ends: shape (islands + 1,).
+        self.bounds = np.cumsum([0, *(len(part) for part in self.parts)])
+
+    def island_of(self, index: int) -> int:
+        """The island whose part holds genome ``index``."""
+        return int(np.searchsorted(self.bounds, index, side="right")) - 1
+
+    def split(self, values: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        """``values`` (one per genome, shape (batch,)) cut into the islands' parts."""
+        return [values[a:b] for a, b in zip(self.bounds[:-1], self.bounds[1:], strict=True)]
+
+
+class IslandProblem(Problem):
+    """The islands as one problem: an :class:`IslandBatch` is evaluated part by part, each on its island's own
+    problem (its evaluator and device), and counts its rollouts; genomes convert through ``problem``.
+
+    Args:
         pool: The islands.
-        problem: Decodes genomes for the driver (it evaluates nothing here).
+        problem: The islands' problem as this process sees it (genome kind, bounds and JSON codec; it
+            evaluates nothing here).
+    """
+
+    def __init__(self, pool: IslandPool, problem: Problem) -> None:
+        super().__init__()
+        self.pool, self.codec = pool, problem
+        self.genome_kind = problem.genome_kind
+        self.dimension, self.lower, self.upper = problem.dimension, problem.lower, problem.upper
+
+    def genome_to_json(self, genome: Any) -> Any:
+        return self.codec.genome_to_json(genome)
+
+    def genome_from_json(self, data: Any) -> Any:
+        return self.codec.genome_from_json(data)
+
+    def _score(self, genomes):
+        if not isinstance(genomes, IslandBatch) or len(genomes.parts) != self.pool.count:
+            raise TypeError(f"IslandProblem: evaluate: expected an IslandBatch of {self.pool.count} parts "
+                            f"(IslandModel.ask), got {type(genomes).__name__}")
+        scored = self.pool.call("evaluate", [(part,) for part in genomes.parts])
+        fitness = np.concatenate([np.asarray(f, dtype=np.float64) for f, _ in scored])
+        metrics = {k: np.concatenate([np.asarray(m[k], dtype=np.float64) for _, m in scored]) for k in scored[0][1]}
+        return fitness, metrics
+
+
+class IslandModel(Optimizer):
+    """The island model as an optimizer over an :class:`IslandProblem`: ``ask`` collects every island's batch,
+    ``tell`` tells each island its part's fitness and then migrates when due.
+
+    Its best is the best genome any island was told (ties: the lower island). It draws no random numbers
+    itself (each island's GA has its own generator), so its checkpoint (:meth:`state_dict`) holds its settings,
+    the generation, the best with its island, and every island's GA state.
+
+    Args:
+        config: Island settings (``config.count`` must match the problem's pool).
     """
 
     name = "islands"
 
-    def __init__(self, config: IslandConfig, pool: IslandPool, problem: Problem) -> None:
-        if pool.count != config.count:
-            raise ValueError(f"IslandModel: pool: expected {config.count} islands (config.count), got {pool.count}")
-        self.config, self.pool, self.problem = config, pool, problem
-        self.best_genome: Any = None
-        self.best_fitness = -math.inf
+    def __init__(self, config: IslandConfig) -> None:
+        super().__init__()
+        self.config = config
+        #: The island whose candidate is the best so far (None before one).
         self.best_island: int | None = None
-        #: Index of the new global best within this generation's batches concatenated in island order, else None.
-        self.last_improved_index: int | None = None
         self.generations_done = -1  # last completed generation
-        self._done = False
+        self._statuses: list[IslandStatus] = []
 
     @property
+    def pool(self) -> IslandPool:
+        """The bound problem's islands; ``RuntimeError`` before :meth:`setup` or :meth:`load_state_dict`."""
+        return self._islands(self.problem).pool
+
+    def _islands(self, problem: Problem) -> IslandProblem:
+        if not isinstance(problem, IslandProblem):
+            raise TypeError(f"IslandModel: problem: expected an IslandProblem, got {type(problem).__name__}")
+        if problem.pool.count != self.config.count:
+            raise ValueError(f"IslandModel: pool: expected {self.config.count} islands (config.count), "
+                             f"got {problem.pool.count}")
+        return problem
+
+    # -- what the run loop reads -------------------------------------------------------------------------------
+    @property
     def done(self) -> bool:
-        return self._done
+        return bool(self._statuses) and all(s.done for s in self._statuses)
 
     @property
     def stop_reason(self) -> str:
         return f"{self.generations_done} generations completed on {self.config.count} islands" if self.done else ""
 
-    def start(self, seed: int) -> None:
-        self.pool.call("start", [(s,) for s in island_seeds(seed, self.config.count)])
-        self.best_genome, self.best_fitness, self.best_island = None, -math.inf, None
-        self.last_improved_index, self.generations_done, self._done = None, -1, False
+    @property
+    def next_batch_size(self) -> int:
+        return sum(s.next_batch_size for s in self._statuses)
 
+    def population_fitness(self) -> NDArray[np.float64]:
+        """Every island's population fitness after the last tell (before migration), in island order."""
+        return np.concatenate([s.fitness for s in self._statuses]) if self._statuses else np.zeros(0)
+
+    def trace_extra(self) -> dict[str, float]:
+        """Each island's population best and median (finite values; NaN when none), ``island_<i>_best`` and
+        ``island_<i>_median``."""
+        extra: dict[str, float] = {}
+        for i, s in enumerate(self._statuses):
+            finite = s.fitness[np.isfinite(s.fitness)]
+            extra[f"island_{i}_best"] = float(np.max(selection_fitness(s.fitness)))
+            extra[f"island_{i}_median"] = float(np.median(finite)) if finite.size else math.nan
+        return extra
+
+    # -- lifecycle ---------------------------------------------------------------------------------------------
+    def setup(self, problem: Problem, *, seed: int) -> None:
+        """Bind to ``problem`` (an :class:`IslandProblem`) and start island ``i`` from ``island_seeds(seed)[i]``."""
+        pool = self._islands(problem).pool
+        super().setup(problem, seed=seed)
+        self._statuses = pool.call("start", [(s,) for s in island_seeds(seed, self.config.count)])
+
+    def _setup(self) -> None:
+        self.best_island, self.generations_done = None, -1
+
+    def _ask(self) -> IslandBatch:
+        return IslandBatch(self.pool.call("ask"))
+
+    def _tell(self, candidates, fitness: NDArray[np.float64], grad) -> None:
+        if not isinstance(candidates, IslandBatch):
+            raise TypeError(f"{self.name}: tell: candidates: expected the IslandBatch of ask(), "
+                            f"got {type(candidates).__name__}")
+        pool, c = self.pool, self.config
+        self._statuses = pool.call("tell", list(zip(candidates.parts, candidates.split(fitness), strict=True)))
+        if self.last_improved_index is not None:
+            self.best_island = candidates.island_of(self.last_improved_index)
+        self.generations_done += 1
+        if c.migrates_after(self.generations_done):
+            outgoing = pool.call("emigrants", [(c.migrants,)] * c.count)
+            pool.call("immigrate", [(outgoing[(i - 1) % c.count],) for i in range(c.count)])
+            log.debug("generation %d: migrated %d individuals along the ring of %d islands",
+                      self.generations_done, c.migrants, c.count)
+
+    # -- checkpoints -------------------------------------------------------------------------------------------
     def state_dict(self) -> dict:
+        """Settings, generation, best (with its island) and every island's GA state, in the layout island
+        checkpoints have always had (so older run directories resume)."""
+        if self._pending is not None:
+            raise RuntimeError(f"{self.name}: state_dict: expected no pending ask (tell the batch first)")
         best = None
         if self.best_genome is not None:
             best = {"genome": self.problem.genome_to_json(self.best_genome), "fitness": self.best_fitness,
                     "island": self.best_island}
-        return {
-            "name": self.name,
-            "config": asdict(self.config),
-            "generation": self.generations_done,
-            "best": best,
-            "islands": self.pool.call("state_dict"),
-        }
+        return {"name": self.name, "best": best, **self._state_dict()}
 
     def load_state_dict(self, problem: Problem, state: Mapping[str, Any]) -> None:
-        """Restore a :meth:`state_dict` into the pool; raises ``ValueError`` when malformed or for other settings."""
+        """Bind to ``problem`` and restore a :meth:`state_dict` into its islands; raises ``ValueError`` when
+        ``state`` is malformed or was written with other settings."""
         if state.get("name") != self.name:
             raise ValueError(f"island state: name: expected {self.name!r}, got {state.get('name')!r}")
+        self._islands(problem)
+        self._check_genome_kind(problem)
         try:
             if IslandConfig(**state["config"]) != self.config:
                 raise ValueError(f"island state: config: expected {asdict(self.config)}, got {state['config']}")
-            islands = list(state["islands"])
-            if len(islands) != self.config.count:
-                raise ValueError(f"island state: islands: expected {self.config.count}, got {len(islands)}")
             best = state["best"]
             self.problem = problem
             self.best_genome = None if best is None else problem.genome_from_json(best["genome"])
             self.best_fitness = -math.inf if best is None else float(best["fitness"])
             self.best_island = None if best is None else int(best["island"])
-            self.generations_done = int(state["generation"])
+            self._pending, self.last_improved_index = None, None
+            self._load_state_dict(state)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"island state: malformed: {exc!r}") from exc
-        self.pool.call("load_state_dict", [(s,) for s in islands])
-        self.last_improved_index = None
-        self._done = all(self.pool.call("is_done"))
 
-    def generation(self) -> tuple[list[IslandStep], dict[str, float] | None]:
-        """Run one generation on every island, then migrate when due.
+    def _state_dict(self) -> dict:
+        return {"config": asdict(self.config), "generation": self.generations_done,
+                "islands": self.pool.call("state_dict")}
 
-        Returns:
-            Each island's step, and the metrics of a new global best (None when the best did not change).
-        """
-        steps: list[IslandStep] = self.pool.call("step")
-        self.generations_done += 1
-        self.last_improved_index, new_metrics, offset = None, None, 0
-        for i, s in enumerate(steps):  # strictly better only: ties go to the lower island
-            if s.improved_index is not None and s.best_fitness > self.best_fitness:
-                self.best_genome = self.problem.genome_from_json(s.best_genome)
-                self.best_fitness, self.best_island = s.best_fitness, i
-                self.last_improved_index, new_metrics = offset + s.improved_index, dict(s.best_metrics)
-            offset += s.rollouts
-        self._done = all(s.done for s in steps)
-        g, c = self.generations_done, self.config
-        if c.count > 1 and c.migrants > 0 and g >= 1 and g % c.migration_interval == 0:
-            outgoing = self.pool.call("emigrants", [(c.migrants,)] * c.count)
-            self.pool.call("immigrate", [(outgoing[(i - 1) % c.count],) for i in range(c.count)])
-            log.debug("generation %d: migrated %d individuals along the ring of %d islands", g, c.migrants, c.count)
-        return steps, new_metrics
-
-
-def _finite_stats(f: NDArray[np.float64]) -> tuple[float, float, float]:
-    f = f[np.isfinite(f)]
-    return (float(np.median(f)), float(f.mean()), float(f.std())) if f.size else (math.nan,) * 3
-
-
-def _record(model: IslandModel, steps: Sequence[IslandStep], rollouts: int, wall: float, metrics) -> IterationRecord:
-    """The trace entry: global best so far, statistics over all islands' populations, per-island columns."""
-    median, mean, std = _finite_stats(np.concatenate([s.fitness for s in steps]))
-    extra: dict[str, float] = {}
-    for i, s in enumerate(steps):
-        extra[f"island_{i}_best"] = float(np.max(selection_fitness(s.fitness)))
-        extra[f"island_{i}_median"] = _finite_stats(s.fitness)[0]
-    return IterationRecord(
-        iteration=model.generations_done,
-        best=model.best_fitness,
-        median=median,
-        mean=mean,
-        std=std,
-        rollouts=rollouts,
-        wall_seconds=wall,
-        best_metrics=dict(metrics),
-        extra=extra,
-    )
-
-
-def run_islands(
-    problem: Problem,
-    model: IslandModel,
-    *,
-    seed: int | None = None,
-    callbacks: Sequence[Callback] = (),
-    resume: RunCheckpoint | None = None,
-) -> Result:
-    """Evolve every island until their GAs are done or a callback stops the run.
-
-    Args:
-        problem: Decodes genomes for callbacks (the islands evaluate on their own problems).
-        model: The islands and their settings.
-        seed: Seeds the islands (required unless resuming).
-        callbacks: Called after every generation with a :class:`Progress`; a truthy return stops the run.
-        resume: Continue from this checkpoint (its ``optimizer_state`` is an :meth:`IslandModel.state_dict`).
-    """
-    if resume is None:
-        if seed is None:
-            raise ValueError("seed: expected an integer >= 0 for a fresh run, got None")
-        model.start(seed)
-        trace: list[IterationRecord] = []
-        rollouts, base_wall, best_metrics = 0, 0.0, {}
-    else:
-        model.load_state_dict(problem, resume.optimizer_state)
-        trace = list(resume.trace)
-        rollouts, base_wall, best_metrics = resume.rollouts, resume.wall_seconds, dict(resume.best_metrics)
-        log.info("resuming %d islands after generation %d", model.config.count, resume.iteration)
-    start = time.perf_counter()
-    with collect_between_iterations() as after_iteration:
-        while True:
-            if model.done:
-                status, message = Status.OPTIMIZER_DONE, model.stop_reason
-                break
-            steps, new_metrics = model.generation()
-            rollouts += sum(s.rollouts for s in steps)
-            best_metrics = new_metrics if new_metrics is not None else best_metrics
-            record = _record(model, steps, rollouts, base_wall + time.perf_counter() - start, best_metrics)
-            trace.append(record)
-            progress = Progress(record, problem, model, tuple(trace), dict(best_metrics))  # type: ignore[arg-type]
-            stop = any([bool(cb(progress)) for cb in callbacks])
-            after_iteration(record.iteration)
-            if stop:
-                status = Status.STOPPED_BY_CALLBACK
-                message = f"stopped by a callback after generation {record.iteration}"
-                break
-    return Result(
-        status=status,
-        message=message,
-        best_genome=model.best_genome,
-        best_fitness=model.best_fitness,
-        best_metrics=dict(best_metrics),
-        trace=tuple(trace),
-        rollouts=rollouts,
-        wall_seconds=base_wall + time.perf_counter() - start,
-    )
-
+    def _load_state_dict(self, state: Mapping[str, Any]) -> None:
+        islands = list(state["islands"])
+        if len(islands) != self.config.count:
+            raise ValueError(f"island state: islands: expected {self.config.count}, got {len(islands)}")
+        self.generations_done = int(state["generation"])
+        self._statuses = self.pool.call("load_state_dict", [(s,) for s in islands])

@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from crawlies.kernels.controllers import (
+from crawlies.optim.base import selection_fitness
+from crawlies.optim.genomes import (
     OP_CLOSE,
     OP_CONTRACT,
     OP_EXTEND,
@@ -34,7 +35,6 @@ from crawlies.kernels.controllers import (
     random_terminal,
     random_tree,
 )
-from crawlies.optim.base import selection_fitness
 
 SELECTIONS = ("tournament", "roulette", "rank")
 #: Koza's probability of choosing an internal node (not a leaf) as a crossover point.

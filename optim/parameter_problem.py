@@ -11,8 +11,8 @@ Gradient interface (what ``grad``, ``hybrid`` and NLopt's LD_* algorithms call):
 
 Fitness is always the true one: the forward :class:`~crawlies.kernels.evaluate.Evaluator` (fused
 kernel), exactly what :meth:`evaluate` returns. The gradient comes from the differentiable rollout
-(:class:`~crawlies.kernels.diff.DiffSimulator`), smoothed and truncated as its
-:class:`~crawlies.kernels.diff.GradientSettings` say, so it is a *surrogate* direction for the true
+(:class:`~crawlies.kernels.gradient.simulator.DiffSimulator`), smoothed and truncated as its
+:class:`~crawlies.kernels.gradient.simulator.GradientSettings` say, so it is a *surrogate* direction for the true
 fitness: optimizers should accept a step only when the true fitness improves (``grad`` does). Rows of a
 failed rollout, or whose gradient is not finite, get a zero gradient.
 """
@@ -25,9 +25,8 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
-from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeConfig, OpcodeProgram
-from crawlies.kernels.diff import DiffSimulator, GradientSettings, cpg_vector_gradient
-from crawlies.optim.gait_genome import GaitConfig
+from crawlies.kernels.gradient.simulator import DiffSimulator, GradientSettings
+from crawlies.optim.genomes import CpgConfig, CpgProgram, GaitConfig, OpcodeConfig, OpcodeProgram, cpg_vector_gradient
 from crawlies.optim.problem import VECTOR_CONTROLLERS, ControllerProblem, FunctionProblem, Problem
 
 if TYPE_CHECKING:
@@ -93,7 +92,7 @@ class GradientMixin:
 class CpgParameterProblem(GradientMixin, ControllerProblem):
     """A unit-box genome that decodes to a CPG program — the CPG controller's own, or the gait controller's
     (as ``ControllerProblem(evaluator, controller)``) — with gradients: the gait's through the transpose of
-    its linear decoding (:meth:`~crawlies.optim.gait_genome.GaitLayout.vector_gradient`).
+    its linear decoding (:meth:`~crawlies.optim.genomes.GaitLayout.vector_gradient`).
 
     Args:
         evaluator: Scores programs (fixes creature, task, physics and duration).

@@ -1,8 +1,8 @@
 """Problems: what an optimizer optimizes. A problem makes random genomes, scores batches of them (counting
 rollouts), and converts genomes to and from JSON for checkpoints.
 
-Genome kinds: ``"opcodes"`` (:class:`~crawlies.kernels.controllers.OpcodeProgram`), ``"trees"``
-(:class:`~crawlies.kernels.controllers.TreeProgram`) and ``"vector"`` (a float64 array in the box
+Genome kinds: ``"opcodes"`` (:class:`~crawlies.optim.genomes.OpcodeProgram`), ``"trees"``
+(:class:`~crawlies.optim.genomes.TreeProgram`) and ``"vector"`` (a float64 array in the box
 [``lower``, ``upper``]; the CPG controller's genome is its unit-box vector).
 """
 
@@ -14,19 +14,21 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from crawlies.kernels.controllers import (
+from crawlies.kernels.programs import DEVICE_TREE_LIMITS
+from crawlies.optim.genomes import (
     CONTROLLER_KINDS,
     CpgConfig,
     CpgProgram,
+    GaitConfig,
     OpcodeConfig,
     OpcodeProgram,
     Program,
     TreeConfig,
     TreeProgram,
+    gait_layout,
     random_terminal,
     random_tree,
 )
-from crawlies.optim.gait_genome import GaitConfig, gait_layout
 
 if TYPE_CHECKING:
     from crawlies.kernels.evaluate import Evaluator
@@ -181,8 +183,8 @@ class ControllerProblem(Problem):
 
 
 def _check_device_tree_limits(config: TreeConfig) -> None:
-    # The evaluator compiles trees against the default TreeConfig (its interpreter stack and limits).
-    device = TreeConfig()
+    # The evaluator compiles trees against the device interpreter's limits (its stack and bounds).
+    device = DEVICE_TREE_LIMITS
     if config.max_depth > device.max_depth or config.max_size > device.max_size:
         raise ValueError(
             f"trees: expected max_depth <= {device.max_depth} and max_size <= {device.max_size} "

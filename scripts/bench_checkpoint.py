@@ -21,8 +21,8 @@ def time_checkpoint(generations: int, population: int, repeats: int) -> dict[str
     """Sizes [bytes] and best seconds of both formats' checkpoints after ``generations`` generations."""
     import numpy as np
 
-    from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.optim.base import IterationRecord, RunCheckpoint
+    from crawlies.optim.genomes import OpcodeProgram
     from crawlies.runs import checkpoint_text, trace_line, trace_text
 
     rng = np.random.default_rng(0)

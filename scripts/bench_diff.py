@@ -30,7 +30,7 @@ PARTS = ("timing", "memory", "norms", "refine", "hybrid")
 
 # -- helpers -------------------------------------------------------------------------------------------
 def _programs(spec, kind: str, count: int, seed: int):
-    from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeProgram
+    from crawlies.optim.genomes import CpgConfig, CpgProgram, OpcodeProgram
 
     rng = np.random.default_rng(seed)
     if kind == "cpg":
@@ -63,8 +63,8 @@ def bench_timing(creature: str, worlds: list[int], seconds: list[float], device:
     launches on the CPU); ``first_call`` is that simulator's first rollout + gradient of the batch size
     (buffers, recorded launches and, with graphs, their capture), which the timed calls then reuse."""
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels.diff import DiffSimulator, GradientSettings
     from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.gradient.simulator import DiffSimulator, GradientSettings
     from crawlies.kernels.tasks import Task
 
     spec = builtin_creature(creature)
@@ -107,7 +107,7 @@ def bench_timing(creature: str, worlds: list[int], seconds: list[float], device:
 def _memory_child(creature: str, worlds: int, seconds: float, checkpoint_steps: int | None, device: str) -> dict:
     """Run in a fresh process: peak RSS of one gradient of ``worlds`` x ``seconds``."""
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels.diff import DiffSimulator, GradientSettings
+    from crawlies.kernels.gradient.simulator import DiffSimulator, GradientSettings
     from crawlies.kernels.tasks import Task
 
     spec = builtin_creature(creature)
@@ -142,7 +142,7 @@ def bench_memory(creature: str, worlds: int, seconds: float, device: str, *, ful
 def bench_norms(creature: str, horizons: list[float], device: str, count: int) -> list[dict]:
     """Median |d fitness / d genome| over ``count`` random genomes per horizon, controller and setting."""
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels.diff import DiffSimulator, GradientSettings
+    from crawlies.kernels.gradient.simulator import DiffSimulator, GradientSettings
     from crawlies.kernels.tasks import Task
 
     spec = builtin_creature(creature)
@@ -228,8 +228,8 @@ def _refine_once(problem, starts, steps: int, lr: float, method: str = "adam", n
 def bench_refine(creatures: list[str], kinds: list[str], device: str, *, seconds: float, starts: int, steps: int,
                  ga: tuple[int, int], seed: int) -> list[dict]:
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels.diff import GradientSettings
     from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.gradient.simulator import GradientSettings
     from crawlies.kernels.tasks import Task
     from crawlies.optim.parameter_problem import CpgParameterProblem, OpcodeParameterProblem
 
@@ -278,8 +278,8 @@ def bench_refine(creatures: list[str], kinds: list[str], device: str, *, seconds
 def bench_hybrid(creatures: list[str], device: str, *, seconds: float, population: int, generations: int,
                  seeds: int, hybrid_kwargs: dict) -> list[dict]:
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels.diff import GradientSettings
     from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.gradient.simulator import GradientSettings
     from crawlies.kernels.tasks import Task
     from crawlies.optim import ControllerProblem, GAConfig, GeneticAlgorithm, HybridConfig, HybridOptimizer, run
 

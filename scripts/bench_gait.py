@@ -60,7 +60,7 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
     """Evolve (or reuse) one run and measure its best gait; returns a result row."""
     import crawlies
     from crawlies.creatures.gait import ANALYSIS_FPS
-    from crawlies.evolve import replay
+    from crawlies.replays import replay
 
     creature, task, controller, seed, root, budget = cell
     run_dir = Path(root) / "runs" / f"{creature}-{task}-{controller}-s{seed}"

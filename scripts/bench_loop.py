@@ -116,8 +116,8 @@ def from_evolution(creatures, *, task: str, controller: str, population: int, ge
 
 def from_random_cpg(creatures, *, seeds: int, seconds: float, device: str | None) -> list[Row]:
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.controllers import CpgConfig, CpgProgram
     from crawlies.kernels.simulate import simulate
+    from crawlies.optim.genomes import CpgConfig, CpgProgram
 
     config = CpgConfig()
     specs, programs, labels = [], [], []

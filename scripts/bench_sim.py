@@ -27,7 +27,7 @@ PATHS = ("unrolled", "tiled", "tiled-split", "fused", "per-step")
 
 
 def _controls(spec, count: int, seed: int):
-    from crawlies.kernels.controllers import CpgConfig, CpgProgram
+    from crawlies.optim.genomes import CpgConfig, CpgProgram
 
     rng = np.random.default_rng(seed)
     cfg = CpgConfig()
@@ -48,19 +48,17 @@ def _setup(spec, count: int, steps: int, device: str, seed: int = 0):
 
 def _launcher(path: str, cm, control, params, block_dim: int = 64):
     """A function (state, steps) running one rollout of ``path`` on a compiled population."""
-    from crawlies.kernels.rollout import rollout
+    from crawlies.kernels.backends import backend, tiled, unrolled
 
     if path in ("tiled", "tiled-split"):
-        from crawlies.kernels.tiled import build_incidence, rollout_tiled
-
-        tm = build_incidence(cm, block_dim=block_dim, split=path == "tiled-split")
-        return lambda state, n: rollout_tiled(tm, control, params, state, n)
+        tm = tiled.prepare(cm, block_dim=block_dim, split=path == "tiled-split")
+        return lambda state, n: tiled.rollout(tm, control, params, state, n)
     if path == "unrolled":
-        from crawlies.kernels.unrolled import build_unrolled, rollout_unrolled
-
-        um = build_unrolled(cm)
-        return lambda state, n: rollout_unrolled(um, control, params, state, n, block_dim=block_dim)
-    return lambda state, n: rollout(cm, control, params, n, fused=path == "fused", state=state)
+        um = unrolled.prepare(cm)
+        return lambda state, n: unrolled.rollout(um, control, params, state, n, block_dim=block_dim)
+    chosen = backend(path)
+    model = chosen.prepare(cm)
+    return lambda state, n: chosen.rollout(model, control, params, state, n)
 
 
 def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats: int = 1, block_dim: int = 64) -> float:
@@ -72,7 +70,7 @@ def bench_warp(spec, count: int, steps: int, device: str, *, path: str, repeats:
     """
     import warp as wp
 
-    from crawlies.kernels.rollout import new_state
+    from crawlies.kernels.backends.contract import new_state
 
     cm, control, params = _setup(spec, count, steps, device)
     launch = _launcher(path, cm, control, params, block_dim)
@@ -94,10 +92,10 @@ def memory_per_world(spec, count: int, device: str) -> tuple[float, float | None
     on CUDA, the measured drop in free device memory per world when they are allocated."""
     import warp as wp
 
+    from crawlies.kernels.backends.contract import new_state
     from crawlies.kernels.control import compile_control
-    from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.model import compile_model
-    from crawlies.kernels.rollout import new_state
+    from crawlies.optim.genomes import OpcodeProgram
 
     rng = np.random.default_rng(0)
     progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(count)]
@@ -121,9 +119,9 @@ def memory_per_world(spec, count: int, device: str) -> tuple[float, float | None
 def bench_generation(spec, population: int, device: str, seconds: float = 10.0, path: str = "auto") -> float:
     """Wall time [s] of one GA generation's evaluation: ``population`` op-code genomes × ``seconds``, after a
     first generation of the same size (as in a run: the model for that batch size is compiled once)."""
-    from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.evaluate import Evaluator
     from crawlies.kernels.tasks import Task
+    from crawlies.optim.genomes import OpcodeProgram
 
     rng = np.random.default_rng(0)
     progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(population)]
@@ -152,7 +150,7 @@ def bench_sharded(spec, count: int, steps: int, threads: int, path: str = "unrol
 
     import warp as wp
 
-    from crawlies.kernels.rollout import new_state
+    from crawlies.kernels.backends.contract import new_state
 
     bounds = np.linspace(0, count, threads + 1).round().astype(int)
     shards = []

@@ -33,8 +33,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cuda_resources: error: this Warp build cannot compile for sm_{args.arch}", file=sys.stderr)
         return 2
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.tiled import _kernel
-    from crawlies.kernels.unrolled import CONTROL_OPCODES, unrolled_kernel
+    from crawlies.kernels.backends.tiled import _kernel
+    from crawlies.kernels.backends.unrolled import CONTROL_OPCODES, unrolled_kernel
 
     try:
         spec = load_creature(args.creature)

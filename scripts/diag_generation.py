@@ -34,14 +34,14 @@ def phases(spec, n: int, device: str, path: str, block_dim: int, repeats: int, s
     """Best wall time [s] of each phase of one evaluate of ``n`` random op-code genomes."""
     import warp as wp
 
+    from crawlies.kernels.backends.contract import new_state
     from crawlies.kernels.control import compile_control
-    from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.evaluate import Evaluator
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import new_state
     from crawlies.kernels.tasks import Task, score
+    from crawlies.optim.genomes import OpcodeProgram
 
     rng = np.random.default_rng(0)
     progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(n)]
@@ -50,19 +50,19 @@ def phases(spec, n: int, device: str, path: str, block_dim: int, repeats: int, s
     params, steps = sim_params(options), options.steps_for(seconds)
     cm = compile_model([spec] * n, device)
     if path == "tiled":
-        from crawlies.kernels.tiled import build_incidence, rollout_tiled
+        from crawlies.kernels.backends import tiled
 
-        tm = build_incidence(cm, block_dim=block_dim, split=split)
+        tm = tiled.prepare(cm, block_dim=block_dim, split=split)
 
         def run(control, state):
-            return rollout_tiled(tm, control, params, state, steps)
+            return tiled.rollout(tm, control, params, state, steps)
     else:
-        from crawlies.kernels.unrolled import build_unrolled, rollout_unrolled
+        from crawlies.kernels.backends import unrolled
 
-        um = build_unrolled(cm)
+        um = unrolled.prepare(cm)
 
         def run(control, state):
-            return rollout_unrolled(um, control, params, state, steps, block_dim=block_dim)
+            return unrolled.rollout(um, control, params, state, steps, block_dim=block_dim)
 
     evaluator = Evaluator(spec, task, seconds=seconds, device=device, threads=1)
 
@@ -92,9 +92,9 @@ def phases(spec, n: int, device: str, path: str, block_dim: int, repeats: int, s
 
 
 def evaluator(spec, n: int, device: str, path: str, repeats: int, seconds: float) -> float:
-    from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.evaluate import Evaluator
     from crawlies.kernels.tasks import Task
+    from crawlies.optim.genomes import OpcodeProgram
 
     rng = np.random.default_rng(0)
     progs = [OpcodeProgram.random(rng, spec.actuator_count, len(spec.claws)) for _ in range(n)]
@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import warp as wp
 
-    import crawlies.kernels.tiled as tiled
+    import crawlies.kernels.backends.tiled as tiled
     import crawlies.runs as runs
     from crawlies.creatures.format import load_creature
 

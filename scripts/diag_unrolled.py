@@ -37,7 +37,7 @@ def _attributes(kernel, device: str) -> dict[str, int]:
 
 def _control(kind: str, spec, cm, n: int, device: str):
     from crawlies.kernels.control import _empty_control, compile_control
-    from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeProgram
+    from crawlies.optim.genomes import CpgConfig, CpgProgram, OpcodeProgram
 
     rng = np.random.default_rng(0)
     if kind == "none":
@@ -58,12 +58,12 @@ def main(argv: list[str] | None = None) -> int:
 
     import warp as wp
 
-    import crawlies.kernels.unrolled as unrolled
+    import crawlies.kernels.backends.unrolled as unrolled
     from crawlies.creatures.format import load_creature
+    from crawlies.kernels.backends.contract import new_state
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import new_state
 
     if not wp.is_cuda_available():
         print("diag_unrolled: needs a CUDA device", file=sys.stderr)
@@ -78,14 +78,14 @@ def main(argv: list[str] | None = None) -> int:
             for n in (4096, 16384, 65536):
                 cm = compile_model([spec] * n, device)
                 control = _control(kind, spec, cm, n, device)
-                um = unrolled.build_unrolled(cm)
-                unrolled.rollout_unrolled(um, control, params, new_state(cm), 2, block_dim=bd)
+                um = unrolled.prepare(cm)
+                unrolled.rollout(um, control, params, new_state(cm), 2, block_dim=bd)
                 best = float("inf")
                 for _ in range(2):
                     state = new_state(cm)
                     wp.synchronize()
                     t0 = time.perf_counter()
-                    unrolled.rollout_unrolled(um, control, params, state, 1000, block_dim=bd)
+                    unrolled.rollout(um, control, params, state, 1000, block_dim=bd)
                     wp.synchronize()
                     best = min(best, time.perf_counter() - t0)
                 rate = n * 1000 * spec.spring_count / best / 1e9

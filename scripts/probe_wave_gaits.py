@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import crawlies
-from crawlies.kernels.controllers import CpgProgram
+from crawlies.optim.genomes import CpgProgram
 
 FREQUENCIES = (0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)  # [Hz]; the CPG controller's default range is 0.5-3
 PHASE_PER_CELL = tuple(np.pi / 5 * k for k in (-2.0, -1.0, -0.5, 0.5, 1.0, 2.0))  # chain waves [rad per cell]

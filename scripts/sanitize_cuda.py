@@ -64,9 +64,9 @@ def main(argv: list[str] | None = None) -> int:
         print("sanitize_cuda: error: no CUDA device (--device cpu checks the CPU paths)", file=sys.stderr)
         return 2
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels import tiled
-    from crawlies.kernels.diff import DiffSimulator
+    from crawlies.kernels.backends import tiled
     from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.gradient.simulator import DiffSimulator
     from crawlies.kernels.tasks import Task
     from crawlies.optim.problem import ControllerProblem
 

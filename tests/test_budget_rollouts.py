@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from crawlies.creatures.library import builtin_creature
-from crawlies.kernels.diff import GradientSettings
 from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.gradient.simulator import GradientSettings
 from crawlies.kernels.tasks import Task
 from crawlies.optim import (
     ControllerProblem,

@@ -171,9 +171,9 @@ def test_tasks_take_options_and_a_robust_run_is_scored_as_its_median(tmp_path, c
     import numpy as np
 
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.controllers import perturbed_copies
     from crawlies.kernels.evaluate import Evaluator
     from crawlies.kernels.tasks import ROBUST_SEED, Task
+    from crawlies.optim.genomes import perturbed_copies
     from crawlies.optim.problem import ControllerProblem
 
     config = replace(TINY, optimizers=("ga",), seeds=(0,), tasks=("walk", "walk:robust_copies=2"))
@@ -253,7 +253,7 @@ def test_each_best_is_rescored_nudged_and_summarized(tmp_path):
     medians; a rerun with other settings re-scores without redoing any run, and 0 copies leaves it out."""
     import numpy as np
 
-    from crawlies.optim.compare_report import summarize
+    from crawlies.optim.compare_summary import summarize
 
     exact = compare(replace(TINY, robustness_copies=3, robustness_sigma=0.0), out=tmp_path / "exact")
     for doc in exact.runs:
@@ -333,7 +333,7 @@ def test_rank_test_matches_scipy_exact_and_a_brute_force_permutation_with_ties()
     import numpy as np
     from scipy.stats import mannwhitneyu
 
-    from crawlies.optim.compare_report import rank_test
+    from crawlies.optim.compare_summary import rank_test
 
     rng = np.random.default_rng(3)
     for n, m in [(3, 3), (4, 2), (5, 7), (8, 8)]:
@@ -359,7 +359,7 @@ def test_summary_says_how_sure_each_lead_is(tmp_path):
     says that no lead can be significant, with enough runs it counts the leads below 0.05."""
     import numpy as np
 
-    from crawlies.optim.compare_report import SummaryRow, separation
+    from crawlies.optim.compare_summary import SummaryRow, separation
 
     result = compare(TINY, out=tmp_path / "out")
     summary = (tmp_path / "out" / "summary.md").read_text()
@@ -388,7 +388,7 @@ def test_summary_says_how_sure_each_lead_is(tmp_path):
 
 def test_verdict_names_every_optimizer_tied_for_most_wins():
     """Three optimizers winning one pair each is a tie, not a win for the one the mean rank puts first."""
-    from crawlies.optim.compare_report import SummaryRow, verdict
+    from crawlies.optim.compare_summary import SummaryRow, verdict
 
     def row(optimizer, creature, median):
         return SummaryRow(optimizer=optimizer, creature=creature, task="walk", controller="cpg", runs=1, failed=0,

@@ -13,7 +13,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from crawlies.creatures import CreatureBuilder
-from crawlies.kernels.controllers import (
+from crawlies.kernels.options import SimOptions
+from crawlies.kernels.simulate import simulate
+from crawlies.optim.genomes import (
     OP_CLOSE,
     OP_CONTRACT,
     OP_EXTEND,
@@ -29,8 +31,6 @@ from crawlies.kernels.controllers import (
     TreeNode,
     TreeProgram,
 )
-from crawlies.kernels.options import SimOptions
-from crawlies.kernels.simulate import simulate
 from crawlies.optim.operators import tree_nodes
 
 DT = SimOptions().dt
@@ -260,7 +260,7 @@ def test_period_adds_the_slots_left_to_right_as_the_device_compiler_does():
 def test_perturb_program_nudges_only_continuous_parameters_by_about_sigma():
     """Every kind: sigma 0 gives an equal program; sigma 1e-3 keeps kinds, targets and tree shapes, changes the
     continuous parameters by a relative ~1e-3 (never 1e-1), keeps magnitudes in [0, 1]; a bad sigma is an error."""
-    from crawlies.kernels.controllers import perturb_program
+    from crawlies.optim.genomes import perturb_program
 
     rng = np.random.default_rng(5)
     programs = [OpcodeProgram.random(rng, 9, 2), TreeProgram.random(rng, 4),

@@ -10,8 +10,11 @@ import numpy as np
 import pytest
 
 from crawlies.creatures import CreatureBuilder
-from crawlies.kernels.control import opcode_tables
-from crawlies.kernels.controllers import (
+from crawlies.kernels.opcode_compile import opcode_tables
+from crawlies.kernels.options import SimOptions
+from crawlies.kernels.simulate import simulate
+from crawlies.optim import operators as ops
+from crawlies.optim.genomes import (
     CONTROLLER_FORMAT_VERSION,
     OP_CLOSE,
     OP_CONTRACT,
@@ -27,9 +30,6 @@ from crawlies.kernels.controllers import (
     program_to_dict,
     wave_strides,
 )
-from crawlies.kernels.options import SimOptions
-from crawlies.kernels.simulate import simulate
-from crawlies.optim import operators as ops
 
 DT = SimOptions().dt
 COMMAND_ATOL = 1e-5  # float32 device commands vs the float64 reference
@@ -228,16 +228,16 @@ def _mixed_batch(seed: int, count: int):
 def test_batched_opcode_compiler_equals_the_program_loop(seed, fill_loop_slots, monkeypatch):
     """The NumPy batch compiler gives the per-program loop's arrays bit for bit (mixed morphologies), with
     either way of carrying commands forward from slot to slot."""
-    import crawlies.kernels.control as control
-    from crawlies.kernels.control import _opcode_batch, _opcode_loop
+    import crawlies.kernels.opcode_compile as opcode_compile
+    from crawlies.kernels.opcode_compile import opcode_batch_arrays, opcode_loop_arrays
 
-    monkeypatch.setattr(control, "_FILL_LOOP_SLOTS", fill_loop_slots)
+    monkeypatch.setattr(opcode_compile, "_FILL_LOOP_SLOTS", fill_loop_slots)
     worlds, programs = _mixed_batch(seed, 64)
     actuators = np.array([s.actuator_count for s in worlds])
     claws = np.array([len(s.claws) for s in worlds])
     assert any(op.kind in WAVE_KINDS and op.hold for p in programs for op in p.ops)
     assert any(op.kind in WAVE_KINDS and op.shift < 0 for p in programs for op in p.ops)
-    batch, loop = _opcode_batch(programs, actuators, claws), _opcode_loop(programs, worlds)
+    batch, loop = opcode_batch_arrays(programs, actuators, claws), opcode_loop_arrays(programs, worlds)
     for got, want in zip(batch, loop, strict=True):
         assert got.shape == want.shape
         np.testing.assert_array_equal(got, want)

@@ -31,7 +31,7 @@ def _compile(kernel, tmp_path, block_dim: int | None = None) -> str:
 @pytest.mark.parametrize("angular", [False, True], ids=["no-angular", "angular"])
 def test_tiled_kernel_compiles_for_cuda(tmp_path, split, angular):
     """Each variant of the block-per-world kernel (both layouts, with and without angular springs)."""
-    from crawlies.kernels.tiled import _kernel
+    from crawlies.kernels.backends.tiled import _kernel
 
     ptx = _compile(_kernel(split, angular), tmp_path, block_dim=64)
     assert "bar.sync" in ptx  # the tiles' block-wide barriers are there, so this is the tiled code
@@ -42,14 +42,15 @@ def test_unrolled_kernels_compile_for_cuda(tmp_path):
     every element kind (bones, muscles, passive and actuated angular springs, a claw), and for op-codes (the
     GA's default) on quadruped-3d."""
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.unrolled import CONTROL_KINDS, CONTROL_OPCODES, unrolled_kernel
+    from crawlies.kernels.backends.unrolled import CONTROL_KINDS, CONTROL_OPCODES, unrolled_kernel
 
     for kind in CONTROL_KINDS:
         _compile(unrolled_kernel(arm_creature(3, claw=True), kind), tmp_path / f"arm-{kind}")
     _compile(unrolled_kernel(load_creature("quadruped-3d"), CONTROL_OPCODES), tmp_path / "quadruped-3d")
 
 
-@pytest.mark.parametrize("module", ["rollout", "diff_kernels", "diff_adjoints"])
+@pytest.mark.parametrize("module",
+                         ["backends.fused", "backends.per_step", "gradient.step_kernels", "gradient.adjoints"])
 def test_module_kernels_compile_for_cuda(tmp_path, module):
     """The fused and per-step rollouts and the differentiable path's kernels (forward and adjoint)."""
     import importlib
@@ -81,7 +82,7 @@ def test_a_cuda_only_compile_error_is_caught(tmp_path):
 def test_cubin_resources_reads_register_counts(tmp_path):
     """A compiled kernel's registers per thread (1–255, sm_90's range) and stack, as scripts/cuda_resources.py
     prints them; a file that is not a cubin is an error."""
-    from crawlies.kernels.tiled import _kernel
+    from crawlies.kernels.backends.tiled import _kernel
 
     r = cubin_resources(compile_for_arch(_kernel(True, False), ARCH, tmp_path, block_dim=64))
     assert 1 <= r["registers"] <= 255 and r["stack_bytes"] >= 0

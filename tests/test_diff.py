@@ -12,8 +12,13 @@ import numpy as np
 import pytest
 
 from crawlies.creatures.library import builtin_creature
-from crawlies.kernels.control import opcode_tables
-from crawlies.kernels.controllers import (
+from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.gradient.simulator import DiffSimulator, GradientSettings, fitness_adjoint
+from crawlies.kernels.opcode_compile import opcode_tables
+from crawlies.kernels.options import SimOptions
+from crawlies.kernels.simulate import simulate
+from crawlies.kernels.tasks import TASK_NAMES, Task, score
+from crawlies.optim.genomes import (
     OP_CLOSE,
     OP_CONTRACT,
     OP_EXTEND,
@@ -27,13 +32,8 @@ from crawlies.kernels.controllers import (
     Op,
     OpcodeConfig,
     OpcodeProgram,
+    opcode_table_sources,
 )
-from crawlies.kernels.diff import DiffSimulator, GradientSettings, fitness_adjoint
-from crawlies.kernels.diff_params import opcode_table_sources
-from crawlies.kernels.evaluate import Evaluator
-from crawlies.kernels.options import SimOptions
-from crawlies.kernels.simulate import simulate
-from crawlies.kernels.tasks import TASK_NAMES, Task, score
 
 #: float32 rollouts of ≤ 100 steps: taped gradients agree with central differences to a few percent.
 FD_RTOL = 0.05
@@ -315,7 +315,7 @@ def test_graphs_replay_the_launch_by_launch_gradient(device, inchworm, kind):
 
 def test_failed_graph_capture_falls_back_to_launches(inchworm, monkeypatch):
     """Where capture fails (an old driver, say), the same launches run one by one, with a warning."""
-    from crawlies.kernels import diff_launch
+    from crawlies.kernels.gradient import engines as diff_launch
 
     class Refuse:
         def __init__(self, *args, **kwargs):
@@ -340,7 +340,7 @@ def test_failed_graph_capture_falls_back_to_launches(inchworm, monkeypatch):
 
 def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
     """Only the most recent HELD_LAYOUTS batch layouts keep their launches and graphs."""
-    from crawlies.kernels.diff import HELD_LAYOUTS
+    from crawlies.kernels.gradient.simulator import HELD_LAYOUTS
 
     sim = DiffSimulator(inchworm, Task("walk"), seconds=0.02, device="cpu", graphs=True)
     assert sim.graphs and not DiffSimulator(inchworm, Task("walk"), device="cpu").graphs  # CPU default: off
@@ -355,7 +355,7 @@ def test_graphs_keep_a_bounded_number_of_layouts(inchworm):
 def test_cpu_shards_give_the_single_thread_results_bit_for_bit(inchworm, kind, graphs, monkeypatch):
     """A batch split over 2 or 3 CPU threads gives one thread's gradients, scores and positions exactly, also
     replaying graphs (captured one shard at a time, then replayed in parallel)."""
-    from crawlies.kernels import diff
+    from crawlies.kernels.gradient import simulator as diff
 
     monkeypatch.setattr(diff, "MIN_SHARD_WORLDS", 8)
     monkeypatch.setattr(diff, "MIN_SHARD_WORLDS_GRAPHS", 8)
@@ -383,7 +383,7 @@ def test_cpu_shards_give_the_single_thread_results_bit_for_bit(inchworm, kind, g
 
 def test_small_cpu_batches_stay_on_one_thread(inchworm):
     """Below MIN_SHARD_WORLDS worlds per shard the batch is not split (two shards would be slower)."""
-    from crawlies.kernels.diff import MIN_SHARD_WORLDS
+    from crawlies.kernels.gradient.simulator import MIN_SHARD_WORLDS
 
     sim = DiffSimulator(inchworm, Task("walk"), seconds=0.01, device="cpu", threads=2)
     sim.gradient([_cpg(inchworm, s) for s in range(2 * MIN_SHARD_WORLDS - 1)])
@@ -438,7 +438,7 @@ def test_bench_script_smoke_mode(tmp_path):
 
 def test_cpg_unit_box_gradient_layout():
     """The unit-box gradient maps a shared frequency, amplitudes, phases (×2π) and offsets (×2) in order."""
-    from crawlies.kernels.diff import cpg_vector_gradient
+    from crawlies.optim.genomes import cpg_vector_gradient
 
     config = CpgConfig(min_frequency=0.5, max_frequency=3.0)
     g = np.arange(12.0).reshape(4, 3)

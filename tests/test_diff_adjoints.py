@@ -1,4 +1,4 @@
-"""Hand-written adjoints (kernels/diff_adjoints.py) against central differences and Warp's generated adjoints."""
+"""Hand-written adjoints (kernels/gradient/adjoints.py) against central differences and Warp's generated adjoints."""
 
 from __future__ import annotations
 
@@ -7,12 +7,17 @@ import pytest
 import warp as wp
 
 from crawlies.creatures.library import builtin_creature
-from crawlies.kernels.controllers import CpgConfig, CpgProgram
-from crawlies.kernels.diff import DiffSimulator, GradientSettings
-from crawlies.kernels.diff_adjoints import flat_contact_force_adjoint, muscle_natural_next_adjoint, spring_force_adjoint
+from crawlies.kernels.gradient.adjoints import (
+    flat_contact_force_adjoint,
+    muscle_natural_next_adjoint,
+    spring_force_adjoint,
+)
+from crawlies.kernels.gradient.simulator import DiffSimulator, GradientSettings
 from crawlies.kernels.options import SimOptions
-from crawlies.kernels.physics import SimParams, contact_force, muscle_natural_next, sim_params, spring_force
+from crawlies.kernels.physics import SimParams, contact_force, sim_params, spring_force
+from crawlies.kernels.step import muscle_natural_next
 from crawlies.kernels.tasks import Task
+from crawlies.optim.genomes import CpgConfig, CpgProgram
 
 #: float32 central differences with h = 1e-3 on O(1) inputs: round-off ~1e-4 relative.
 FD_RTOL = 1e-2
@@ -269,7 +274,7 @@ def test_hand_written_adjoints_equal_the_tape_engines_generated_ones(task):
 def test_hand_written_opcode_command_adjoint_equals_warps_generated_one(creature):
     """Replay engine with the hand-written op-code command adjoint (smooth slot boundaries, wave ops, claws,
     1- and 2-slot programs, several loops) == Warp's generated adjoint (replay-generated and tape)."""
-    from crawlies.kernels.controllers import OP_CLOSE, OP_CONTRACT, OP_EXTEND, OP_OPEN, Op, OpcodeConfig, OpcodeProgram
+    from crawlies.optim.genomes import OP_CLOSE, OP_CONTRACT, OP_EXTEND, OP_OPEN, Op, OpcodeConfig, OpcodeProgram
 
     spec = builtin_creature(creature)
     rng = np.random.default_rng(3)

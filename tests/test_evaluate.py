@@ -7,9 +7,9 @@ import pytest
 import warp as wp
 
 from crawlies.creatures import CreatureBuilder
-from crawlies.kernels.controllers import CpgConfig, CpgProgram
 from crawlies.kernels.evaluate import Evaluator
 from crawlies.kernels.tasks import FAILED_FITNESS, TASK_NAMES, Task
+from crawlies.optim.genomes import CpgConfig, CpgProgram
 
 
 def _walker():
@@ -116,9 +116,9 @@ def test_a_robust_task_scores_the_median_of_a_genome_and_its_nudged_copies(loop_
     and K copies nudged with the robust seed (loop penalty included); every other metric is the genome's
     own, and each genome costs 1 + K simulated worlds."""
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.controllers import PERTURB_SEED, OpcodeConfig, OpcodeProgram, perturbed_copies
     from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.kernels.tasks import ROBUST_SEED
+    from crawlies.optim.genomes import PERTURB_SEED, OpcodeConfig, OpcodeProgram, perturbed_copies
 
     spec = load_creature("quadruped-2d")
     k, sigma = 4, 0.05
@@ -166,7 +166,7 @@ def test_auto_falls_back_to_fused_when_the_tiled_kernel_fails(monkeypatch, caplo
     """CUDA "auto" runs small batches on the tiled kernel; if that kernel fails on its first launch (say, it
     does not compile for this GPU) the batch and the rest of the run go to the fused kernel, with a warning.
     A failure after the tiled kernel has run, or with the tiled path asked for explicitly, still raises."""
-    import crawlies.kernels.tiled as tiled
+    import crawlies.kernels.backends.tiled as tiled
     from crawlies.creatures.format import load_creature
     from crawlies.kernels.loop_fitness import make_evaluator
 
@@ -185,7 +185,7 @@ def test_auto_falls_back_to_fused_when_the_tiled_kernel_fails(monkeypatch, caplo
         return ev
 
     fused = make_evaluator(spec, task, seconds=0.5, device="cpu", path="fused", threads=1).evaluate(progs)
-    monkeypatch.setattr(tiled, "rollout_tiled", broken)
+    monkeypatch.setattr(tiled, "rollout", broken)
     ev = cuda_auto()
     assert ev.path_for(len(progs)) == "tiled"
     with caplog.at_level("WARNING", logger="crawlies.kernels.evaluate"):
@@ -206,6 +206,6 @@ def test_auto_falls_back_to_fused_when_the_tiled_kernel_fails(monkeypatch, caplo
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     works_then_fails = cuda_auto()
     works_then_fails.evaluate(progs)  # the tiled kernel runs for this batch size ...
-    monkeypatch.setattr(tiled, "rollout_tiled", broken)
+    monkeypatch.setattr(tiled, "rollout", broken)
     with pytest.raises(RuntimeError, match="nvrtc"):  # ... so a later failure is a real error
         works_then_fails.evaluate(progs)

@@ -349,8 +349,8 @@ def test_the_evaluator_runs_its_wait_hook_once_between_launch_and_wait(monkeypat
     import numpy as np
 
     from crawlies.kernels import evaluate as ev
-    from crawlies.kernels.controllers import OpcodeProgram
     from crawlies.kernels.tasks import Task
+    from crawlies.optim.genomes import OpcodeProgram
 
     spec = crawlies.load_creature("worm-2d")
     rng = np.random.default_rng(0)
@@ -369,7 +369,7 @@ def test_the_evaluator_runs_its_wait_hook_once_between_launch_and_wait(monkeypat
         assert "hook" not in events
         events.clear()
     # A small batch (one shard) that fails before its wait leaves no hook behind for the threads of the next.
-    from crawlies.kernels.controllers import Op
+    from crawlies.optim.genomes import Op
 
     evaluator = ev.Evaluator(spec, Task("walk"), seconds=0.01, device="cpu", threads=2)
     evaluator.on_wait = lambda: events.append("hook")

@@ -14,12 +14,13 @@ from conftest import arm_creature
 from crawlies.creatures import CreatureBuilder
 from crawlies.creatures.format import creature_file_text, load_creature, spec_from_dict, spec_to_dict
 from crawlies.creatures.spec import CreatureFormatError
+from crawlies.kernels.backends import fused as fused_backend
+from crawlies.kernels.backends.contract import new_state
 from crawlies.kernels.control import compile_control
 from crawlies.kernels.model import compile_model
 from crawlies.kernels.options import SimOptions
 from crawlies.kernels.physics import sim_params
 from crawlies.kernels.reference import ReferenceSim
-from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.simulate import simulate
 
 FREE = SimOptions(gravity=0.0, max_distance=1e4)
@@ -77,7 +78,8 @@ def test_a_capped_angular_spring_pushes_its_arms_with_cap_over_arm_length():
         b.angular_spring(i, j, k, stiffness=50.0, damping=0.0, target=0.5, max_torque=cap)  # ~54 N m uncapped
         spec = b.build()
         cm = compile_model(spec, "cpu")
-        state = rollout(cm, compile_control(cm, [np.zeros((1, 0))], 1.0), sim_params(FREE), 1).state
+        control = compile_control(cm, [np.zeros((1, 0))], 1.0)
+        state = fused_backend.rollout(fused_backend.prepare(cm), control, sim_params(FREE), new_state(cm), 1)
         v = state.node_qd.numpy()
         np.testing.assert_allclose(v[0], [0.0, cap * dt / (0.3 * 0.2), 0.0], rtol=1e-5, atol=1e-9)
         np.testing.assert_allclose(v[2], [cap * dt / (0.5 * 0.4), 0.0, 0.0], rtol=1e-5, atol=1e-9)
@@ -132,12 +134,13 @@ def _rollouts(spec, device):
 def test_unrolled_kernel_with_caps_is_bit_identical_to_fused_on_cpu(dims):
     """The morphology-specialised kernel bakes the caps in (``wp.inf`` where there is none) and gives the
     fused kernel's state bit for bit."""
-    from crawlies.kernels.unrolled import _f, build_unrolled, kernel_source, rollout_unrolled
+    from crawlies.kernels.backends import unrolled as unrolled_backend
+    from crawlies.kernels.backends.unrolled import _f, kernel_source
 
     spec = capped(_arm(dims), ARM_FORCE, ARM_TORQUE)
     cm, control, params = _rollouts(spec, "cpu")
-    fused = rollout(cm, control, params, 800).state
-    unrolled = rollout_unrolled(build_unrolled(cm), control, params, new_state(cm), 800)
+    fused = fused_backend.rollout(fused_backend.prepare(cm), control, params, new_state(cm), 800)
+    unrolled = unrolled_backend.rollout(unrolled_backend.prepare(cm), control, params, new_state(cm), 800)
     for f in ("node_q", "node_qd", "spring_natural", "world_work"):
         np.testing.assert_array_equal(getattr(unrolled, f).numpy(), getattr(fused, f).numpy(), err_msg=f)
     source = kernel_source(spec, "k")
@@ -149,14 +152,14 @@ def test_unrolled_kernel_with_caps_is_bit_identical_to_fused_on_cpu(dims):
 @pytest.mark.parametrize("dims", [2, 3])
 def test_tiled_kernel_with_caps_matches_fused(device, dims, split, monkeypatch):
     """Both layouts of the block-per-world kernel apply the caps as the fused kernel does."""
-    import crawlies.kernels.tiled as tiled
+    import crawlies.kernels.backends.tiled as tiled
 
     monkeypatch.setattr(tiled, "SPLIT", split)
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     spec = capped(_arm(dims), ARM_FORCE, ARM_TORQUE)
     cm, control, params = _rollouts(spec, device)
-    fused = rollout(cm, control, params, 800).state
-    out = tiled.rollout_tiled(tiled.build_incidence(cm), control, params, new_state(cm), 800)
+    fused = fused_backend.rollout(fused_backend.prepare(cm), control, params, new_state(cm), 800)
+    out = tiled.rollout(tiled.build_incidence(cm), control, params, new_state(cm), 800)
     assert not fused.world_failed.numpy().any()
     np.testing.assert_allclose(out.node_q.numpy(), fused.node_q.numpy(), atol=1e-4)
     np.testing.assert_allclose(out.world_work.numpy(), fused.world_work.numpy(), rtol=1e-3, atol=1e-6)
@@ -172,7 +175,8 @@ def test_capped_actuator_work_is_cap_times_the_closing_speeds():
     b.muscle(i, j, stiffness=400.0, damping=0.0, rest_length=0.4, max_force=force)
     cm = compile_model(b.build(), "cpu")
     n, dt, a = 200, FREE.dt, force / 1.0 + force / 0.5
-    state = rollout(cm, compile_control(cm, [np.zeros((1, 1))], 1.0), sim_params(FREE), n).state
+    control = compile_control(cm, [np.zeros((1, 1))], 1.0)
+    state = fused_backend.rollout(fused_backend.prepare(cm), control, sim_params(FREE), new_state(cm), n)
     q = state.node_q.numpy()
     assert 1.0 - (q[1, 0] - q[0, 0]) == pytest.approx(a * dt**2 * n * (n + 1) / 2, rel=1e-4)
     assert state.world_work.numpy()[0] == pytest.approx(force * a * dt**2 * n * (n - 1) / 2, rel=1e-4)
@@ -193,7 +197,7 @@ def test_differentiable_rollout_with_caps_gradients():
     from test_diff import _cpg, _cpg_central_differences, _relative_error
 
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels.diff import DiffSimulator
+    from crawlies.kernels.gradient.simulator import DiffSimulator
     from crawlies.kernels.tasks import Task
 
     base = builtin_creature("biped-2d")

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from crawlies.kernels.controllers import OPERATORS, OpcodeConfig, OpcodeProgram, TreeConfig, TreeProgram
 from crawlies.optim import FunctionProblem, GAConfig, GeneticAlgorithm, run
 from crawlies.optim import operators as ops
 from crawlies.optim.base import make_rng, rng_from_state, rng_state
+from crawlies.optim.genomes import OPERATORS, OpcodeConfig, OpcodeProgram, TreeConfig, TreeProgram
 from crawlies.optim.problem import _random_bounded_tree
 
 FAST = settings(max_examples=60, deadline=None)
@@ -305,7 +305,7 @@ def test_retime_scales_every_duration_by_one_factor_within_bounds():
                                      (0.1, 0.7, 0.2), (5.0,)])
 def test_weighted_index_draws_what_generator_choice_draws(weights):
     """The fast weighted draw returns rng.choice's index for every draw and leaves the stream where it does."""
-    from crawlies.kernels.controllers import weighted_index
+    from crawlies.optim.genomes import weighted_index
 
     a, b = np.random.default_rng(11), np.random.default_rng(11)
     w = np.asarray(weights)
@@ -327,7 +327,7 @@ def _ref_size(x) -> int:
 
 
 def _ref_postfix(x) -> list:
-    from crawlies.kernels.controllers import TERMINALS
+    from crawlies.optim.genomes import TERMINALS
 
     if isinstance(x, list):
         return [c for child in x[1:] for c in _ref_postfix(child)] + [(OPERATORS[x[0]][0], 0.0)]
@@ -341,7 +341,7 @@ def test_tree_node_caches_agree_with_a_fresh_walk_through_breeding(seed, config)
     of crossover and mutation, whose offspring share subtrees with their parents, every tree's cached
     answers equal ones computed afresh from its nested-list form, and equality, hashing and repr ignore
     the caches."""
-    from crawlies.kernels.controllers import TreeNode
+    from crawlies.optim.genomes import TreeNode
 
     rng = np.random.default_rng(seed)
     population = [_trees(rng, config, count=3) for _ in range(4)]

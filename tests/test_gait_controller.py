@@ -11,8 +11,7 @@ from conftest import gradient_error
 from crawlies.creatures.builder import CreatureBuilder
 from crawlies.creatures.format import load_creature
 from crawlies.creatures.limbs import find_legs, mirror_pairs, require_legs
-from crawlies.kernels.controllers import CpgProgram
-from crawlies.optim.gait_genome import GaitConfig, gait_layout
+from crawlies.optim.genomes import CpgProgram, GaitConfig, gait_layout
 
 LEGGED = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
 LIMBLESS = ("worm-2d", "inchworm-2d", "snake-3d", "starfish-3d")
@@ -144,8 +143,8 @@ def test_gait_config_refuses_bad_bounds(kwargs):
 def test_gait_problem_gradient_matches_differences_of_the_true_fitness():
     """Through the differentiable rollout, the gait genome's gradient matches central differences of the fitness."""
     from crawlies.creatures.library import builtin_creature
-    from crawlies.kernels.diff import GradientSettings
     from crawlies.kernels.evaluate import Evaluator
+    from crawlies.kernels.gradient.simulator import GradientSettings
     from crawlies.kernels.tasks import Task
     from crawlies.optim.parameter_problem import CpgParameterProblem
 

@@ -16,7 +16,7 @@ from crawlies.creatures.trajectory import Trajectory
 from crawlies.kernels.gait_objective import SLIP_CAP, GaitObjective, gait_fitness, gait_penalties
 from crawlies.kernels.loop_fitness import make_evaluator
 from crawlies.kernels.tasks import Task
-from crawlies.optim.gait_genome import gait_layout
+from crawlies.optim.genomes import gait_layout
 
 SECONDS = 2.0
 

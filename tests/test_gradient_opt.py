@@ -10,9 +10,8 @@ import pytest
 from conftest import gradient_error
 
 from crawlies.creatures.library import builtin_creature
-from crawlies.kernels.controllers import OpcodeConfig, OpcodeProgram
-from crawlies.kernels.diff import GradientSettings
 from crawlies.kernels.evaluate import Evaluator
+from crawlies.kernels.gradient.simulator import GradientSettings
 from crawlies.kernels.tasks import Task
 from crawlies.optim import (
     OPTIMIZERS,
@@ -27,6 +26,7 @@ from crawlies.optim import (
     make_optimizer,
     run,
 )
+from crawlies.optim.genomes import OpcodeConfig, OpcodeProgram
 from crawlies.optim.parameter_problem import CpgParameterProblem, OpcodeParameterProblem, SmoothFunctionProblem
 
 

@@ -13,14 +13,14 @@ import pytest
 
 import crawlies
 from crawlies.cli import main
-from crawlies.optim import FunctionProblem, GAConfig, GeneticAlgorithm, run
+from crawlies.optim import FunctionProblem, GAConfig, GeneticAlgorithm, RunCheckpoint, Status, run
 from crawlies.optim.islands import (
     Island,
     IslandConfig,
     IslandModel,
+    IslandProblem,
     LocalIslands,
     island_seeds,
-    run_islands,
 )
 from crawlies.runs import read_log
 
@@ -28,12 +28,13 @@ SMALL = {"population": 8, "generations": 4, "seconds": 0.5, "device": "cpu", "se
 ISLANDS = {"islands": 3, "migration_interval": 2, "migrants": 2}
 
 
-def _sphere_islands(count: int, *, population: int = 10, generations: int = 6) -> tuple[LocalIslands, FunctionProblem]:
+def _sphere_islands(count: int, *, population: int = 10, generations: int = 6) -> tuple[LocalIslands, IslandProblem]:
     def island() -> Island:
         return Island(FunctionProblem("sphere", 4), GeneticAlgorithm(GAConfig(population=population,
                                                                                generations=generations)))
 
-    return LocalIslands([island() for _ in range(count)]), FunctionProblem("sphere", 4)
+    pool = LocalIslands([island() for _ in range(count)])
+    return pool, IslandProblem(pool, FunctionProblem("sphere", 4))
 
 
 def _best(path: Path) -> dict:
@@ -55,8 +56,8 @@ def test_island_seeds_are_spawned_from_the_run_seed():
 
 def test_isolated_islands_are_independent_gas_with_their_island_seeds():
     """With no migrants, each island is exactly a GA seeded with its island seed (same best as a plain run)."""
-    pool, codec = _sphere_islands(3)
-    result = run_islands(codec, IslandModel(IslandConfig(count=3, migrants=0), pool, codec), seed=11)
+    _, problem = _sphere_islands(3)
+    result = run(problem, IslandModel(IslandConfig(count=3, migrants=0)), seed=11)
     bests = []
     for seed in island_seeds(11, 3):
         alone = run(FunctionProblem("sphere", 4), GeneticAlgorithm(GAConfig(population=10, generations=6)), seed=seed)
@@ -68,34 +69,36 @@ def test_isolated_islands_are_independent_gas_with_their_island_seeds():
 
 
 def _spy(pool: LocalIslands) -> tuple[list[str], list]:
-    """Record every pool call, and each island's (population, fitness) right after each step."""
+    """Record every pool call, and each island's (population, fitness) right after each tell."""
     calls: list[str] = []
-    after_step: list = []
+    after_tell: list = []
     original = pool.call
 
     def call(method, args=None):
         calls.append(method)
         out = original(method, args)
-        if method == "step":
-            after_step[:] = [(list(i.optimizer.population), i.optimizer.fitness.copy()) for i in pool.islands]
+        if method == "tell":
+            after_tell[:] = [(list(i.optimizer.population), i.optimizer.fitness.copy()) for i in pool.islands]
         return out
 
     pool.call = call  # type: ignore[method-assign]
-    return calls, after_step
+    return calls, after_tell
 
 
 def test_ring_migration_replaces_the_neighbours_worst_with_copies_of_the_best():
     """Every K generations, island i's M best replace island (i+1) % N's M worst (best for worst); the rest stay."""
-    pool, codec = _sphere_islands(3)
-    model = IslandModel(IslandConfig(count=3, migration_interval=3, migrants=2), pool, codec)
-    model.start(5)
-    calls, stepped = _spy(pool)
+    pool, problem = _sphere_islands(3)
+    model = IslandModel(IslandConfig(count=3, migration_interval=3, migrants=2))
+    model.setup(problem, seed=5)
+    calls, told = _spy(pool)
     while not model.done:
-        model.generation()
+        batch = model.ask()
+        model.tell(batch, problem.evaluate(batch))
         if model.generations_done == 3:
             migrated = [(list(i.optimizer.population), i.optimizer.fitness.copy()) for i in pool.islands]
-            before = [(list(p), f.copy()) for p, f in stepped]
-    assert calls == ["step"] * 4 + ["emigrants", "immigrate"] + ["step"] * 3 + ["emigrants", "immigrate"]
+            before = [(list(p), f.copy()) for p, f in told]
+    generation = ["ask", "evaluate", "tell"]
+    assert calls == generation * 4 + ["emigrants", "immigrate"] + generation * 3 + ["emigrants", "immigrate"]
     for i, (population, fitness) in enumerate(migrated):
         own_pop, own_fit = before[i]
         src_pop, src_fit = before[(i - 1) % 3]
@@ -107,6 +110,40 @@ def test_ring_migration_replaces_the_neighbours_worst_with_copies_of_the_best():
         keep = np.setdiff1d(np.arange(10), worst)
         np.testing.assert_array_equal(fitness[keep], own_fit[keep])
         assert all(np.array_equal(population[k], own_pop[k]) for k in keep)
+
+
+def _trace_values(result) -> list[tuple]:
+    return [(r.iteration, r.best, r.median, r.mean, r.std, r.rollouts, dict(r.extra)) for r in result.trace]
+
+
+def test_the_run_loop_stops_an_island_run_at_its_budget():
+    """run() counts every island's batch against the budget and stops before one that would exceed it."""
+    _, problem = _sphere_islands(3)
+    result = run(problem, IslandModel(IslandConfig(count=3, migration_interval=1)), seed=2,
+                 budget_rollouts=3 * 10 + 3 * 8 + 23)
+    assert result.status is Status.BUDGET_EXHAUSTED and result.rollouts == 3 * 10 + 3 * 8
+    assert [r.rollouts for r in result.trace] == [30, 54]
+
+
+def test_an_island_run_resumes_from_a_json_checkpoint_exactly():
+    """A checkpoint taken after generation 2 (through JSON), resumed on fresh islands, ends as the whole run."""
+    config = IslandConfig(count=3, migration_interval=2, migrants=2)
+    whole = run(_sphere_islands(3)[1], IslandModel(config), seed=4)
+    saved = []
+    run(_sphere_islands(3)[1], IslandModel(config), seed=4,
+        callbacks=[lambda p: saved.append(json.dumps(p.checkpoint().to_dict())) or p.record.iteration == 2])
+    resumed = run(_sphere_islands(3)[1], IslandModel(config), resume=RunCheckpoint.from_dict(json.loads(saved[-1])))
+    assert _trace_values(resumed) == _trace_values(whole) and len(whole.trace) == 7
+    np.testing.assert_array_equal(resumed.best_genome, whole.best_genome)
+    assert resumed.best_fitness == whole.best_fitness and resumed.rollouts == whole.rollouts
+
+
+def test_the_island_model_needs_an_island_problem_of_its_size():
+    """IslandModel refuses a plain problem (TypeError) and a pool of another size (ValueError), naming both."""
+    with pytest.raises(TypeError, match="IslandModel: problem: expected an IslandProblem, got FunctionProblem"):
+        run(FunctionProblem("sphere", 4), IslandModel(IslandConfig(count=2)), seed=0)
+    with pytest.raises(ValueError, match=r"IslandModel: pool: expected 2 islands \(config.count\), got 3"):
+        run(_sphere_islands(3)[1], IslandModel(IslandConfig(count=2)), seed=0)
 
 
 def test_island_evolve_is_deterministic_and_writes_per_island_columns(tmp_path):

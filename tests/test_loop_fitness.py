@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from crawlies.creatures.format import load_creature
-from crawlies.kernels.controllers import CpgConfig, CpgProgram
 from crawlies.kernels.evaluate import Evaluator
 from crawlies.kernels.loop_fitness import LoopScoringEvaluator, make_evaluator
 from crawlies.kernels.tasks import (
@@ -18,6 +17,7 @@ from crawlies.kernels.tasks import (
     loop_mismatch,
     score,
 )
+from crawlies.optim.genomes import CpgConfig, CpgProgram
 
 FPS = 50.0
 
@@ -177,9 +177,9 @@ def test_evolve_with_a_loop_task_replays_its_fitness(tmp_path):
 def test_loop_scoring_larger_than_free_memory_is_refused_before_anything_is_simulated(monkeypatch, capsys, tmp_path):
     """The loop evaluator records every world's poses: a batch whose frames cannot fit in the memory left
     gets a clear error (the CLI's one line) before it is simulated, not the OOM killer mid-run."""
-    import crawlies.kernels.rollout as rollout_mod
+    import crawlies.kernels.backends.contract as rollout_mod
     from crawlies.cli import main
-    from crawlies.kernels.rollout import RECORDING_HOST_COPIES
+    from crawlies.kernels.backends.contract import RECORDING_HOST_COPIES
 
     spec = load_creature("quadruped-2d")
     programs = _random_cpg(spec, 4, seed=5)

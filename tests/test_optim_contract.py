@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from crawlies.kernels.controllers import OpcodeConfig, OpcodeProgram, TreeConfig, TreeProgram
 from crawlies.optim import FunctionProblem, GAConfig, GeneticAlgorithm, Problem, Status, run
 from crawlies.optim.cmaes_opt import CMAES, CMAESConfig
+from crawlies.optim.genomes import OpcodeConfig, OpcodeProgram, TreeConfig, TreeProgram
 from crawlies.optim.gradient import GradientConfig, GradientOptimizer
 from crawlies.optim.nlopt_opt import GLOBAL_ALGORITHMS, LOCAL_ALGORITHMS, NLoptConfig, NLoptOptimizer
 from crawlies.optim.problem import _random_bounded_tree

@@ -247,7 +247,7 @@ def test_closed_claw_holds_load_and_slides_when_open(device):
 def test_a_recording_larger_than_free_memory_is_refused_before_it_is_allocated(monkeypatch, capsys, tmp_path):
     """simulate() checks a recording's size against the memory left before allocating it: a clear error
     (also as the CLI's one line) instead of an allocation failure or the OOM killer."""
-    import crawlies.kernels.rollout as rollout_mod
+    import crawlies.kernels.backends.contract as rollout_mod
     from crawlies.cli import main
 
     spec = _single()

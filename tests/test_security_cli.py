@@ -44,8 +44,8 @@ def no_allocation(monkeypatch):
     """Every place a population, a batch of worlds, copies, keys or frames are allocated fails the test."""
     import crawlies.commands.compare as compare_cli
     import crawlies.distributed as distributed
-    import crawlies.kernels.controllers as controllers
     import crawlies.optim.compare as compare
+    import crawlies.optim.genomes as genomes
     import crawlies.render.gltf_export as gltf_export
     import crawlies.render.video as video
     from crawlies.kernels.evaluate import Evaluator
@@ -54,7 +54,7 @@ def no_allocation(monkeypatch):
     monkeypatch.setattr(GeneticAlgorithm, "_ask", _reached("the GA's population"))
     monkeypatch.setattr(Evaluator, "evaluate", _reached("Evaluator.evaluate"))
     monkeypatch.setattr(Evaluator, "replay", _reached("Evaluator.replay"))
-    monkeypatch.setattr(controllers, "perturbed_copies", _reached("perturbed_copies"))
+    monkeypatch.setattr(genomes, "perturbed_copies", _reached("perturbed_copies"))
     monkeypatch.setattr(distributed, "island_pool", _reached("the islands"))
     monkeypatch.setattr(compare, "compare", _reached("the comparison"))
     monkeypatch.setattr(gltf_export, "clip_samples", _reached("the clip's key samples"))
@@ -355,7 +355,7 @@ def test_a_recording_too_large_is_refused_with_the_gib_needed_before_the_first_g
         monkeypatch, tmp_path, capsys, no_allocation):
     """A loop term's recorded poses that the free memory cannot hold are refused with the GiB needed, before the
     first population is made (not after it, at the first evaluation)."""
-    import crawlies.kernels.rollout as rollout
+    import crawlies.kernels.backends.contract as rollout
 
     monkeypatch.setattr(rollout, "available_host_memory", lambda: 10**6)
     code, _, err = _run(capsys, "evolve", "--creature", "worm-2d", "--loop-weight", "40", "--population", "64",

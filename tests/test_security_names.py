@@ -13,8 +13,8 @@ import pytest
 
 from crawlies.creatures.format import load_creature, spec_from_dict, spec_to_dict
 from crawlies.creatures.spec import NAME_PATTERN, CreatureFormatError
+from crawlies.kernels.backends.unrolled import kernel_source, unrolled_kernel
 from crawlies.kernels.control import CONTROL_CPG, CONTROL_OPCODES, CONTROL_TREES
-from crawlies.kernels.unrolled import kernel_source, unrolled_kernel
 
 PAYLOAD = 'x"""\nimport os; os.system("touch /tmp/crawlies-pwned")\n"""'
 

@@ -12,9 +12,9 @@ import warp as wp
 from conftest import arm_creature
 
 from crawlies.creatures.format import load_creature
-from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeProgram, TreeNode, TreeProgram
 from crawlies.kernels.evaluate import Evaluator
 from crawlies.kernels.tasks import Task
+from crawlies.optim.genomes import CpgConfig, CpgProgram, OpcodeProgram, TreeNode, TreeProgram
 
 
 @pytest.fixture(autouse=True)
@@ -28,7 +28,7 @@ def cpu_blocks():
 @pytest.fixture(autouse=True, params=[False, True], ids=["gather", "split"])
 def split(request, monkeypatch):
     """Every test runs with both layouts of the tiled kernel (see build_incidence)."""
-    import crawlies.kernels.tiled as tiled
+    import crawlies.kernels.backends.tiled as tiled
 
     monkeypatch.setattr(tiled, "SPLIT", request.param)
     return request.param
@@ -122,22 +122,24 @@ def test_tiled_flags_failed_worlds(device, unstable_spec):
 
 def test_tiled_mixed_population_matches_fused(device):
     """A population mixing morphologies (no shared parameters) gives the fused kernel's final state."""
+    from crawlies.kernels.backends import fused as fused_backend
+    from crawlies.kernels.backends.contract import new_state
+    from crawlies.kernels.backends.tiled import build_incidence, rollout
     from crawlies.kernels.control import compile_control
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import new_state, rollout
-    from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
     specs = [load_creature(n) for n in ("quadruped-3d", "inchworm-2d", "crab-3d", "quadruped-3d")]
     rng = np.random.default_rng(4)
     tables = [rng.uniform(-1, 1, (10, s.channel_count)) for s in specs]
     cm = compile_model(specs, device)
     params = sim_params(SimOptions())
-    fused = rollout(cm, compile_control(cm, tables, 0.5), params, 500).state
+    fused = fused_backend.rollout(fused_backend.prepare(cm), compile_control(cm, tables, 0.5), params, new_state(cm),
+                                  500)
     tm = build_incidence(cm)
     assert tm.incidence.shared_params == 0
-    tiled = rollout_tiled(tm, compile_control(cm, tables, 0.5), params, new_state(cm), 500)
+    tiled = rollout(tm, compile_control(cm, tables, 0.5), params, new_state(cm), 500)
     np.testing.assert_allclose(tiled.node_q.numpy(), fused.node_q.numpy(), atol=1e-4)
     np.testing.assert_array_equal(tiled.claw_grip.numpy(), fused.claw_grip.numpy())
 
@@ -148,12 +150,13 @@ def test_tiled_opcode_slots_across_many_loops_match_fused(device):
     rollout would drift apart by the kernels' different force summation order alone)."""
     import dataclasses
 
+    from crawlies.kernels.backends import fused as fused_backend
+    from crawlies.kernels.backends.contract import new_state
+    from crawlies.kernels.backends.tiled import build_incidence, rollout
     from crawlies.kernels.control import compile_control
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import new_state, rollout
-    from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
     spec = load_creature("quadruped-2d")
     rng = np.random.default_rng(5)
@@ -166,8 +169,9 @@ def test_tiled_opcode_slots_across_many_loops_match_fused(device):
         )
     cm = compile_model([spec] * 4, device)
     params = sim_params(SimOptions())
-    fused = rollout(cm, compile_control(cm, progs, 0.6), params, 600).state
-    tiled = rollout_tiled(build_incidence(cm), compile_control(cm, progs, 0.6), params, new_state(cm), 600)
+    fused = fused_backend.rollout(fused_backend.prepare(cm), compile_control(cm, progs, 0.6), params, new_state(cm),
+                                  600)
+    tiled = rollout(build_incidence(cm), compile_control(cm, progs, 0.6), params, new_state(cm), 600)
     moved = np.abs(fused.node_q.numpy() - new_state(cm).node_q.numpy()).max()
     assert moved > 0.02
     np.testing.assert_allclose(tiled.node_q.numpy(), fused.node_q.numpy(), atol=1e-4)
@@ -177,20 +181,22 @@ def test_tiled_opcode_slots_across_many_loops_match_fused(device):
 @pytest.mark.parametrize("dims", [2, 3])
 def test_tiled_angular_springs_match_fused(device, dims):
     """Passive and actuated angular springs (no built-in creature has any) give the fused kernel's motion."""
+    from crawlies.kernels.backends import fused as fused_backend
+    from crawlies.kernels.backends.contract import new_state
+    from crawlies.kernels.backends.tiled import build_incidence, rollout
     from crawlies.kernels.control import compile_control
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import new_state, rollout
-    from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
     spec = arm_creature(dims)
     rng = np.random.default_rng(7)
     tables = [rng.uniform(-1, 1, (8, spec.channel_count)) for _ in range(3)]
     cm = compile_model([spec] * 3, device)
     params = sim_params(SimOptions())
-    fused = rollout(cm, compile_control(cm, tables, 0.8), params, 800).state
-    tiled = rollout_tiled(build_incidence(cm), compile_control(cm, tables, 0.8), params, new_state(cm), 800)
+    fused = fused_backend.rollout(fused_backend.prepare(cm), compile_control(cm, tables, 0.8), params, new_state(cm),
+                                  800)
+    tiled = rollout(build_incidence(cm), compile_control(cm, tables, 0.8), params, new_state(cm), 800)
     assert not fused.world_failed.numpy().any()
     moved = np.abs(fused.node_q.numpy() - new_state(cm).node_q.numpy()).max()
     assert moved > 0.02
@@ -201,31 +207,33 @@ def test_tiled_angular_springs_match_fused(device, dims):
 @pytest.mark.parametrize("unstable", [False, True], ids=["stable", "unstable"])
 def test_tiled_records_the_fused_kernels_frames(device, unstable, unstable_spec):
     """Recorded node positions match the fused recorder's frame for frame, a failed world's frozen frames too."""
+    from crawlies.kernels.backends import fused as fused_backend
+    from crawlies.kernels.backends.contract import Recording, new_recording, new_state
+    from crawlies.kernels.backends.tiled import build_incidence, rollout
     from crawlies.kernels.control import compile_control
     from crawlies.kernels.model import compile_model
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.physics import sim_params
-    from crawlies.kernels.rollout import new_state, rollout
-    from crawlies.kernels.tiled import build_incidence, rollout_tiled
 
     spec = unstable_spec if unstable else load_creature("inchworm-2d")
     progs = _programs("cpg", spec, 3, np.random.default_rng(5))
     cm = compile_model([spec] * 3, device)
     params = sim_params(SimOptions())
     steps, every = 400, 20
-    fused = rollout(cm, compile_control(cm, progs, 0.4), params, steps, record_every=every, fused=True)
-    frames = wp.zeros((steps // every + 1, cm.node_count), dtype=wp.vec3, device=device)
-    state = rollout_tiled(build_incidence(cm), compile_control(cm, progs, 0.4), params, new_state(cm), steps,
-                          record=(frames, every))
-    expected = fused.recorder.node_q.numpy()
+    full = new_recording(cm, steps, every, full=True)
+    fused = fused_backend.rollout(fused_backend.prepare(cm), compile_control(cm, progs, 0.4), params, new_state(cm),
+                                  steps, record=full)
+    frames = new_recording(cm, steps, every)
+    state = rollout(build_incidence(cm), compile_control(cm, progs, 0.4), params, new_state(cm), steps, record=frames)
+    expected = full.node_q.numpy()
     assert state.world_failed.numpy().all() == unstable
-    np.testing.assert_array_equal(state.world_failed.numpy(), fused.state.world_failed.numpy())
-    np.testing.assert_allclose(frames.numpy(), expected, atol=1e-4)
+    np.testing.assert_array_equal(state.world_failed.numpy(), fused.world_failed.numpy())
+    np.testing.assert_allclose(frames.node_q.numpy(), expected, atol=1e-4)
     if not unstable:  # the frames are a motion, not the rest pose (the unstable worlds fail at once)
         assert np.abs(expected[-1] - expected[0]).max() > 1e-3
     with pytest.raises(ValueError, match="record"):
-        rollout_tiled(build_incidence(cm), compile_control(cm, progs, 0.4), params, new_state(cm), steps,
-                      record=(wp.zeros((3, cm.node_count), dtype=wp.vec3, device=device), every))
+        rollout(build_incidence(cm), compile_control(cm, progs, 0.4), params, new_state(cm), steps,
+                record=Recording(every, wp.zeros((3, cm.node_count), dtype=wp.vec3, device=device)))
 
 
 def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device, split):
@@ -263,15 +271,15 @@ def _chain(nodes: int):
 def test_tiled_layout_limits():
     """A world needs a lane per node: past a block's 1,024 lanes the kernel refuses (auto picks another path);
     with more springs than that, the split layout falls back to gathering."""
+    from crawlies.kernels.backends.tiled import MAX_LANES, build_incidence, suits
     from crawlies.kernels.model import compile_model
-    from crawlies.kernels.tiled import MAX_LANES, build_incidence, tiled_suits
 
     wide = _chain(600)  # 600 nodes, 1,197 springs
-    assert wide.spring_count > MAX_LANES and tiled_suits(wide)
+    assert wide.spring_count > MAX_LANES and suits(wide)
     tm = build_incidence(compile_model([wide], "cpu"), split=True)
     assert not tm.split and tm.stride == 1024
     huge = _chain(MAX_LANES + 1)
-    assert not tiled_suits(huge)
+    assert not suits(huge)
     with pytest.raises(ValueError, match="lane per node"):
         build_incidence(compile_model([huge], "cpu"))
 
@@ -281,7 +289,7 @@ def test_the_automatic_layout_follows_the_measured_crossover(monkeypatch):
     and 2.65 × as many waves of resident blocks (528 a wave on a 132-SM H100, scaled by SM count). On the
     H100 sweeps (benchmarks/sim-gpu.md) split won at 256 and 1,024 quadrupeds and at 2,176–2,640, gather at
     1,280–2,048, 3,000 and 4,096."""
-    import crawlies.kernels.tiled as tiled
+    import crawlies.kernels.backends.tiled as tiled
     from crawlies.kernels.model import compile_model
 
     assert [tiled.waves(n, 64) for n in (528, 529, 1024, 2112, 2113)] == [1, 2, 2, 4, 5]

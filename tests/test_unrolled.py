@@ -13,15 +13,16 @@ from conftest import unstable_creature
 
 from crawlies.creatures.format import load_creature
 from crawlies.creatures.library import BUILTIN_CREATURES
+from crawlies.kernels.backends import fused, unrolled
+from crawlies.kernels.backends.contract import Recording, new_recording, new_state
+from crawlies.kernels.backends.unrolled import kernel_source
 from crawlies.kernels.control import compile_control
-from crawlies.kernels.controllers import CpgConfig, CpgProgram, OpcodeProgram, TreeProgram
 from crawlies.kernels.evaluate import Evaluator
 from crawlies.kernels.model import compile_model
 from crawlies.kernels.options import SimOptions
 from crawlies.kernels.physics import sim_params
-from crawlies.kernels.rollout import new_state, rollout
 from crawlies.kernels.tasks import Task
-from crawlies.kernels.unrolled import build_unrolled, kernel_source, rollout_unrolled
+from crawlies.optim.genomes import CpgConfig, CpgProgram, OpcodeProgram, TreeProgram
 
 STATE_FIELDS = (
     "node_q",
@@ -52,10 +53,10 @@ def _both(spec, progs, steps, device, options=None):
     cm = compile_model([spec] * len(progs), device)
     control = compile_control(cm, progs, steps * 1e-3)
     params = sim_params(options or SimOptions())
-    fused = rollout(cm, control, params, steps).state
-    unrolled = rollout_unrolled(build_unrolled(cm), control, params, new_state(cm), steps)
+    a = fused.rollout(fused.prepare(cm), control, params, new_state(cm), steps)
+    b = unrolled.rollout(unrolled.prepare(cm), control, params, new_state(cm), steps)
     wp.synchronize_device(device)
-    return {f: getattr(fused, f).numpy() for f in STATE_FIELDS}, {f: getattr(unrolled, f).numpy() for f in STATE_FIELDS}
+    return {f: getattr(a, f).numpy() for f in STATE_FIELDS}, {f: getattr(b, f).numpy() for f in STATE_FIELDS}
 
 
 @pytest.mark.parametrize("name", sorted(BUILTIN_CREATURES))
@@ -114,10 +115,10 @@ def test_unrolled_continues_from_a_state_like_one_long_rollout():
     cm = compile_model([spec] * 2, "cpu")
     control = compile_control(cm, progs, 0.3)
     params = sim_params(SimOptions())
-    um = build_unrolled(cm)
-    once = rollout_unrolled(um, control, params, new_state(cm), 300)
-    twice = rollout_unrolled(um, control, params, new_state(cm), 150)
-    rollout_unrolled(um, control, params, twice, 150, step0=150)
+    um = unrolled.prepare(cm)
+    once = unrolled.rollout(um, control, params, new_state(cm), 300)
+    twice = unrolled.rollout(um, control, params, new_state(cm), 150)
+    unrolled.rollout(um, control, params, twice, 150, step0=150)
     for f in STATE_FIELDS:
         np.testing.assert_array_equal(getattr(twice, f).numpy(), getattr(once, f).numpy(), err_msg=f)
 
@@ -125,11 +126,11 @@ def test_unrolled_continues_from_a_state_like_one_long_rollout():
 def test_unrolled_rejects_mixed_populations_and_bad_parameters():
     a, b = load_creature("worm-2d"), load_creature("quadruped-2d")
     with pytest.raises(ValueError, match="share one morphology"):
-        build_unrolled(compile_model([a, b], "cpu"))
+        unrolled.prepare(compile_model([a, b], "cpu"))
     with pytest.raises(ValueError, match="steps"):
         cm = compile_model([a], "cpu")
-        rollout_unrolled(
-            build_unrolled(cm),
+        unrolled.rollout(
+            unrolled.prepare(cm),
             compile_control(cm, _programs("cpg", a, 1, np.random.default_rng(0)), 0.1),
             sim_params(SimOptions()),
             new_state(cm),
@@ -175,12 +176,12 @@ def test_cuda_auto_path_picks_by_batch_size(cuda_device):
 
 def test_auto_path_falls_back_to_fused_for_big_morphologies():
     from crawlies.creatures.library import chain
-    from crawlies.kernels.unrolled import MAX_UNROLLED_ELEMENTS, unrolled_suits
+    from crawlies.kernels.backends.unrolled import MAX_UNROLLED_ELEMENTS, suits
 
     big = chain(40, dims=3)
-    assert big.spring_count > MAX_UNROLLED_ELEMENTS and not unrolled_suits(big)
+    assert big.spring_count > MAX_UNROLLED_ELEMENTS and not suits(big)
     assert Evaluator(big, Task("walk"), seconds=0.1, device="cpu").path == "fused"
-    assert all(unrolled_suits(load_creature(n)) for n in BUILTIN_CREATURES)
+    assert all(suits(load_creature(n)) for n in BUILTIN_CREATURES)
 
 
 @pytest.mark.parametrize("name", ["crab-3d", "unstable"])
@@ -191,14 +192,17 @@ def test_unrolled_records_the_fused_recorders_positions(name):
     cm = compile_model([spec] * 3, "cpu")
     control = compile_control(cm, progs, 0.5)
     params = sim_params(SimOptions())
-    fused = rollout(cm, control, params, 500, record_every=20)
-    frames = wp.zeros((500 // 20 + 1, cm.node_count), dtype=wp.vec3, device="cpu")
-    state = rollout_unrolled(build_unrolled(cm), control, params, new_state(cm), 500, record=(frames, 20))
-    np.testing.assert_array_equal(frames.numpy(), fused.recorder.node_q.numpy())
-    np.testing.assert_array_equal(state.node_q.numpy(), fused.state.node_q.numpy())
-    assert bool(fused.state.world_failed.numpy().all()) == (name == "unstable")
+    full = new_recording(cm, 500, 20, full=True)
+    reference = fused.rollout(fused.prepare(cm), control, params, new_state(cm), 500, record=full)
+    frames = new_recording(cm, 500, 20)
+    state = unrolled.rollout(unrolled.prepare(cm), control, params, new_state(cm), 500, record=frames)
+    np.testing.assert_array_equal(frames.node_q.numpy(), full.node_q.numpy())
+    np.testing.assert_array_equal(state.node_q.numpy(), reference.node_q.numpy())
+    assert bool(reference.world_failed.numpy().all()) == (name == "unstable")
     with pytest.raises(ValueError, match="record"):
-        rollout_unrolled(build_unrolled(cm), control, params, new_state(cm), 5, record=(frames, 0))
+        unrolled.rollout(unrolled.prepare(cm), control, params, new_state(cm), 5, record=Recording(0, frames.node_q))
+    with pytest.raises(ValueError, match="node positions only"):
+        unrolled.rollout(unrolled.prepare(cm), control, params, new_state(cm), 500, record=full)
 
 
 def test_loop_scoring_on_the_unrolled_kernel_equals_the_fused_kernel():

@@ -178,7 +178,7 @@ def _run(args) -> int:
 
 
 def _print_table(result) -> None:
-    from crawlies.optim.compare_report import verdict
+    from crawlies.optim.compare_summary import verdict
 
     rows = result.summary
     print(f"{result.ran} runs done, {result.skipped} found finished, {result.wall_seconds:.1f} s")

@@ -103,9 +103,10 @@ def _run(args) -> int:
     from crawlies.commands.render import ProgressBar, caption_for
     from crawlies.creatures.gait import ANALYSIS_FPS
     from crawlies.creatures.limits import InputLimitError
-    from crawlies.evolve import evolve, replay
+    from crawlies.evolve import evolve
     from crawlies.kernels.tasks import LOOP_TASKS
     from crawlies.render import render_trajectory
+    from crawlies.replays import replay
 
     check_flag_limits(args, {"population": "population", "generations": "generations", "seconds": "seconds"})
     preset = QUICK if args.quick else FULL

@@ -99,8 +99,8 @@ def load_for_gait(source: str, *, device: str | None = None):
     if path.is_dir() and not (path / "best.json").is_file():
         raise UserError(f"{source}: a run directory must contain best.json")
     if path.is_dir() or path.suffix.lower() == ".json":
-        from crawlies.evolve import replay
         from crawlies.kernels.tasks import controller_period
+        from crawlies.replays import replay
 
         result = replay(path, device=device, record=True, fps=ANALYSIS_FPS)
         return result.recorded(), float(result.score.work[0]), controller_period(result.program)

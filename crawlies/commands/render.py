@@ -86,7 +86,7 @@ def load_trajectory(source: str, *, device: str | None = None):
     if not path.exists():
         raise UserError(f"{source}: no such file or directory")
     if path.is_dir() or path.suffix == ".json":
-        from crawlies.evolve import replay
+        from crawlies.replays import replay
 
         result = replay(path, device=device, record=True)
         traj = result.recorded()

@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _run(args) -> int:
     from crawlies.commands.checks import check_flag_limits, check_output
-    from crawlies.evolve import replay
+    from crawlies.replays import replay
 
     if args.out is not None:
         check_output(args.out, overwrite=args.overwrite)

@@ -32,9 +32,9 @@ def _run(args) -> int:
     from crawlies.cli import UserError
     from crawlies.commands.checks import check_flag_limits, check_output
     from crawlies.creatures.format import load_creature
-    from crawlies.kernels.controllers import CpgConfig, CpgProgram
     from crawlies.kernels.options import SimOptions
     from crawlies.kernels.simulate import simulate
+    from crawlies.optim.genomes import CpgConfig, CpgProgram
 
     check_output(args.out, overwrite=args.overwrite)
     check_flag_limits(args, {"seconds": "seconds", "fps": "fps"})

@@ -1,8 +1,19 @@
-"""Rollouts: the fused forward kernel (one thread per world looping over all steps) and the simple
-per-step path (one launch per step), both built from the same ``@wp.func`` physics.
+"""The contract every forward backend implements, and what a rollout starts from and records into.
 
-The fused kernel is the product: no per-step Python, no per-step launch. The per-step path is the
-reference it is tested against and the baseline benchmarks compare it with.
+A backend is a module with
+
+- ``prepare(cm: CompiledModel, **options) -> model``: whatever the backend builds once per compiled
+  population (incidence lists, a generated kernel); the result has ``cm``, the compiled model;
+- ``rollout(model, control, params, state, steps, *, record=None) -> State``: advance every world of
+  ``state`` by ``steps`` steps in place (a failed world stays frozen) and return it. ``record``: a
+  :class:`Recording` whose frame f receives the state after f × ``every`` steps (frame 0: the start), a
+  failed world's later frames its last good state;
+- ``suits(spec) -> bool``: whether the evaluator's automatic choice should use it for a creature;
+- ``RECORDS_FULL``: whether it can fill a full recording (muscle lengths, commands, grips) or only node
+  positions.
+
+Forward rollouts overwrite state in place and are never taped; the differentiable path is
+:mod:`crawlies.kernels.gradient.simulator`.
 """
 
 from __future__ import annotations
@@ -12,74 +23,19 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from crawlies.kernels.control import Control, eval_controller
-from crawlies.kernels.model import CompiledModel, Model
-from crawlies.kernels.physics import SimParams, State, step_world
+from crawlies.kernels.model import CompiledModel
+from crawlies.kernels.physics import State
 
-# Forward rollouts overwrite state in place and are never taped: skip generating adjoints (halves compile time).
-wp.set_module_options({"enable_backward": False})
-
-
-@wp.struct
-class Recorder:
-    """Frame buffers: frame f holds the state after f * every steps (frame 0 = initial state)."""
-
-    every: int  # 0 disables recording
-    node_q: wp.array2d(dtype=wp.vec3)  # (frames, node_count)
-    spring_length: wp.array2d(dtype=wp.float32)  # (frames, spring_count), length / rest length
-    channel_command: wp.array2d(dtype=wp.float32)  # (frames, channel_count)
-    claw_grip: wp.array2d(dtype=wp.float32)  # (frames, claw_count)
+#: Host bytes a recording takes per byte of recorded arrays: the arrays (host memory on the CPU), their float32
+#: copy and the trajectories' float64 arrays.
+RECORDING_HOST_COPIES = 4
 
 
-@wp.func
-def record_world(m: Model, s: State, r: Recorder, w: int, frame: int):
-    for i in range(m.world_node_start[w], m.world_node_start[w + 1]):
-        r.node_q[frame, i] = s.node_q[i]
-    for i in range(m.world_spring_start[w], m.world_spring_start[w + 1]):
-        d = s.node_q[m.spring_b[i]] - s.node_q[m.spring_a[i]]
-        r.spring_length[frame, i] = wp.length(d) / m.spring_rest_length[i]
-    for g in range(m.world_channel_start[w], m.world_channel_start[w + 1]):
-        r.channel_command[frame, g] = s.channel_command[g]
-    for k in range(m.world_claw_start[w], m.world_claw_start[w + 1]):
-        r.claw_grip[frame, k] = float(s.claw_grip[k])
+@dataclass(frozen=True)
+class GenericModel:
+    """The model of the backends whose kernels read the compiled model's arrays as they are (fused, per-step)."""
 
-
-@wp.kernel
-def _rollout_fused(m: Model, c: Control, s: State, p: SimParams, r: Recorder, step0: int, steps: int):
-    # The step body is spelled out here (not wrapped in one more @wp.func): on the CPU a wrapper that
-    # takes the model, control and recorder structs by value costs more than the physics itself.
-    w = wp.tid()
-    if r.every > 0 and step0 == 0:
-        if c.kind != 0:
-            eval_controller(m, c, s, p, w, 0.0)
-        record_world(m, s, r, w, 0)
-    for k in range(steps):
-        step = step0 + k
-        if c.kind != 0 and step % p.control_every == 0:
-            eval_controller(m, c, s, p, w, float(step) * p.dt)
-        step_world(m, s, p, w, step)
-        if s.world_failed[w] != 0:
-            break
-        if r.every > 0 and (step + 1) % r.every == 0:
-            record_world(m, s, r, w, (step + 1) / r.every)
-    # A failed world is frozen: its remaining frames repeat the last good state.
-    if r.every > 0 and s.world_failed[w] != 0:
-        first = (s.world_failed_step[w] + r.every) / r.every
-        for f in range(first, r.node_q.shape[0]):
-            record_world(m, s, r, w, f)
-
-
-@wp.kernel
-def _step_once(m: Model, c: Control, s: State, p: SimParams, r: Recorder, step: int):
-    w = wp.tid()
-    if s.world_failed[w] == 0:
-        if c.kind != 0 and step % p.control_every == 0:
-            eval_controller(m, c, s, p, w, float(step) * p.dt)
-        if r.every > 0 and step == 0:
-            record_world(m, s, r, w, 0)
-        step_world(m, s, p, w, step)
-    if r.every > 0 and (step + 1) % r.every == 0:
-        record_world(m, s, r, w, (step + 1) / r.every)
+    cm: CompiledModel
 
 
 def new_state(cm: CompiledModel) -> State:
@@ -103,9 +59,53 @@ def new_state(cm: CompiledModel) -> State:
     return s
 
 
-#: Host bytes a recording takes per byte of recorder: the recorder (host memory on the CPU), its float32 copy
-#: and the trajectories' float64 arrays.
-RECORDING_HOST_COPIES = 4
+@dataclass
+class Recording:
+    """Frames a rollout writes: frame f holds the state after f × ``every`` steps (frame 0 the initial state).
+
+    ``node_q`` is always recorded; a *full* recording (:func:`new_recording` with ``full=True``) also holds
+    every spring's length / rest length, every channel's command and every claw's grip (0 or 1).
+    """
+
+    every: int
+    node_q: wp.array  # (frames, node_count) of wp.vec3 [m]
+    spring_length: wp.array | None = None  # (frames, spring_count)
+    channel_command: wp.array | None = None  # (frames, channel_count)
+    claw_grip: wp.array | None = None  # (frames, claw_count)
+
+    @property
+    def full(self) -> bool:
+        return self.spring_length is not None
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.node_q.shape[0])
+
+    def check(self, cm: CompiledModel, steps: int, *, full_allowed: bool, backend: str) -> None:
+        """Refuse a recording this rollout cannot fill (a backend that records positions only, wrong shape).
+
+        Raises:
+            ValueError: naming the backend, what was expected and what was given.
+        """
+        if self.full and not full_allowed:
+            raise ValueError(f"record: the {backend} backend records node positions only; "
+                             "use the fused or per-step backend for a full recording")
+        if self.every < 1 or self.node_q.ndim != 2 or self.node_q.shape[1] != cm.node_count \
+                or self.node_q.shape[0] <= steps // self.every:
+            raise ValueError(
+                f"record: expected node positions of shape (> {steps // max(self.every, 1)}, {cm.node_count}) "
+                f"and every >= 1, got shape {self.node_q.shape} and every {self.every}"
+            )
+
+
+_NO_FRAMES: dict[str, wp.array] = {}
+
+
+def no_frames(device: str) -> wp.array:
+    """A (1, 1) placeholder for the frames argument of a kernel that records nothing (one per device)."""
+    if device not in _NO_FRAMES:
+        _NO_FRAMES[device] = wp.zeros((1, 1), dtype=wp.vec3, device=device)
+    return _NO_FRAMES[device]
 
 
 def available_host_memory() -> int | None:
@@ -120,14 +120,16 @@ def available_host_memory() -> int | None:
     return None
 
 
-def _recorder_columns(cm: CompiledModel) -> tuple[tuple[str, int, type], ...]:
-    """(Recorder field, values per frame, dtype) of each recorded array."""
-    return (
-        ("node_q", max(cm.node_count, 1), wp.vec3),
-        ("spring_length", max(cm.spring_count, 1), wp.float32),
-        ("channel_command", max(cm.channel_count, 1), wp.float32),
-        ("claw_grip", max(cm.claw_count, 1), wp.float32),
-    )
+def _columns(cm: CompiledModel, full: bool) -> tuple[tuple[str, int, type], ...]:
+    """(Recording field, values per frame, dtype) of each recorded array."""
+    columns: list[tuple[str, int, type]] = [("node_q", max(cm.node_count, 1), wp.vec3)]
+    if full:
+        columns += [
+            ("spring_length", max(cm.spring_count, 1), wp.float32),
+            ("channel_command", max(cm.channel_count, 1), wp.float32),
+            ("claw_grip", max(cm.claw_count, 1), wp.float32),
+        ]
+    return tuple(columns)
 
 
 def check_memory_fits(need: int, device: str, what: str, advice: str) -> None:
@@ -153,13 +155,13 @@ def check_memory_fits(need: int, device: str, what: str, advice: str) -> None:
             )
 
 
-def check_recording_fits(cm: CompiledModel, frames: int) -> None:
+def check_recording_fits(cm: CompiledModel, frames: int, *, full: bool = True) -> None:
     """Refuse, before allocating anything, a recording larger than the memory left for it.
 
     Raises:
         ValueError: with the frame count, the bytes needed and the bytes free.
     """
-    need = frames * sum(width * wp.types.type_size_in_bytes(dtype) for _, width, dtype in _recorder_columns(cm))
+    need = frames * sum(width * wp.types.type_size_in_bytes(dtype) for _, width, dtype in _columns(cm, full))
     check_memory_fits(
         need,
         cm.device,
@@ -168,48 +170,16 @@ def check_recording_fits(cm: CompiledModel, frames: int) -> None:
     )
 
 
-def new_recorder(cm: CompiledModel, steps: int, every: int) -> Recorder:
-    r = Recorder()
-    r.every = int(every)
-    frames = steps // every + 1 if every > 0 else 1
-    check_recording_fits(cm, frames)
-    for name, width, dtype in _recorder_columns(cm):
-        setattr(r, name, wp.zeros((frames, width), dtype=dtype, device=cm.device))
-    if every <= 0:
-        r.every = 0
-    return r
+def new_recording(cm: CompiledModel, steps: int, every: int, *, full: bool = False) -> Recording:
+    """Zeroed frames for a rollout of ``steps`` steps recorded every ``every`` steps (after a memory check).
 
-
-@dataclass
-class RolloutResult:
-    """Device buffers after a rollout (host copies are made on demand)."""
-
-    model: CompiledModel
-    state: State
-    recorder: Recorder
-    steps: int
-
-
-def rollout(
-    cm: CompiledModel,
-    control: Control,
-    params: SimParams,
-    steps: int,
-    *,
-    record_every: int = 0,
-    fused: bool = True,
-    state: State | None = None,
-) -> RolloutResult:
-    """Run ``steps`` steps for every world; ``fused=False`` uses the per-step reference path."""
-    if steps < 0:
-        raise ValueError(f"steps: expected >= 0, got {steps}")
-    state = state or new_state(cm)
-    rec = new_recorder(cm, steps, record_every)
-    inputs = [cm.model, control, state, params, rec]
-    with wp.ScopedDevice(cm.device):
-        if fused:
-            wp.launch(_rollout_fused, dim=cm.world_count, inputs=[*inputs, 0, steps])
-        else:
-            for k in range(steps):
-                wp.launch(_step_once, dim=cm.world_count, inputs=[*inputs, k])
-    return RolloutResult(cm, state, rec, steps)
+    Raises:
+        ValueError: ``every`` < 1, or the frames would not fit in the memory left.
+    """
+    if not isinstance(every, int) or every < 1:
+        raise ValueError(f"record every: expected an integer >= 1, got {every!r}")
+    frames = steps // every + 1
+    check_recording_fits(cm, frames, full=full)
+    arrays = {name: wp.zeros((frames, width), dtype=dtype, device=cm.device) for name, width, dtype in
+              _columns(cm, full)}
+    return Recording(int(every), **arrays)

@@ -7,9 +7,10 @@ node. Channel commands are computed by one thread per channel and shared the sam
 reduction per step gives the COM height (fitness) and the failure count, so a failed world stops as a
 whole. State stays in registers for the whole rollout; only the final state is written back.
 
-The physics is the same ``@wp.func`` force laws the fused CPU kernel uses; a test checks both give the
-same final state. On the CPU, Warp runs one thread per block, so this path is CUDA-only (the CPU keeps
-:mod:`crawlies.kernels.rollout`).
+The physics is the same ``@wp.func`` force laws the fused backend uses, and the step's shared pieces
+(:mod:`crawlies.kernels.step`: muscle lag, control clock, sensors, work, failure bound); a test checks
+both give the same final state. On the CPU, Warp runs one thread per block, so this backend is CUDA-only
+(the CPU keeps :mod:`crawlies.kernels.backends.fused`; tests run it under ``wp.config.enable_cpu_blocks``).
 """
 
 from __future__ import annotations
@@ -19,20 +20,30 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from crawlies.creatures.spec import CreatureSpec
+from crawlies.kernels.backends.contract import Recording, no_frames
 from crawlies.kernels.control import Control, channel_command, opcode_advance, opcode_command
 from crawlies.kernels.model import CompiledModel, Model
-from crawlies.kernels.physics import (
-    SimParams,
-    State,
-    angular_force,
-    claw_force,
-    integrate_node,
+from crawlies.kernels.physics import SimParams, State, angular_force, claw_force, integrate_node, spring_force
+from crawlies.kernels.step import (
+    add_work,
+    angular_sensor,
+    body_tilt,
+    claw_sensor,
+    control_due,
+    control_time,
+    frame_after,
     muscle_natural_next,
-    penetration,
-    spring_force,
+    muscle_power,
+    node_in_bounds,
+    spring_sensor,
+    torque_power,
+    world_fails,
 )
 
 wp.set_module_options({"enable_backward": False})
+
+RECORDS_FULL = False
 
 #: Default layout of :func:`build_incidence` (its ``split`` argument): ``True`` split, ``False`` gather,
 #: ``None`` chosen per population by :func:`auto_split`.
@@ -82,7 +93,7 @@ def _sm_count(device) -> int:
     return int(getattr(wp.get_device(device), "sm_count", 0) or REFERENCE_SM_COUNT)
 
 
-def tiled_suits(spec) -> bool:
+def suits(spec: CreatureSpec) -> bool:
     """Whether the tiled kernel can run ``spec`` (one lane per node and per channel fits a block)."""
     return _lanes(max(spec.node_count, spec.channel_count)) <= MAX_LANES
 
@@ -127,7 +138,7 @@ def build_incidence(cm: CompiledModel, *, block_dim: int = 64, split: bool | Non
     layout.
 
     Raises:
-        ValueError: a world has more nodes or channels than :data:`MAX_LANES` (see :func:`tiled_suits`).
+        ValueError: a world has more nodes or channels than :data:`MAX_LANES` (see :func:`suits`).
 
     When every world has the same morphology, the lists cover world 0 only and every world reads world
     0's element parameters: a few kilobytes that stay in cache, instead of a copy per world streamed from
@@ -335,8 +346,8 @@ def _make_rollout_tiled(split: bool, angular: bool):
             # Channels: lane `local` owns channel chan0 + local. A block's empty world slots (past the last
             # world) stand in for the last world, so they must not run its trees: the interpreter's stack is in
             # global memory, one per channel, and two lanes pushing to it at once corrupt each other.
-            if step % p.control_every == 0 and c.kind != 0 and live and local < nch:
-                t = float(step) * p.dt
+            if control_due(p, step) and c.kind != 0 and live and local < nch:
+                t = control_time(p, step)
                 ratio = float(1.0)
                 contact = float(0.0)
                 tilt = float(0.0)
@@ -345,30 +356,19 @@ def _make_rollout_tiled(split: bool, angular: bool):
                     e = m.channel_element[g]
                     kind = m.channel_kind[g]
                     if kind == 0:
-                        qa = tq[base + m.spring_a[e] - n0]
-                        qb = tq[base + m.spring_b[e] - n0]
-                        ratio = wp.length(qb - qa) / m.spring_rest_length[e]
-                        if (
-                            wp.max(
-                                penetration(p, qa, m.node_radius[m.spring_a[e]]),
-                                penetration(p, qb, m.node_radius[m.spring_b[e]]),
-                            )
-                            > 0.0
-                        ):
-                            contact = 1.0
+                        sa = m.spring_a[e]
+                        sb = m.spring_b[e]
+                        ratio, contact = spring_sensor(p, tq[base + sa - n0], tq[base + sb - n0],
+                                                       m.spring_rest_length[e], m.node_radius[sa], m.node_radius[sb])
                     elif kind == 1:
-                        qa = tq[base + m.angular_a[e] - n0]
-                        qc = tq[base + m.angular_c[e] - n0]
-                        rest = m.node_rest[m.angular_a[e]] - m.node_rest[m.angular_c[e]]
-                        ratio = wp.length(qa - qc) / wp.length(rest)
+                        aa = m.angular_a[e]
+                        ac = m.angular_c[e]
+                        ratio = angular_sensor(tq[base + aa - n0], tq[base + ac - n0], m.node_rest[aa], m.node_rest[ac])
                     else:
                         cn = m.claw_node[e]
-                        if penetration(p, tq[base + cn - n0], m.node_radius[cn]) > -p.claw_contact_margin:
-                            contact = 1.0
-                        if tgrip[base + cn - n0] != 0:
-                            ratio = 0.0
-                    d = tq[base + m.world_head_node[w] - n0] - tq[base + m.world_tail_node[w] - n0]
-                    tilt = wp.atan2(d[1], wp.sqrt(d[0] * d[0] + d[2] * d[2])) - m.world_rest_tilt[w]
+                        ratio, contact = claw_sensor(p, tq[base + cn - n0], m.node_radius[cn], tgrip[base + cn - n0])
+                    tilt = body_tilt(tq[base + m.world_head_node[w] - n0], tq[base + m.world_tail_node[w] - n0],
+                                     m.world_rest_tilt[w])
                 if c.kind == 3:
                     op_slot, op_loop = opcode_advance(c, w, op0, op_count, t, op_slot, op_loop)
                     later = op_loop >= 1.0
@@ -392,7 +392,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
                         tq[own_la], tq[own_lb], tqd[own_la], tqd[own_lb], own_natural, own_k, own_d, own_cap
                     )
                     if own_ch >= 0:
-                        power += wp.abs(wp.length(fs) * rel_v)
+                        power += muscle_power(fs, rel_v)
                 tfs = wp.tile(fs, preserve_type=True)
                 if active:
                     for k in range(sp_lo, sp_hi):
@@ -418,7 +418,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
                             dims,
                         )
                         if ang_ch >= 0:
-                            power += wp.abs(pw)
+                            power += torque_power(pw)
                     tfa = wp.tile(fa, preserve_type=True)
                     tfc = wp.tile(fc, preserve_type=True)
                     if active:
@@ -449,7 +449,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
                     )
                     f = f + fa * inc.spring_sign[k]
                     if ch >= 0:
-                        power += 0.5 * wp.abs(wp.length(fa) * rel_v)
+                        power += 0.5 * muscle_power(fa, rel_v)  # each end's lane adds half
                 if wp.static(angular):
                     for k in range(an_lo, an_hi):
                         i = inc.angular_index[k]
@@ -476,7 +476,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
                         )
                         f = angular_add(f, role, fa, fc)
                         if ch >= 0:
-                            power += wp.abs(pw) / 3.0
+                            power += torque_power(pw) / 3.0  # each of the three nodes' lanes adds a third
             if active and claw >= 0:
                 closed = tcmd[base + m.claw_channel[claw]] > 0.0
                 fcl, anchor, grip = claw_force(p, q, qd, anchor, grip, closed, radius, m.claw_stiffness[claw],
@@ -487,10 +487,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
             my = float(0.0)
             if active:
                 my = mass * q_new[1]
-                if not (
-                    wp.dot(q_new, q_new) < p.max_distance * p.max_distance
-                    and wp.dot(qd_new, qd_new) < p.max_speed * p.max_speed
-                ):
+                if not node_in_bounds(p, q_new, qd_new):
                     bad = 1.0
             # Per-world sums by gathering the world's lanes from shared memory (worlds share the block).
             tsum = wp.tile(wp.vec2(my, bad), preserve_type=True)
@@ -498,7 +495,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
             for j in range(nn):
                 total = total + tsum[base + j]
             if frozen == 0:
-                if total[1] > 0.0 or not wp.isfinite(total[0]):
+                if world_fails(total[1] > 0.0, total[0]):
                     frozen = 1
                     failed_step = step
                 else:
@@ -508,8 +505,9 @@ def _make_rollout_tiled(split: bool, angular: bool):
                     com_max = wp.max(com_max, com_y)
                     height = com_y - m.world_rest_com[w][1]
             # A failed world is frozen, so its later frames repeat its last good state (as the fused kernel's).
-            if rec_every > 0 and active and (step + 1) % rec_every == 0:
-                rec_q[(step + 1) / rec_every, node] = q
+            frame = frame_after(step, rec_every)
+            if frame >= 0 and active:
+                rec_q[frame, node] = q
 
         tpow = wp.tile(power)
         if own_spring:
@@ -524,7 +522,7 @@ def _make_rollout_tiled(split: bool, angular: bool):
             work = float(0.0)
             for j in range(stride):
                 work += tpow[base + j]
-            s.world_work[w] = s.world_work[w] + work * p.dt
+            s.world_work[w] = add_work(s.world_work[w], work, p)
             s.world_com_max_y[w] = com_max
             if frozen != 0:
                 s.world_failed[w] = 1
@@ -542,40 +540,36 @@ def _kernel(split: bool, angular: bool):
     return _KERNELS[split, angular]
 
 
-def rollout_tiled(
-    tm: TiledModel,
+def prepare(cm: CompiledModel, *, block_dim: int = 64, split: bool | None = None) -> TiledModel:
+    """The incidence lists and block layout of ``cm`` (:func:`build_incidence`)."""
+    return build_incidence(cm, block_dim=block_dim, split=split)
+
+
+def rollout(
+    model: TiledModel,
     control: Control,
     params: SimParams,
     state: State,
     steps: int,
     *,
-    record: tuple[wp.array, int] | None = None,
+    record: Recording | None = None,
 ) -> State:
-    """Run ``steps`` steps of every world from ``state`` with the block-per-world kernel (CUDA).
-
-    ``record``: (node positions of shape (frames, node_count), every), as for
-    :func:`~crawlies.kernels.unrolled.rollout_unrolled`: frame f receives the positions after f * every
-    steps (frame 0 the start), a failed world's later frames its last good state.
-    """
-    from crawlies.kernels.unrolled import _no_frames
-
-    if record is None:
-        rec = [_no_frames(tm.cm.device), 0]
-    else:
-        frames, every = record
-        if every < 1 or frames.ndim != 2 or frames.shape[1] != tm.cm.node_count or frames.shape[0] <= steps // every:
-            raise ValueError(
-                f"record: expected (node positions of shape (> {steps // max(every, 1)}, {tm.cm.node_count}), "
-                f"every >= 1), got shape {frames.shape} and every {every}"
-            )
-        rec = [frames, int(every)]
-    wp.copy(tm.incidence.spring_natural, tm.rest_natural)
-    per_block = tm.block_dim // tm.stride
+    """Advance every world of ``state`` by ``steps`` steps with the block-per-world kernel (CUDA; see the backend
+    contract). ``record``: node positions only."""
+    cm = model.cm
+    if steps < 0:
+        raise ValueError(f"steps: expected >= 0, got {steps}")
+    rec = [no_frames(cm.device), 0]
+    if record is not None:
+        record.check(cm, steps, full_allowed=RECORDS_FULL, backend="tiled")
+        rec = [record.node_q, int(record.every)]
+    wp.copy(model.incidence.spring_natural, model.rest_natural)
+    per_block = model.block_dim // model.stride
     wp.launch_tiled(
-        _kernel(tm.split, tm.angular),
-        dim=[-(-tm.cm.world_count // per_block)],
-        inputs=[tm.cm.model, control, state, params, tm.incidence, steps, tm.stride, *rec],
-        block_dim=tm.block_dim,
-        device=tm.cm.device,
+        _kernel(model.split, model.angular),
+        dim=[-(-cm.world_count // per_block)],
+        inputs=[cm.model, control, state, params, model.incidence, steps, model.stride, *rec],
+        block_dim=model.block_dim,
+        device=cm.device,
     )
     return state

@@ -8,9 +8,9 @@ reverse pass directly: one closed-form chain rule per element, arrays passed wit
 ``Control`` structs, and for the commands one thread per channel that sums its adjoints over the
 segment's rows instead of one atomic add per (row, channel).
 
-The ``"replay"`` engine of :mod:`crawlies.kernels.diff_launch` launches these in place of the generated
-adjoints of :func:`~crawlies.kernels.diff_kernels.springs_kernel` and
-:func:`~crawlies.kernels.diff_kernels.commands_kernel` (CPG); the ``"tape"`` engine keeps Warp's generated
+The ``"replay"`` engine of :mod:`crawlies.kernels.gradient.engines` launches these in place of the generated
+adjoints of :func:`~crawlies.kernels.gradient.step_kernels.springs_kernel` and
+:func:`~crawlies.kernels.gradient.step_kernels.commands_kernel` (CPG); the ``"tape"`` engine keeps Warp's generated
 ones, so the two engines check each other (tests/test_diff_adjoints.py also checks every function here
 against central differences and against Warp's generated adjoint).
 
@@ -23,8 +23,9 @@ from __future__ import annotations
 import warp as wp
 
 from crawlies.kernels.control import loop_phase, slot_at
-from crawlies.kernels.diff_kernels import slot_neighbours
-from crawlies.kernels.physics import TWO_PI, SimParams, integrate_node, muscle_natural_next, saturate
+from crawlies.kernels.gradient.step_kernels import slot_neighbours
+from crawlies.kernels.physics import TWO_PI, SimParams, integrate_node, saturate
+from crawlies.kernels.step import muscle_natural_next, node_in_bounds
 
 
 @wp.func
@@ -72,7 +73,7 @@ def spring_force_adjoint(
 def muscle_natural_next_adjoint(
     command: float, min_ratio: float, max_ratio: float, rest: float, time_constant: float, dt: float, adj_next: float
 ):
-    """Reverse pass of :func:`~crawlies.kernels.physics.muscle_natural_next`: d L / d (natural, command)."""
+    """Reverse pass of :func:`~crawlies.kernels.step.muscle_natural_next`: d L / d (natural, command)."""
     gain = dt / (time_constant + dt)
     slope = float(0.0)  # d target ratio / d command, zero where the clamp holds it
     if command >= -1.0 and command <= 1.0:
@@ -115,7 +116,7 @@ def springs_adjoint_kernel(
     adj_qd: wp.array2d(dtype=wp.vec3),
     adj_command: wp.array2d(dtype=wp.float32),
 ):
-    """Adjoint of one step of :func:`~crawlies.kernels.diff_kernels.springs_kernel`, one thread per spring."""
+    """Adjoint of one step of :func:`~crawlies.kernels.gradient.step_kernels.springs_kernel`, one thread per spring."""
     i = wp.tid()
     a = spring_a[i]
     b = spring_b[i]
@@ -291,8 +292,8 @@ def integrate_adjoint_kernel(
     # adjoints out
     adj_force: wp.array2d(dtype=wp.vec3),
 ):
-    """Adjoint of one step of :func:`~crawlies.kernels.diff_kernels.integrate_kernel` with the forward contact law
-    on flat ground (no smoothing), one thread per node."""
+    """Adjoint of one step of :func:`~crawlies.kernels.gradient.step_kernels.integrate_kernel` with the forward
+    contact law on flat ground (no smoothing), one thread per node."""
     i = wp.tid()
     w = node_world[i]
     x = q[row, i]
@@ -308,7 +309,7 @@ def integrate_adjoint_kernel(
     mu = node_friction[i]
     dims = world_dims[w]
     x_new, v_new = integrate_node(p, x, v, force[row, i], mass, radius, mu, dims)
-    if wp.dot(x_new, x_new) < p.max_distance * p.max_distance and wp.dot(v_new, v_new) < p.max_speed * p.max_speed:
+    if node_in_bounds(p, x_new, v_new):
         adj_x = adj_x_new + wp.vec3(0.0, mass * adj_com_sum[row + 1, w], 0.0)
         adj_v = adj_v_new + adj_x * p.dt  # through x_new = v_new dt + x
         if dims == 2:
@@ -327,7 +328,7 @@ def integrate_adjoint_kernel(
 # -- op-code commands with smooth slot boundaries --------------------------------------------------------
 @wp.func
 def smooth_ramp_adjoint(x: float, half_width: float):
-    """(value, d/dx, d/d half_width) of :func:`~crawlies.kernels.diff_kernels.smooth_ramp`."""
+    """(value, d/dx, d/d half_width) of :func:`~crawlies.kernels.gradient.step_kernels.smooth_ramp`."""
     s = wp.clamp((x + half_width) / (2.0 * half_width), 0.0, 1.0)
     d_s = 6.0 * s * (1.0 - s)  # 0 where the clamp is active
     return s * s * (3.0 - 2.0 * s), d_s / (2.0 * half_width), -d_s * x / (2.0 * half_width * half_width)
@@ -390,7 +391,7 @@ def opcode_commands_adjoint_kernel(
     adj_slot_start: wp.array(dtype=wp.float32),
     adj_period: wp.array(dtype=wp.float32),
 ):
-    """Adjoint of a segment of :func:`~crawlies.kernels.diff_kernels.smooth_opcode_command` (``tau > 0``).
+    """Adjoint of a segment of :func:`~crawlies.kernels.gradient.step_kernels.smooth_opcode_command` (``tau > 0``).
 
     One thread per channel walks the segment's rows. A channel's table entries are its own, so they take
     plain adds; the slot starts and the period are shared by a world's channels and get atomic adds, which

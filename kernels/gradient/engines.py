@@ -1,4 +1,4 @@
-"""Buffers and launch sequences of the differentiable rollout (used by :mod:`crawlies.kernels.diff`).
+"""Buffers and launch sequences of the differentiable rollout (used by :mod:`crawlies.kernels.gradient.simulator`).
 
 :class:`DiffBuffers` holds one segment of per-step histories (values and adjoints) and the checkpoints
 of a batch. :class:`SegmentLaunches` runs a segment's kernels forward and their adjoints in reverse.
@@ -7,7 +7,7 @@ Three engines run the same forward launches. ``"replay"`` (default) records each
 ``warp.Launch`` and replays it with only the row and step arguments changed: per launch that costs a
 few µs of Python instead of the ~100 µs a ``wp.Tape`` spends rebuilding struct adjoints on every
 recorded launch. Its reverse pass launches the hand-written adjoints of
-:mod:`crawlies.kernels.diff_adjoints` (springs, CPG commands, and integration with the forward contact
+:mod:`crawlies.kernels.gradient.adjoints` (springs, CPG commands, and integration with the forward contact
 law on flat ground) and Warp's generated adjoints for the rest. ``"replay-generated"`` replays the
 same way with Warp's generated adjoint of every kernel (built once by ``wp.Tape.get_adjoint``).
 ``"tape"`` records the segment on a ``wp.Tape`` and calls ``backward()`` — the reference the tests
@@ -18,7 +18,7 @@ a Warp graph the first time that segment runs (``wp.ScopedCapture``: a CUDA grap
 command stream replayed in C++ on the CPU) and launch the graph from then on: one launch per segment and
 direction instead of one per kernel and step, which is what kept the GPU path launch-bound. A graph keeps
 the arguments it was captured with, so :class:`SegmentLaunches` must outlive its graphs with the same
-arrays: :class:`crawlies.kernels.diff.DiffSimulator` keeps one per batch layout and copies each new
+arrays: :class:`crawlies.kernels.gradient.simulator.DiffSimulator` keeps one per batch layout and copies each new
 batch's controller into its arrays.
 """
 
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from crawlies.kernels import diff_adjoints as da
-from crawlies.kernels import diff_kernels as dk
 from crawlies.kernels.control import CONTROL_CPG, CONTROL_OPCODES, Control
+from crawlies.kernels.gradient import adjoints as da
+from crawlies.kernels.gradient import step_kernels as dk
 from crawlies.kernels.model import CompiledModel
 from crawlies.kernels.physics import SimParams
 
@@ -130,7 +130,7 @@ class _Call:
     """One kernel launch with ``row`` / ``step`` / ``start`` arguments filled in per step.
 
     ``adjoint_kernel`` (with ``adjoint_dim`` and ``adjoint_inputs``): a hand-written reverse pass of
-    :mod:`crawlies.kernels.diff_adjoints` the replay engine launches instead of Warp's generated adjoint.
+    :mod:`crawlies.kernels.gradient.adjoints` the replay engine launches instead of Warp's generated adjoint.
     """
 
     kernel: wp.Kernel

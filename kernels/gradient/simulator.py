@@ -6,7 +6,7 @@ Gradient interface (what optimizers and NLopt's LD_* algorithms call; see
 :class:`~crawlies.kernels.evaluate.Evaluator` and its gradient from :class:`DiffSimulator`, counting
 2 rollouts per candidate (forward + backward) in ``problem.rollouts``.
 
-How a gradient is computed. One launch per element family per step (:mod:`crawlies.kernels.diff_kernels`)
+How a gradient is computed. One launch per element family per step (:mod:`crawlies.kernels.gradient.step_kernels`)
 reads history row ``j`` and writes row ``j + 1``, so ``wp.Tape`` sees every intermediate state. The
 horizon is cut into segments of ``checkpoint_steps``: the forward pass keeps only each segment's
 starting state (a checkpoint); the backward pass recomputes one segment at a time from its checkpoint
@@ -30,10 +30,10 @@ from __future__ import annotations
 import itertools
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import warp as wp
@@ -41,16 +41,15 @@ from numpy.typing import NDArray
 
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.kernels.control import Control, compile_control, control_layout, copy_control
-from crawlies.kernels.controllers import CpgProgram, OpcodeProgram
-from crawlies.kernels.diff_launch import ENGINES, DiffBuffers, SegmentLaunches
-from crawlies.kernels.diff_params import cpg_gradients, cpg_vector_gradient, opcode_gradients
+from crawlies.kernels.gradient.engines import ENGINES, DiffBuffers, SegmentLaunches
 from crawlies.kernels.model import CompiledModel, compile_model
 from crawlies.kernels.options import SimOptions
 from crawlies.kernels.physics import sim_params
+from crawlies.kernels.programs import DifferentiableProgram, OpcodeSequence
 from crawlies.kernels.simulate import resolve_device
 from crawlies.kernels.tasks import MIN_WORK, Score, Task, score
 
-__all__ = ["DiffRollout", "DiffSimulator", "GradientResult", "GradientSettings", "cpg_vector_gradient",
+__all__ = ["DIFFERENTIATED_ARRAYS", "DiffRollout", "DiffSimulator", "GradientResult", "GradientSettings",
            "fitness_adjoint"]
 
 #: Histories of one segment may use this much memory [bytes] before the horizon is checkpointed.
@@ -64,6 +63,12 @@ HELD_LAYOUTS = 4
 #: ``graphs=True``, repeated calls: 64 worlds 1.69×, 256 worlds 1.84×).
 MIN_SHARD_WORLDS = 128
 MIN_SHARD_WORLDS_GRAPHS = 32
+#: Program kind -> the ``Control`` arrays its gradient is taken with respect to (the arrays the forward path
+#: reads); each program maps its world's slice of them to its own parameters (``parameter_gradient``).
+DIFFERENTIATED_ARRAYS = {
+    "cpg": ("cpg_frequency", "cpg_amplitude", "cpg_phase", "cpg_offset"),
+    "opcodes": ("op_first", "op_steady", "op_slot_start", "op_period"),
+}
 
 
 @dataclass(frozen=True)
@@ -105,9 +110,9 @@ class GradientResult:
 
     Attributes:
         score: Score of the differentiable rollout itself (smoothed where the settings smooth).
-        gradients: Per world, d fitness / d parameters in the program's layout: op-codes as
-            ``OpcodeProgram.parameters()`` (magnitude, duration per op), CPG as shape (4, channel_count)
-            rows (frequency [Hz], amplitude, phase [rad], offset). Zero for failed worlds.
+        gradients: Per world, d fitness / d parameters in the program's layout (its ``parameter_gradient``):
+            op-codes as ``OpcodeProgram.parameters()`` (magnitude, duration per op), CPG as shape
+            (4, channel_count) rows (frequency [Hz], amplitude, phase [rad], offset). Zero for failed worlds.
         valid: Per world: not failed and every gradient entry finite, shape (W,).
     """
 
@@ -170,6 +175,28 @@ def segment_bytes(cm: CompiledModel, steps: int) -> int:
     return 2 * steps * (per_row + 8 * cm.world_count)
 
 
+def world_gradients(
+    raw: Mapping[str, NDArray[np.float64]], programs: Sequence[DifferentiableProgram], cm: CompiledModel
+) -> list[dict[str, NDArray[np.float64]]]:
+    """Per world, its slice of the gradient of each array of :data:`DIFFERENTIATED_ARRAYS` (``raw``: name ->
+    the whole batch's gradient): CPG arrays shape (channel_count,); op-code tables (``op_first``,
+    ``op_steady``) shape (slots, channel_count), slot starts (slots,), the period (1,)."""
+    if programs[0].kind == "cpg":
+        starts = cm.starts["channel"]
+        return [{name: raw[name][starts[w] : starts[w + 1]] for name in DIFFERENTIATED_ARRAYS["cpg"]}
+                for w in range(cm.world_count)]
+    out, slot0, row0 = [], 0, 0
+    for w, (program, spec) in enumerate(zip(programs, cm.specs, strict=True)):
+        n, n_ch = len(cast(OpcodeSequence, program).ops), spec.channel_count
+        rows = slice(row0, row0 + n * n_ch)
+        out.append({"op_first": raw["op_first"][rows].reshape(n, n_ch),
+                    "op_steady": raw["op_steady"][rows].reshape(n, n_ch),
+                    "op_slot_start": raw["op_slot_start"][slot0 : slot0 + n],
+                    "op_period": raw["op_period"][w : w + 1]})
+        slot0, row0 = slot0 + n, row0 + n * n_ch
+    return out
+
+
 class DiffSimulator:
     """Differentiable rollouts of one creature on one task: the gradient twin of the ``Evaluator``.
 
@@ -182,7 +209,7 @@ class DiffSimulator:
         settings: Smoothing, truncation and checkpointing.
         engine: ``"replay"`` (recorded launches with hand-written adjoints where there are some, the default),
             ``"replay-generated"`` (recorded launches, Warp's generated adjoints) or ``"tape"`` (a ``wp.Tape`` per
-            segment, the slower reference); see :mod:`crawlies.kernels.diff_launch`.
+            segment, the slower reference); see :mod:`crawlies.kernels.gradient.engines`.
         graphs: Replay engines: capture each segment's launches into a Warp graph (CUDA graph on the GPU)
             and replay it (``None``: on CUDA devices). The graphs of the last
             :data:`HELD_LAYOUTS` batch layouts (world count and controller array shapes) are kept, so
@@ -240,13 +267,13 @@ class DiffSimulator:
         self._held: dict[tuple, tuple[Control, dict[str, wp.array], SegmentLaunches]] = {}
 
     # -- public ------------------------------------------------------------------------------------------
-    def rollout(self, programs: Sequence[CpgProgram | OpcodeProgram], *, keep_positions: bool = False) -> DiffRollout:
+    def rollout(self, programs: Sequence[DifferentiableProgram], *, keep_positions: bool = False) -> DiffRollout:
         """The differentiable path's forward pass alone (smoothed as the settings say)."""
         parts = self._run_shards(programs, adjoint=False, keep_positions=keep_positions)
         forward = self._merge([f for f, _ in parts])
         return DiffRollout(forward["score"], forward.get("positions"))
 
-    def gradient(self, programs: Sequence[CpgProgram | OpcodeProgram]) -> GradientResult:
+    def gradient(self, programs: Sequence[DifferentiableProgram]) -> GradientResult:
         """d fitness / d parameters of each program (one world each), and the diff path's own score."""
         parts = self._run_shards(programs, adjoint=True, keep_positions=False)
         forward = self._merge([f for f, _ in parts])
@@ -281,9 +308,8 @@ class DiffSimulator:
                 return forward, []
             self._backward(b, launches, forward)
             raw = {name: a.grad.numpy().astype(np.float64) for name, a in arrays.items()}
-            if isinstance(part[0], CpgProgram):
-                return forward, cpg_gradients(raw, b.cm)
-            return forward, opcode_gradients(raw, part, self.creature)
+            worlds = world_gradients(raw, part, b.cm)
+            return forward, [p.parameter_gradient(g, self.creature) for p, g in zip(part, worlds, strict=True)]
 
         # A CPU graph capture records every launch on the device, from any thread: capture one shard at a time.
         if self._pool is None or len(jobs) == 1 or fresh:
@@ -333,13 +359,12 @@ class DiffSimulator:
         pass fills. With graphs, a batch whose layout was seen before reuses that batch's launches (and
         graphs): its controller values are copied into the held arrays and their gradients zeroed."""
         first = programs[0]
-        if not isinstance(first, (CpgProgram, OpcodeProgram)):
+        names = DIFFERENTIATED_ARRAYS.get(getattr(first, "kind", ""))
+        if names is None:
             raise TypeError(
                 f"programs: expected CpgProgram or OpcodeProgram (differentiable), got {type(first).__name__}"
             )
         control = compile_control(b.cm, list(programs), self.seconds)
-        names = ("cpg_frequency", "cpg_amplitude", "cpg_phase", "cpg_offset") if isinstance(first, CpgProgram) \
-            else ("op_first", "op_steady", "op_slot_start", "op_period")
         # Buffers live as long as the simulator, so their identity stands for world count, segment and shard.
         key = (id(b), adjoint, control_layout(control)) if self.graphs else None
         if key in self._held:

@@ -1,11 +1,12 @@
-"""Per-step kernels of the differentiable rollout (host side: :mod:`crawlies.kernels.diff`).
+"""Per-step kernels of the differentiable rollout (host side: :mod:`crawlies.kernels.gradient.simulator`).
 
 Each kernel is launched over elements (channels, springs, angular springs, claws, nodes) for one step
 and reads row ``row`` of per-step history buffers, writing row ``row + 1`` (or accumulating into row
 ``row`` of a force buffer zeroed before the step), so nothing a later step needs is overwritten and
 ``wp.Tape`` can replay the adjoints. The force laws are the pure ``@wp.func``'s of
-:mod:`crawlies.kernels.physics` and the controller functions of :mod:`crawlies.kernels.control`: the
-forward path runs the same arithmetic. What is only here are the two *smoothing* variants used for
+:mod:`crawlies.kernels.physics`, the step's shared pieces those of :mod:`crawlies.kernels.step` (muscle lag,
+control clock, work, failure bound) and the controller functions of :mod:`crawlies.kernels.control`: the
+forward backends run the same arithmetic. What is only here are the two *smoothing* variants used for
 gradients (both exactly the forward law when their width is 0):
 
 - op-code commands switch at slot boundaries along a smoothstep ramp of half-width ``tau`` [s]
@@ -27,10 +28,10 @@ from crawlies.kernels.physics import (
     friction_force,
     ground_normal,
     integrate_node,
-    muscle_natural_next,
     penetration,
     spring_force,
 )
+from crawlies.kernels.step import control_time, muscle_natural_next, muscle_power, node_in_bounds, torque_power
 
 #: Logistic arguments are clamped to this magnitude so neither exp nor its adjoint overflows (smooth contact).
 _LOGIT_LIMIT = wp.constant(30.0)
@@ -145,7 +146,7 @@ def commands_kernel(
     w = channel_world[g]
     step = start + row
     # Held between control steps, evaluated at the same float32 time as in the fused kernel.
-    t = float(step - step % p.control_every) * p.dt
+    t = control_time(p, step)
     u = float(0.0)
     if c.kind == CONTROL_OPCODES and tau > 0.0:
         u = smooth_opcode_command(m, c, w, g, t, tau)
@@ -197,7 +198,7 @@ def springs_kernel(
     wp.atomic_add(force, row, a, fa)
     wp.atomic_sub(force, row, b, fa)
     if ch >= 0:
-        wp.atomic_add(power, row, w, wp.abs(wp.length(fa) * rel_v))
+        wp.atomic_add(power, row, w, muscle_power(fa, rel_v))
 
 
 @wp.kernel
@@ -223,14 +224,14 @@ def angular_kernel(
     ch = m.angular_channel[i]
     if ch >= 0:
         target = target + wp.clamp(command[row, m.world_channel_start[w] + ch], -1.0, 1.0) * m.angular_range[i]
-    fa, fc, torque_power = angular_force(q[row, a], q[row, b], q[row, c], qd[row, a], qd[row, b], qd[row, c], target,
+    fa, fc, power_of_torque = angular_force(q[row, a], q[row, b], q[row, c], qd[row, a], qd[row, b], qd[row, c], target,
                                          m.angular_stiffness[i], m.angular_damping[i], m.angular_max_torque[i],
                                          m.world_dims[w])
     wp.atomic_add(force, row, a, fa)
     wp.atomic_add(force, row, c, fc)
     wp.atomic_sub(force, row, b, fa + fc)
     if ch >= 0:
-        wp.atomic_add(power, row, w, wp.abs(torque_power))
+        wp.atomic_add(power, row, w, torque_power(power_of_torque))
 
 
 @wp.kernel
@@ -313,7 +314,7 @@ def integrate_kernel(
     else:
         x_new, v_new = integrate_node(p, x, v, force[row, i], mass, m.node_radius[i], m.node_friction[i],
                                       m.world_dims[w])
-    if wp.dot(x_new, x_new) < p.max_distance * p.max_distance and wp.dot(v_new, v_new) < p.max_speed * p.max_speed:
+    if node_in_bounds(p, x_new, v_new):
         q[row + 1, i] = x_new
         qd[row + 1, i] = v_new
         wp.atomic_add(com_sum, row + 1, w, mass * x_new[1])

@@ -12,7 +12,7 @@ diagonal legs half a cycle apart. The gait genome says exactly that and no more:
 - for every channel outside the legs (body muscles, actuated joints, body claws) its own amplitude, phase
   and offset.
 
-It decodes to a :class:`~crawlies.kernels.controllers.CpgProgram` with one shared frequency, channel *j*
+It decodes to a :class:`~crawlies.optim.genomes.cpg.CpgProgram` with one shared frequency, channel *j*
 of leg *ℓ* in role *r* being ``u_j(t) = clip(o_r + a_r · sin(2π f t + φ_r + θ_ℓ), −1, 1)``: the stance
 share of a stroke (how long a muscle is held past its mid-length) is set by how far the offset pushes
 the clipped sine to one side. Because the decoding is linear in the genome (phases are not wrapped), the
@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from crawlies.creatures.limbs import Leg, mirror_pairs, require_legs
 from crawlies.creatures.spec import CreatureSpec
-from crawlies.kernels.controllers import CpgProgram
+from crawlies.optim.genomes.cpg import CpgProgram
 
 
 @dataclass(frozen=True)

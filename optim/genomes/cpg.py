@@ -1,0 +1,128 @@
+"""Periodic (CPG) controllers: amplitude, phase, frequency and offset per channel — the standard continuous
+baseline of the differentiable-physics literature, and the program the gait genome (:mod:`.gait`) decodes to.
+
+Also the chain rule from the device arrays' gradients to the CPG's parameters and to its unit-box genome
+(:meth:`CpgProgram.parameter_gradient`, :func:`cpg_vector_gradient`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from crawlies.creatures.spec import CreatureSpec
+from crawlies.optim.genomes.common import Perturbable
+
+#: Row order of a CPG gradient, shape (4, channel_count).
+CPG_FIELDS = ("frequency", "amplitude", "phase", "offset")
+
+
+@dataclass(frozen=True)
+class CpgConfig:
+    """Bounds of periodic controllers.
+
+    Attributes:
+        min_frequency, max_frequency: Oscillation frequency bounds [Hz].
+        shared_frequency: One frequency for all channels (else one per channel).
+    """
+
+    min_frequency: float = 0.5
+    max_frequency: float = 3.0
+    shared_frequency: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_frequency <= self.max_frequency:
+            raise ValueError(
+                "CpgConfig: expected 0 < min_frequency <= max_frequency, "
+                f"got {self.min_frequency}, {self.max_frequency}"
+            )
+
+    def dimension(self, channel_count: int) -> int:
+        """Length of the unit-box genome vector."""
+        return (1 if self.shared_frequency else channel_count) + 3 * channel_count
+
+
+@dataclass(frozen=True)
+class CpgProgram(Perturbable):
+    """u_k(t) = offset_k + amplitude_k · sin(2π f_k t + phase_k), clipped to [-1, 1] (claws: closed if > 0).
+
+    Attributes:
+        frequency: [Hz], shape (channel_count,).
+        amplitude: [-], shape (channel_count,).
+        phase: [rad], shape (channel_count,).
+        offset: [-], shape (channel_count,).
+    """
+
+    frequency: tuple[float, ...]
+    amplitude: tuple[float, ...]
+    phase: tuple[float, ...]
+    offset: tuple[float, ...]
+    kind: str = field(default="cpg", init=False)
+
+    def commands_at(self, t: float) -> NDArray[np.float64]:
+        f, a, p, o = (np.array(v) for v in (self.frequency, self.amplitude, self.phase, self.offset))
+        return np.clip(o + a * np.sin(2.0 * np.pi * f * t + p), -1.0, 1.0)
+
+    @classmethod
+    def from_vector(cls, x: NDArray[np.float64], channel_count: int, config: CpgConfig | None = None) -> CpgProgram:
+        """Decode a genome in the unit box [0, 1]^dimension (the shared continuous parameter space)."""
+        config = config or CpgConfig()
+        x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+        if x.shape != (config.dimension(channel_count),):
+            raise ValueError(f"cpg: genome shape: expected ({config.dimension(channel_count)},), got {x.shape}")
+        nf = 1 if config.shared_frequency else channel_count
+        f = config.min_frequency + x[:nf] * (config.max_frequency - config.min_frequency)
+        f = np.broadcast_to(f, (channel_count,))
+        c = channel_count
+        amp = x[nf : nf + c]
+        phase = x[nf + c : nf + 2 * c] * 2.0 * np.pi
+        offset = x[nf + 2 * c : nf + 3 * c] * 2.0 - 1.0
+        return cls(*(tuple(float(v) for v in arr) for arr in (f, amp, phase, offset)))
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "frequency": list(self.frequency),
+            "amplitude": list(self.amplitude),
+            "phase": list(self.phase),
+            "offset": list(self.offset),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CpgProgram:
+        return cls(*(tuple(float(v) for v in d[k]) for k in ("frequency", "amplitude", "phase", "offset")))
+
+    def perturbed(self, rng: np.random.Generator, sigma: float) -> CpgProgram:
+        """Frequency, amplitude × (1 + N(0, sigma²)); phase and offset + N(0, sigma²) (see
+        :meth:`~crawlies.optim.genomes.common.Perturbable.perturbed`)."""
+
+        def nudge(x: float) -> float:
+            return float(x * (1.0 + sigma * rng.normal()))
+
+        n = len(self.amplitude)
+        return CpgProgram(
+            tuple(max(1e-9, nudge(f)) for f in self.frequency),
+            tuple(nudge(a) for a in self.amplitude),
+            tuple(float(p + sigma * v) for p, v in zip(self.phase, rng.normal(size=n), strict=True)),
+            tuple(float(o + sigma * v) for o, v in zip(self.offset, rng.normal(size=n), strict=True)),
+        )
+
+    def parameter_gradient(
+        self, device_gradient: Mapping[str, NDArray[np.float64]], creature: CreatureSpec
+    ) -> NDArray[np.float64]:
+        """d fitness / d (frequency [1/Hz], amplitude, phase [1/rad], offset), shape (4, channel_count), from the
+        gradients of this world's slice of the compiled ``cpg_*`` arrays (one value per channel each)."""
+        return np.stack([device_gradient[f"cpg_{name}"] for name in CPG_FIELDS])
+
+
+def cpg_vector_gradient(grad: NDArray[np.float64], config: CpgConfig) -> NDArray[np.float64]:
+    """d fitness / d genome for the unit-box genome of :meth:`CpgProgram.from_vector` (inside the box), from
+    :meth:`CpgProgram.parameter_gradient`'s (4, channel_count) rows."""
+    g = np.asarray(grad, dtype=np.float64)
+    c = g.shape[1]
+    span = config.max_frequency - config.min_frequency
+    frequency = g[0].sum(keepdims=True) if config.shared_frequency else g[0]
+    return np.concatenate([frequency * span, g[1], g[2] * 2.0 * np.pi, g[3] * 2.0])[: config.dimension(c)]
