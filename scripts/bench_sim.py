@@ -169,7 +169,7 @@ def bench_sharded(spec, count: int, steps: int, threads: int, path: str = "unrol
         return best
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     parser.add_argument("--creature", default="quadruped-3d", help="built-in name or file (default: quadruped-3d)")
@@ -193,6 +193,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-numpy", action="store_true", help="skip the NumPy reference")
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, for tests")
     parser.add_argument("--out", default=None, help="append a Markdown table to this file")
+    return parser
+
+
+def _populations(args: argparse.Namespace, gpu: bool) -> list[int]:
+    if args.populations:
+        return [int(p) for p in args.populations.split(",")]
+    if args.smoke:
+        return [1, 8]
+    return [1024, 4096, 16384, 65536, 262144] if gpu else [1, 64, 1024]
+
+
+def _paths(args: argparse.Namespace, gpu: bool, parser: argparse.ArgumentParser) -> list[str]:
+    """The ``--paths`` to time (exits with a usage error naming a path that is not one of :data:`PATHS`)."""
+    if args.paths:
+        paths = [p for p in args.paths.split(",") if p]
+    else:
+        paths = ["unrolled", "tiled", "fused", "per-step"] if gpu else ["unrolled", "fused", "per-step"]
+    for p in paths:
+        if p not in PATHS:
+            parser.error(f"--paths: expected a comma-separated subset of {', '.join(PATHS)}, got {p!r}")
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
     args = parser.parse_args(argv)
 
     from crawlies.creatures.format import load_creature
@@ -201,69 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     device = resolve_device("cuda" if args.device == "cuda" else args.device)
     gpu = device.startswith("cuda")
     spec = load_creature(args.creature)
-    if args.populations:
-        pops = [int(p) for p in args.populations.split(",")]
-    elif args.smoke:
-        pops = [1, 8]
-    elif gpu:
-        pops = [1024, 4096, 16384, 65536, 262144]
-    else:
-        pops = [1, 64, 1024]
+    paths = _paths(args, gpu, parser)
     steps = 50 if args.smoke else args.steps
-    springs = spec.spring_count
-    paths = (
-        [p for p in args.paths.split(",") if p]
-        if args.paths
-        else (["unrolled", "tiled", "fused", "per-step"] if gpu else ["unrolled", "fused", "per-step"])
-    )
-    for p in paths:
-        if p not in PATHS:
-            parser.error(f"--paths: expected a comma-separated subset of {', '.join(PATHS)}, got {p!r}")
-    rows = []
-    for n in pops:
-        row = {"population": n}
-        for path in paths:
-            k = steps
-            if path == "per-step" and n >= 65536:
-                k = min(steps, 200)  # launch-bound: a shorter run gives the same rate
-            if path in ("per-step", "fused") and not gpu and n > 1024 and not args.smoke:
-                row[path] = None
-                continue
-            t = bench_warp(spec, n, k, device, path=path, repeats=1 if args.smoke else 2, block_dim=args.block_dim)
-            row[path] = n * k * springs / t
-        row["two_threads"] = None
-        if not gpu and n >= 2 and "unrolled" in paths:
-            t = bench_sharded(spec, n, steps, 2, repeats=1 if args.smoke else 2)  # best of as many as 1 thread
-            row["two_threads"] = n * steps * springs / t
-        ref_steps = max(steps // 10, 5)
-        row["numpy"] = None
-        if not (args.no_numpy or n > 4096):
-            row["numpy"] = n * ref_steps * springs / bench_numpy(spec, n, ref_steps)
-        rows.append(row)
-        cols = [*paths, "two_threads", "numpy"]
-        best = max(row[p] or 0.0 for p in paths)
-        print(
-            f"{n:>8} worlds  "
-            + "  ".join(f"{c} {row[c] / 1e6:9.1f} M" for c in cols if row.get(c) is not None)
-            + f"  spring-steps/s  ({n and best / springs * 1e-3:,.0f} world-s/s at best)",
-            flush=True,
-        )
-    gen = []
-    if not args.smoke and args.generation != 0:
-        population = args.generation or (4096 if gpu else 256)
-        for path in ["auto", *([p for p in ("unrolled", "tiled") if p in paths] if gpu else [])]:
-            t = bench_generation(spec, population, device, path=path)
-            gen.append((population, f" × 10 s, fitness included, Evaluator path {path}", t))
-            print(f"GA generation ({path} path): {population} x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
-        # The same evaluate with 1-step rollouts: what a generation costs besides the kernel (compiling the
-        # controllers, fresh state, copies, scoring).
-        t = bench_generation(spec, population, device, seconds=0.001)
-        gen.append((population, ", host work alone: the same evaluate with 1-step rollouts", t))
-        print(f"GA generation host work: {population} x {spec.name} x 1 step evaluated in {t:.3f} s", flush=True)
-        if gpu and population != 256:
-            t = bench_generation(spec, 256, device, path="auto")
-            gen.append((256, " × 10 s, fitness included, Evaluator path auto", t))
-            print(f"GA generation (auto path): 256 x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
+    rows = [_throughput_row(args, spec, n, steps, device, paths) for n in _populations(args, gpu)]
+    gen = [] if args.smoke or args.generation == 0 else _generation_times(args, spec, device, paths)
     mem_worlds = 8 if args.smoke else (65536 if gpu else 4096)
     mem = memory_per_world(spec, mem_worlds, device)
     print(
@@ -274,6 +240,62 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         _write(args, rows, paths, spec, device, steps, gen, mem, mem_worlds)
     return 0
+
+
+def _throughput_row(args: argparse.Namespace, spec, n: int, steps: int, device: str, paths: list[str]) -> dict:
+    """Spring-steps per second of every path, two CPU threads and the NumPy reference for ``n`` worlds (``None``:
+    not measured), printed as one line."""
+    gpu = device.startswith("cuda")
+    springs = spec.spring_count
+    row: dict = {"population": n}
+    for path in paths:
+        k = steps
+        if path == "per-step" and n >= 65536:
+            k = min(steps, 200)  # launch-bound: a shorter run gives the same rate
+        if path in ("per-step", "fused") and not gpu and n > 1024 and not args.smoke:
+            row[path] = None
+            continue
+        t = bench_warp(spec, n, k, device, path=path, repeats=1 if args.smoke else 2, block_dim=args.block_dim)
+        row[path] = n * k * springs / t
+    row["two_threads"] = None
+    if not gpu and n >= 2 and "unrolled" in paths:
+        t = bench_sharded(spec, n, steps, 2, repeats=1 if args.smoke else 2)  # best of as many as 1 thread
+        row["two_threads"] = n * steps * springs / t
+    ref_steps = max(steps // 10, 5)
+    row["numpy"] = None
+    if not (args.no_numpy or n > 4096):
+        row["numpy"] = n * ref_steps * springs / bench_numpy(spec, n, ref_steps)
+    cols = [*paths, "two_threads", "numpy"]
+    best = max(row[p] or 0.0 for p in paths)
+    print(
+        f"{n:>8} worlds  "
+        + "  ".join(f"{c} {row[c] / 1e6:9.1f} M" for c in cols if row.get(c) is not None)
+        + f"  spring-steps/s  ({n and best / springs * 1e-3:,.0f} world-s/s at best)",
+        flush=True,
+    )
+    return row
+
+
+def _generation_times(args: argparse.Namespace, spec, device: str, paths: list[str]) -> list[tuple[int, str, float]]:
+    """(population, label, seconds) of one GA generation per Evaluator path, and of its host work alone; each
+    printed as one line."""
+    gpu = device.startswith("cuda")
+    gen = []
+    population = args.generation or (4096 if gpu else 256)
+    for path in ["auto", *([p for p in ("unrolled", "tiled") if p in paths] if gpu else [])]:
+        t = bench_generation(spec, population, device, path=path)
+        gen.append((population, f" × 10 s, fitness included, Evaluator path {path}", t))
+        print(f"GA generation ({path} path): {population} x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
+    # The same evaluate with 1-step rollouts: what a generation costs besides the kernel (compiling the
+    # controllers, fresh state, copies, scoring).
+    t = bench_generation(spec, population, device, seconds=0.001)
+    gen.append((population, ", host work alone: the same evaluate with 1-step rollouts", t))
+    print(f"GA generation host work: {population} x {spec.name} x 1 step evaluated in {t:.3f} s", flush=True)
+    if gpu and population != 256:
+        t = bench_generation(spec, 256, device, path="auto")
+        gen.append((256, " × 10 s, fitness included, Evaluator path auto", t))
+        print(f"GA generation (auto path): 256 x {spec.name} x 10 s evaluated in {t:.3f} s", flush=True)
+    return gen
 
 
 def _write(args, rows, paths, spec, device, steps, gen, mem, mem_worlds) -> None:

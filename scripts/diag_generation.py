@@ -176,7 +176,7 @@ def modelled_kernel(seconds: float):
     return stack
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--device", default="cuda")
     parser.add_argument("--creature", default="quadruped-3d")
@@ -209,7 +209,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lineinfo", action="store_true",
                         help="compile CUDA kernels with line information (wp.config.lineinfo), so a profiler such "
                              "as Nsight Compute maps its samples to source lines")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
 
     import warp as wp
 
@@ -226,58 +230,98 @@ def main(argv: list[str] | None = None) -> int:
     wp.init()
     spec = load_creature(args.creature)
     print(f"# {spec.name} on {args.device} ({wp.get_device(args.device).name}), warp {wp.config.version}", flush=True)
-    gpu = args.device.startswith("cuda")
     for n in (int(x) for x in args.populations.split(",")):
-        paths = args.paths.split(",") if gpu else ["unrolled"]
-        tiled_on = "tiled" in paths
-        configs = [("tiled", int(b), False) for b in args.block_dims.split(",") if b] if tiled_on else []
-        configs += [("tiled", int(b), True) for b in args.split_block_dims.split(",") if b] if tiled_on else []
-        configs += [("unrolled", 64, False)] if "unrolled" in paths else []
-        for path, bd, split in configs:
-            ph = phases(spec, n, args.device, path, bd, args.repeats, args.seconds, split)
-            total = sum(ph.values())
-            parts = "  ".join(f"{k} {v * 1e3:8.2f} ms" for k, v in ph.items())
-            label = path + ("-split" if split else "")
-            print(f"phases n={n:6d} {label:12s} bd={bd:3d}  {parts}  sum {total * 1e3:8.2f} ms", flush=True)
-        layouts = (False, True) if gpu else (False,)
-        for path in ("auto", *paths) if gpu else ("auto",):
-            for split in (None, *layouts) if path != "unrolled" and gpu else (False,):
-                tiled.SPLIT = split
-                t = evaluator(spec, n, args.device, path, args.repeats, args.seconds)
-                label = path + {None: " (auto layout)", True: " (tiled split)", False: ""}[split]
-                print(f"evaluate n={n:6d} path={label:21s} {t * 1e3:8.2f} ms", flush=True)
-        checkpoint_policies = [None] if args.checkpoint_seconds is None else [None, args.checkpoint_seconds]
-        for split in layouts if args.generations else ():
-            tiled.SPLIT = split
-            for every in checkpoint_policies:
-                per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
-                                      args.controller, args.automatic_gc, every)
-                layout = f" tiled split={split!s:5s}" if gpu else ""
-                policy = f" checkpoint_seconds={every:g}" if every is not None else ""
-                print(f"evolve n={n:6d} {args.controller}{layout}{policy} per-generation wall [ms]: "
-                      + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
+        _print_phases(args, spec, n)
+        _print_evaluates(args, spec, n)
+        _print_evolve_runs(args, n)
         tiled.SPLIT = default_split
         if args.writes_ab:
-
-            def writes(deferred: bool, n: int = n) -> list[float]:
-                runs.WRITE_BEHIND = deferred
-                return run_generations(args.creature, n, args.device, args.generations, args.seconds,
-                                       args.controller)
-
-            with modelled_kernel(args.model_kernel_ms / 1e3):
-                by_mode = alternate(args.writes_ab, (True, False), writes)
+            _print_writes_ab(args, n)
             runs.WRITE_BEHIND = default_writes
-            model = f" (modelled {args.model_kernel_ms:g} ms kernel)" if args.model_kernel_ms else ""
-            print(f"writes n={n:6d} {args.controller}{model} median per-generation wall over {len(by_mode[True])} "
-                  f"generations: deferred {np.median(by_mode[True]) * 1e3:.1f} ms, "
-                  f"synchronous {np.median(by_mode[False]) * 1e3:.1f} ms", flush=True)
         if args.gc_ab:
-            walls = alternate(args.gc_ab, (False, True), lambda automatic_gc, n=n: run_generations(
-                args.creature, n, args.device, args.generations, args.seconds, args.controller, automatic_gc))
-            print(f"gc n={n:6d} {args.controller} median per-generation wall over {len(walls[False])} generations: "
-                  f"held {np.median(walls[False]) * 1e3:.1f} ms, automatic {np.median(walls[True]) * 1e3:.1f} ms",
-                  flush=True)
+            _print_gc_ab(args, n)
     return 0
+
+
+def _gpu_paths(args: argparse.Namespace) -> tuple[bool, list[str]]:
+    """(on a GPU, the ``--paths`` to time: the CPU has the unrolled path only)."""
+    gpu = args.device.startswith("cuda")
+    return gpu, args.paths.split(",") if gpu else ["unrolled"]
+
+
+def _print_phases(args: argparse.Namespace, spec, n: int) -> None:
+    """One line per forward path and block size: each phase of one evaluate of ``n`` worlds."""
+    _, paths = _gpu_paths(args)
+    tiled_on = "tiled" in paths
+    configs = [("tiled", int(b), False) for b in args.block_dims.split(",") if b] if tiled_on else []
+    configs += [("tiled", int(b), True) for b in args.split_block_dims.split(",") if b] if tiled_on else []
+    configs += [("unrolled", 64, False)] if "unrolled" in paths else []
+    for path, bd, split in configs:
+        ph = phases(spec, n, args.device, path, bd, args.repeats, args.seconds, split)
+        total = sum(ph.values())
+        parts = "  ".join(f"{k} {v * 1e3:8.2f} ms" for k, v in ph.items())
+        label = path + ("-split" if split else "")
+        print(f"phases n={n:6d} {label:12s} bd={bd:3d}  {parts}  sum {total * 1e3:8.2f} ms", flush=True)
+
+
+def _print_evaluates(args: argparse.Namespace, spec, n: int) -> None:
+    """One line per Evaluator path (and, on a GPU, tiled layout): its whole evaluate of ``n`` worlds. Leaves
+    ``tiled.SPLIT`` set; the caller restores it."""
+    import crawlies.kernels.backends.tiled as tiled
+
+    gpu, paths = _gpu_paths(args)
+    layouts = (False, True) if gpu else (False,)
+    for path in ("auto", *paths) if gpu else ("auto",):
+        for split in (None, *layouts) if path != "unrolled" and gpu else (False,):
+            tiled.SPLIT = split
+            t = evaluator(spec, n, args.device, path, args.repeats, args.seconds)
+            label = path + {None: " (auto layout)", True: " (tiled split)", False: ""}[split]
+            print(f"evaluate n={n:6d} path={label:21s} {t * 1e3:8.2f} ms", flush=True)
+
+
+def _print_evolve_runs(args: argparse.Namespace, n: int) -> None:
+    """One line per tiled layout and checkpoint policy: the per-generation walls of a real GA run (none when
+    ``--generations`` is 0). Leaves ``tiled.SPLIT`` set; the caller restores it."""
+    import crawlies.kernels.backends.tiled as tiled
+
+    gpu, _ = _gpu_paths(args)
+    layouts = (False, True) if gpu else (False,)
+    checkpoint_policies = [None] if args.checkpoint_seconds is None else [None, args.checkpoint_seconds]
+    for split in layouts if args.generations else ():
+        tiled.SPLIT = split
+        for every in checkpoint_policies:
+            per = run_generations(args.creature, n, args.device, args.generations, args.seconds,
+                                  args.controller, args.automatic_gc, every)
+            layout = f" tiled split={split!s:5s}" if gpu else ""
+            policy = f" checkpoint_seconds={every:g}" if every is not None else ""
+            print(f"evolve n={n:6d} {args.controller}{layout}{policy} per-generation wall [ms]: "
+                  + " ".join(f"{x * 1e3:.1f}" for x in per), flush=True)
+
+
+def _print_writes_ab(args: argparse.Namespace, n: int) -> None:
+    """The real GA run with its run-directory writes deferred and synchronous, alternated (``--writes-ab``).
+    Leaves ``runs.WRITE_BEHIND`` set; the caller restores it."""
+    import crawlies.runs as runs
+
+    def writes(deferred: bool) -> list[float]:
+        runs.WRITE_BEHIND = deferred
+        return run_generations(args.creature, n, args.device, args.generations, args.seconds, args.controller)
+
+    with modelled_kernel(args.model_kernel_ms / 1e3):
+        by_mode = alternate(args.writes_ab, (True, False), writes)
+    model = f" (modelled {args.model_kernel_ms:g} ms kernel)" if args.model_kernel_ms else ""
+    print(f"writes n={n:6d} {args.controller}{model} median per-generation wall over {len(by_mode[True])} "
+          f"generations: deferred {np.median(by_mode[True]) * 1e3:.1f} ms, "
+          f"synchronous {np.median(by_mode[False]) * 1e3:.1f} ms", flush=True)
+
+
+def _print_gc_ab(args: argparse.Namespace, n: int) -> None:
+    """The real GA run with the cyclic collector held and automatic, alternated (``--gc-ab``)."""
+    walls = alternate(args.gc_ab, (False, True), lambda automatic_gc: run_generations(
+        args.creature, n, args.device, args.generations, args.seconds, args.controller, automatic_gc))
+    print(f"gc n={n:6d} {args.controller} median per-generation wall over {len(walls[False])} generations: "
+          f"held {np.median(walls[False]) * 1e3:.1f} ms, automatic {np.median(walls[True]) * 1e3:.1f} ms",
+          flush=True)
 
 
 if __name__ == "__main__":

@@ -116,7 +116,14 @@ def springs_adjoint_kernel(
     adj_qd: wp.array2d(dtype=wp.vec3),
     adj_command: wp.array2d(dtype=wp.float32),
 ):
-    """Adjoint of one step of :func:`~crawlies.kernels.gradient.step_kernels.springs_kernel`, one thread per spring."""
+    """Adjoint of one step of :func:`~crawlies.kernels.gradient.step_kernels.springs_kernel`, one thread per spring.
+
+    One function on purpose: it replays ``springs_kernel``'s forward (the muscle's next natural length, the
+    force and, for a muscle, its power), then walks those statements back in reverse order (power, force,
+    its scatter onto the two nodes, natural length), so it reads against the forward kernel line by line. The
+    force law's and the activation lag's reverse passes are already functions (:func:`spring_force_adjoint`,
+    :func:`muscle_natural_next_adjoint`); what is left is the glue between them.
+    """
     i = wp.tid()
     a = spring_a[i]
     b = spring_b[i]
@@ -398,6 +405,11 @@ def opcode_commands_adjoint_kernel(
     happen only inside the boundary ramps (elsewhere the command is the table value and depends on nothing
     else). ``min`` and ``clamp`` follow Warp's conventions (``min`` ties go to the second argument; ``clamp``
     passes the gradient for low <= x < high), so this equals the generated adjoint.
+
+    One function on purpose: each row replays ``smooth_opcode_command``'s forward (slot, neighbours, ramps,
+    u), then walks it back in reverse order (clamp, table entries, ramps, the ``min``s of the half-widths,
+    durations onto slot starts and period), so it reads against that function line by line; the pieces
+    with a closed form are already functions (:func:`smooth_ramp_adjoint`, :func:`slot_duration_adjoint`).
     """
     g = wp.tid()
     w = channel_world[g]
