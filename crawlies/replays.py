@@ -64,12 +64,15 @@ def best_document(
 
 
 def _replay_versions() -> dict[str, str]:
-    """The versions a replay's numbers depend on: crawlies' model and Warp's compiled kernels."""
+    """The versions a replay's numbers depend on: crawlies' model, Warp's compiled kernels, and NumPy (the gait
+    tasks' body-frame fit is an SVD from the LAPACK NumPy's wheel bundles, whose last bits change between
+    NumPy releases)."""
+    import numpy as np
     import warp as wp
 
     from crawlies import __version__
 
-    return {"crawlies": __version__, "warp": wp.__version__}
+    return {"crawlies": __version__, "warp": wp.__version__, "numpy": np.__version__}
 
 
 @dataclass(frozen=True)

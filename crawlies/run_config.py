@@ -291,6 +291,12 @@ def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: 
         sub = table.get(name, {})
         _check_section(source, name, sub, cls)
         out[name] = _construct(source, name, lambda d, cls=cls: cls(**d), _tuples(cls, sub))
+    algorithm = getattr(out["optimizer_config"], "algorithm", None) or top["optimizer"].partition(":")[2]
+    gradient_based = top["optimizer"] in ("grad", "hybrid") or str(algorithm)[:2] in ("LD", "GD")
+    if top["controller"] == "gait" and out["gait"].contact_feedback and gradient_based:
+        raise ValueError(f"{source}: [gait] contact_feedback: a leg held by its foot's contact is not differentiable, "
+                         f"so optimizer {top['optimizer']!r} cannot evolve it; use ga, cmaes or a derivative-free "
+                         "nlopt algorithm (LN_*, GN_*)")
     sim_table = table.get("sim", {})
     if not isinstance(sim_table, dict):
         raise ValueError(f"{source}: [sim]: expected a table, got {sim_table!r}")

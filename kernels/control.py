@@ -23,7 +23,7 @@ from crawlies.kernels.programs import (
     PeriodicProgram,
     TreeLimits,
 )
-from crawlies.kernels.step import angular_sensor, body_tilt, claw_sensor, spring_sensor
+from crawlies.kernels.step import angular_sensor, body_tilt, claw_sensor, foot_load, spring_sensor
 
 CONTROL_NONE, CONTROL_TABLE, CONTROL_CPG, CONTROL_OPCODES, CONTROL_TREES = range(5)
 
@@ -41,6 +41,12 @@ class Control:
     cpg_amplitude: wp.array(dtype=wp.float32)
     cpg_phase: wp.array(dtype=wp.float32)  # [rad]
     cpg_offset: wp.array(dtype=wp.float32)
+    # cpg contact feedback (Tegotae): per global channel, its leg's foot (global node, -1: none), the gain
+    # [rad/s per body weight] and the leg's reference phase [rad]; cpg_feedback_on = 0 skips it entirely
+    cpg_foot: wp.array(dtype=wp.int32)
+    cpg_feedback: wp.array(dtype=wp.float32)
+    cpg_leg_phase: wp.array(dtype=wp.float32)
+    cpg_feedback_on: int
     # opcodes: slots of world w are op_world_start[w]:op_world_start[w+1]; command tables are
     # (slot, channel) row-major starting at op_table_start[w]
     op_world_start: wp.array(dtype=wp.int32)
@@ -256,8 +262,41 @@ def opcode_command(c: Control, w: int, j: int, nch: int, slot: int, later_loop: 
 
 
 @wp.func
+def cpg_lag_next(c: Control, g: int, t: float, lag: float, load: float, p: SimParams):
+    """Channel g's phase lag after one control step of contact feedback (Tegotae, Owaki et al. 2013):
+    d lag / dt = σ · N · cos ψ with ψ = 2π f t + leg phase − lag, N the foot's load [body weights]. A leg
+    still loaded where ψ passes 0 (its lift-off) is held in stance until it unloads; one that lands early
+    (ψ near π) is advanced into stance."""
+    psi = TWO_PI * c.cpg_frequency[g] * t + c.cpg_leg_phase[g] - lag
+    return lag + float(p.control_every) * p.dt * c.cpg_feedback[g] * load * wp.cos(psi)
+
+
+@wp.func
+def cpg_lagged_command(c: Control, g: int, t: float, lag: float):
+    """:func:`cpg_command` with the phase held back by ``lag`` [rad]."""
+    return c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g] - lag)
+
+
+@wp.func
+def cpg_feedback_command(m: Model, c: Control, s: State, p: SimParams, w: int, g: int, t: float):
+    """Channel g's CPG command at time t after advancing its contact-feedback lag (in ``s.channel_lag``) by one
+    control step from the foot positions in ``s.node_q``."""
+    lag = s.channel_lag[g]
+    foot = c.cpg_foot[g]
+    if foot >= 0:
+        load = foot_load(p, s.node_q[foot], m.node_radius[foot], m.node_mass[foot], m.world_mass[w])
+        lag = cpg_lag_next(c, g, t, lag, load, p)
+        s.channel_lag[g] = lag
+    return wp.clamp(cpg_lagged_command(c, g, t, lag), -1.0, 1.0)
+
+
+@wp.func
 def eval_controller(m: Model, c: Control, s: State, p: SimParams, w: int, t: float):
     """Write world w's channel commands for time t [s]."""
+    if c.kind == 2 and c.cpg_feedback_on != 0:
+        for g in range(m.world_channel_start[w], m.world_channel_start[w + 1]):
+            s.channel_command[g] = cpg_feedback_command(m, c, s, p, w, g, t)
+        return
     slot = int(0)
     later = False
     height = float(0.0)
@@ -285,6 +324,9 @@ def _empty_control(device: str) -> Control:
     c.table_frame_count = 1
     c.table_frame_dt = 1.0
     c.cpg_frequency = c.cpg_amplitude = c.cpg_phase = c.cpg_offset = zf
+    c.cpg_foot = zi
+    c.cpg_feedback = c.cpg_leg_phase = zf
+    c.cpg_feedback_on = 0
     c.op_world_start = zi
     c.op_period = zf
     c.op_slot_start = zf
@@ -373,7 +415,32 @@ def compile_cpg(cm: CompiledModel, programs: Sequence[PeriodicProgram]) -> Contr
     c.cpg_frequency, c.cpg_amplitude, c.cpg_phase, c.cpg_offset = (
         _f32(np.concatenate(cols[k]), cm.device) for k in ("frequency", "amplitude", "phase", "offset")
     )
+    if any(len(getattr(prog, "feedback", ())) for prog in programs):
+        foot, gain, leg_phase = _cpg_feedback_arrays(cm, programs)
+        c.cpg_foot, c.cpg_feedback, c.cpg_leg_phase = _i32(foot, cm.device), _f32(gain, cm.device), \
+            _f32(leg_phase, cm.device)
+        c.cpg_feedback_on = 1
     return c
+
+
+def _cpg_feedback_arrays(cm: CompiledModel, programs: Sequence[PeriodicProgram]):
+    """Per global channel: foot node (global index, -1 for none), feedback gain, leg phase; a program without
+    feedback contributes -1 / 0 / 0."""
+    foot, gain, leg_phase = [], [], []
+    for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
+        n = spec.channel_count
+        f = np.asarray(getattr(prog, "foot", ()) or [-1] * n, dtype=np.int64)
+        k = np.asarray(getattr(prog, "feedback", ()) or [0.0] * n, dtype=np.float64)
+        lp = np.asarray(getattr(prog, "leg_phase", ()) or [0.0] * n, dtype=np.float64)
+        if not (f.shape == k.shape == lp.shape == (n,)):
+            raise ValueError(f"cpg: world {w}: feedback, foot and leg_phase: expected {n} channels each, got "
+                             f"{k.shape[0]}, {f.shape[0]} and {lp.shape[0]}")
+        if np.any((f < -1) | (f >= spec.node_count)) or not np.all(np.isfinite(k)) or not np.all(np.isfinite(lp)):
+            raise ValueError(f"cpg: world {w}: feet must be node indices (or -1) and gains and phases finite")
+        foot.append(np.where(f >= 0, f + cm.starts["node"][w], -1))
+        gain.append(k)
+        leg_phase.append(lp)
+    return np.concatenate(foot), np.concatenate(gain), np.concatenate(leg_phase)
 
 
 def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeSequence]) -> Control:

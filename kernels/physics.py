@@ -74,6 +74,7 @@ class State:
     claw_anchor: wp.array(dtype=wp.vec3)  # grip point [m]
     claw_grip: wp.array(dtype=wp.int32)  # 1 while gripping
     channel_command: wp.array(dtype=wp.float32)  # current command per channel
+    channel_lag: wp.array(dtype=wp.float32)  # CPG phase held back by contact feedback per channel [rad]
     world_failed: wp.array(dtype=wp.int32)
     world_failed_step: wp.array(dtype=wp.int32)
     world_work: wp.array(dtype=wp.float32)  # positive mechanical work of actuators [J]

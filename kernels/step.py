@@ -84,6 +84,14 @@ def claw_sensor(p: SimParams, q: wp.vec3, radius: float, grip: int):
 
 
 @wp.func
+def foot_load(p: SimParams, q: wp.vec3, radius: float, node_mass: float, world_mass: float):
+    """Ground load on a foot as a share of the body's weight: the elastic part of its contact force,
+    node mass × ground stiffness × depth, over world mass × g (0 when the foot is clear)."""
+    depth = wp.max(penetration(p, q, radius), 0.0)
+    return depth * p.ground_stiffness * node_mass / (world_mass * wp.max(p.gravity, 1.0e-6))
+
+
+@wp.func
 def body_tilt(head: wp.vec3, tail: wp.vec3, rest_tilt: float):
     """Pitch [rad] of the tail → head axis above the horizontal, relative to its pitch at rest."""
     d = head - tail

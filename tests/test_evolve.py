@@ -648,12 +648,14 @@ def test_replay_that_does_not_reproduce_exits_1_unless_the_file_names_other_vers
     """best.json records the crawlies and Warp versions. A CPU replay that misses the logged fitness with the
     same versions exits 1 and says the run does not reproduce; with other versions recorded it names them
     and exits 0 (the last bits may differ there)."""
+    import numpy as np
     import warp as wp
 
     out = tmp_path / "run"
     crawlies.evolve("worm-2d", out=out, seed=2, **SMALL)
     doc = _best(out)
     assert doc["crawlies_version"] == crawlies.__version__ and doc["warp_version"] == wp.__version__
+    assert doc["numpy_version"] == np.__version__  # the gait tasks' SVD differs in the last bits between releases
     assert crawlies.replay(out).version_drift == ()
     doc["fitness"] += 1e-9  # as if it had been computed otherwise
     (out / "best.json").write_text(json.dumps(doc))
@@ -665,7 +667,11 @@ def test_replay_that_does_not_reproduce_exits_1_unless_the_file_names_other_vers
     assert crawlies.replay(out).version_drift == (f"warp 0.9.0 (here {wp.__version__})",)
     assert main(["replay", str(out)]) == 0
     assert f"written with warp 0.9.0 (here {wp.__version__}), so it need not be exact" in capsys.readouterr().out
-    del doc["warp_version"], doc["crawlies_version"]  # files from before the versions were recorded
+    doc["warp_version"] = wp.__version__
+    doc["numpy_version"] = "2.5.2" if np.__version__ != "2.5.2" else "2.4.6"
+    (out / "best.json").write_text(json.dumps(doc))
+    assert crawlies.replay(out).version_drift == (f"numpy {doc['numpy_version']} (here {np.__version__})",)
+    del doc["warp_version"], doc["crawlies_version"], doc["numpy_version"]  # files from before versions were recorded
     (out / "best.json").write_text(json.dumps(doc))
     assert crawlies.replay(out).version_drift == () and main(["replay", str(out)]) == 1
 

@@ -446,3 +446,24 @@ def test_gait_report_is_public():
     import crawlies
 
     assert crawlies.gait_report is gait_report
+
+
+def test_cli_gait_feet_are_the_legs_feet_unless_asked_for_contact(tmp_path, capsys):
+    """For a legged creature `crawlies gait` measures its legs' feet (what the natural-gait tasks score), even
+    when other nodes touch the ground; `--feet contact` measures the nodes that touch it instead."""
+    from crawlies.cli import main
+    from crawlies.creatures.format import load_creature
+    from crawlies.creatures.limbs import find_legs
+
+    spec = load_creature("quadruped-3d")
+    legs = sorted(leg.foot for leg in find_legs(spec))
+    flat = np.repeat(spec.rest_positions[None], 60, axis=0)
+    flat[..., 1] = np.array([n.radius for n in spec.nodes])[None, :] * 0.9  # on its belly ...
+    flat[:, legs, 1] = 0.3  # ... with its feet in the air
+    source = _traj(spec, flat).save(tmp_path / "belly.npz")
+    assert main(["gait", str(source), "--out", str(tmp_path / "legs")]) == 0
+    assert sorted(f["node"] for f in json.loads((tmp_path / "legs" / "gait.json").read_text())["feet"]) == legs
+    assert main(["gait", str(source), "--out", str(tmp_path / "contact"), "--feet", "contact"]) == 0
+    contact = [f["node"] for f in json.loads((tmp_path / "contact" / "gait.json").read_text())["feet"]]
+    assert contact and not set(legs) & set(contact)
+    capsys.readouterr()

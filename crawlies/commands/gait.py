@@ -35,6 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "sideways: 0,0,1)")
     p.add_argument("--settle", type=float, default=0.0,
                    help="ignore the first SETTLE seconds, the transient from rest (default 0)")
+    p.add_argument("--feet", choices=("legs", "contact"), default="legs",
+                   help="which nodes are feet: legs (default) the feet of the creature's legs, as the natural-gait "
+                   "tasks score them (nodes in contact for a creature without legs); contact: the nodes that touch "
+                   "the ground in most frames")
     p.add_argument("--device", default=None, help="cpu or cuda, for re-simulating a run (default: the run's)")
     p.set_defaults(func=_run)
 
@@ -42,6 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _run(args) -> int:
     from crawlies.cli import UserError
     from crawlies.creatures.gait import gait_report
+    from crawlies.creatures.limbs import find_legs
 
     source = Path(args.source)
     out = Path(args.out) if args.out else source if source.is_dir() else Path.cwd()
@@ -51,7 +56,10 @@ def _run(args) -> int:
         check_output(out / name, overwrite=args.overwrite)
     forward = _parse_forward(args.forward)
     traj, work, period = load_for_gait(args.source, device=args.device)
-    report = gait_report(traj, forward=forward, settle=args.settle, work=work, controller_period=period)
+    feet = None
+    if args.feet == "legs" and traj.creature is not None:
+        feet = [leg.foot for leg in find_legs(traj.creature)] or None
+    report = gait_report(traj, forward=forward, settle=args.settle, work=work, controller_period=period, feet=feet)
     print(report.to_markdown(), end="")
     write_gait_outputs(report, out, source=str(source))
     print(f"wrote {', '.join(str(out / name) for name in OUTPUTS)}")

@@ -49,6 +49,7 @@ def new_state(cm: CompiledModel) -> State:
     s.claw_anchor = wp.zeros(max(cm.claw_count, 1), dtype=wp.vec3, device=d)
     s.claw_grip = wp.zeros(max(cm.claw_count, 1), dtype=wp.int32, device=d)
     s.channel_command = wp.zeros(max(cm.channel_count, 1), dtype=wp.float32, device=d)
+    s.channel_lag = wp.zeros(max(cm.channel_count, 1), dtype=wp.float32, device=d)
     s.world_failed = wp.zeros(cm.world_count, dtype=wp.int32, device=d)
     s.world_failed_step = wp.full(cm.world_count, -1, dtype=wp.int32, device=d)
     s.world_work = wp.zeros(cm.world_count, dtype=wp.float32, device=d)

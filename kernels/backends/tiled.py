@@ -22,7 +22,14 @@ import warp as wp
 
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.kernels.backends.contract import Recording, no_frames
-from crawlies.kernels.control import Control, channel_command, opcode_advance, opcode_command
+from crawlies.kernels.control import (
+    Control,
+    channel_command,
+    cpg_lag_next,
+    cpg_lagged_command,
+    opcode_advance,
+    opcode_command,
+)
 from crawlies.kernels.model import CompiledModel, Model
 from crawlies.kernels.physics import SimParams, State, angular_force, claw_force, integrate_node, spring_force
 from crawlies.kernels.step import (
@@ -32,6 +39,7 @@ from crawlies.kernels.step import (
     claw_sensor,
     control_due,
     control_time,
+    foot_load,
     frame_after,
     muscle_natural_next,
     muscle_power,
@@ -211,7 +219,17 @@ def angular_add(f: wp.vec3, role: int, fa: wp.vec3, fc: wp.vec3):
 def _make_rollout_tiled(split: bool, angular: bool):
     """The block-per-world kernel for one layout (``split``: see :func:`build_incidence`), with or without
     angular springs; the code not taken is left out at code generation (``wp.static``), so each variant
-    compiles alone and a population without angular springs spends no step on them."""
+    compiles alone and a population without angular springs spends no step on them.
+
+    The kernel is one long function on purpose. Each step is a sequence of block-wide ``wp.tile`` collectives
+    (positions, velocities, grips; commands; the split lanes' forces; the per-world sums) that every thread
+    of the block must reach in the same order, with per-lane work between them, and each lane's state — its
+    node, claw, muscle length, op-code slot, CPG lag, power, COM maximum, frozen flag and the split lane's
+    element parameters, loaded once before the loop — stays in registers across those barriers for all
+    steps. A ``@wp.func`` per phase would take that state and the step's tiles by value and hand the
+    changed part back as a tuple every step, which hides the barrier order that correctness depends on
+    instead of making it clearer.
+    """
 
     @wp.kernel(module="unique", enable_backward=False)
     def _rollout_tiled(
@@ -257,6 +275,11 @@ def _make_rollout_tiled(split: bool, angular: bool):
         com_max = s.world_com_max_y[w]
         height = float(0.0)
         command = float(0.0)
+        # Contact feedback of a CPG: this lane's channel's phase lag (see control.cpg_lag_next), in a register.
+        feedback = c.kind == 2 and c.cpg_feedback_on != 0 and live and local < nch
+        cpg_lag = float(0.0)
+        if feedback:
+            cpg_lag = s.channel_lag[chan0 + local]
         frozen = int(0)
         failed_step = int(-1)
         # split: this lane's spring and angular spring (local index `local`), from the parameter world.
@@ -376,6 +399,14 @@ def _make_rollout_tiled(split: bool, angular: bool):
                         op_last_slot = op_slot
                         op_last_later = later
                         command = wp.clamp(opcode_command(c, w, int(local), nch, op_slot, later), -1.0, 1.0)
+                elif feedback:
+                    g = chan0 + local
+                    foot = c.cpg_foot[g]
+                    if foot >= 0:
+                        load = foot_load(p, tq[base + foot - n0], m.node_radius[foot], m.node_mass[foot],
+                                         m.world_mass[w])
+                        cpg_lag = cpg_lag_next(c, g, t, cpg_lag, load, p)
+                    command = wp.clamp(cpg_lagged_command(c, g, t, cpg_lag), -1.0, 1.0)
                 else:
                     command = channel_command(m, c, w, chan0 + local, t, 0, False, ratio, contact, height, tilt)
             tcmd = wp.tile(command)
@@ -510,6 +541,8 @@ def _make_rollout_tiled(split: bool, angular: bool):
                 rec_q[frame, node] = q
 
         tpow = wp.tile(power)
+        if feedback:
+            s.channel_lag[chan0 + local] = cpg_lag
         if own_spring:
             s.spring_natural[spring_state] = own_natural
         if active:

@@ -8,7 +8,7 @@ Also the chain rule from the device arrays' gradients to the CPG's parameters an
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,20 +47,48 @@ class CpgConfig:
 
 @dataclass(frozen=True)
 class CpgProgram(Perturbable):
-    """u_k(t) = offset_k + amplitude_k · sin(2π f_k t + phase_k), clipped to [-1, 1] (claws: closed if > 0).
+    """u_k(t) = offset_k + amplitude_k · sin(2π f_k t + phase_k − lag_k), clipped to [-1, 1] (claws: closed if > 0).
+
+    Without contact feedback lag_k = 0: an open-loop pattern. With it (``feedback`` given), channel k belongs to
+    the leg whose foot is node ``foot[k]``, and its lag grows while that foot is loaded near its lift-off
+    (Tegotae, Owaki et al. 2013): d lag_k / dt = feedback_k · N · cos(2π f_k t + leg_phase_k − lag_k), N the
+    foot's load in body weights (:func:`crawlies.kernels.control.cpg_lag_next`). A loaded leg is held in
+    stance until it unloads, so stance can coincide with contact.
 
     Attributes:
         frequency: [Hz], shape (channel_count,).
         amplitude: [-], shape (channel_count,).
         phase: [rad], shape (channel_count,).
         offset: [-], shape (channel_count,).
+        feedback: Contact-feedback gain [rad/s per body weight], shape (channel_count,), or empty for none.
+        foot: The foot node (creature-local index) whose load drives channel k, -1 for none; empty or
+            (channel_count,).
+        leg_phase: Phase [rad] of channel k's leg at which its foot lifts off; empty or (channel_count,).
     """
 
     frequency: tuple[float, ...]
     amplitude: tuple[float, ...]
     phase: tuple[float, ...]
     offset: tuple[float, ...]
+    feedback: tuple[float, ...] = ()
+    foot: tuple[int, ...] = ()
+    leg_phase: tuple[float, ...] = ()
     kind: str = field(default="cpg", init=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.amplitude)
+        lengths = {len(self.frequency), len(self.phase), len(self.offset)}
+        if lengths != {n}:
+            raise ValueError(f"cpg: expected frequency, amplitude, phase and offset of one length, got "
+                             f"{[len(self.frequency), n, len(self.phase), len(self.offset)]}")
+        if (self.feedback or self.foot or self.leg_phase) and \
+                not (len(self.feedback) == len(self.foot) == len(self.leg_phase) == n):
+            raise ValueError(f"cpg: feedback, foot and leg_phase: expected {n} values each, got "
+                             f"{len(self.feedback)}, {len(self.foot)} and {len(self.leg_phase)}")
+
+    @property
+    def has_feedback(self) -> bool:
+        return bool(self.feedback)
 
     def commands_at(self, t: float) -> NDArray[np.float64]:
         f, a, p, o = (np.array(v) for v in (self.frequency, self.amplitude, self.phase, self.offset))
@@ -80,20 +108,28 @@ class CpgProgram(Perturbable):
         amp = x[nf : nf + c]
         phase = x[nf + c : nf + 2 * c] * 2.0 * np.pi
         offset = x[nf + 2 * c : nf + 3 * c] * 2.0 - 1.0
-        return cls(*(tuple(float(v) for v in arr) for arr in (f, amp, phase, offset)))
+        fields = [tuple(float(v) for v in arr) for arr in (f, amp, phase, offset)]
+        return cls(fields[0], fields[1], fields[2], fields[3])
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "kind": self.kind,
             "frequency": list(self.frequency),
             "amplitude": list(self.amplitude),
             "phase": list(self.phase),
             "offset": list(self.offset),
         }
+        if self.has_feedback:  # only then: files of open-loop programs stay as they were
+            d.update(feedback=list(self.feedback), foot=list(self.foot), leg_phase=list(self.leg_phase))
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> CpgProgram:
-        return cls(*(tuple(float(v) for v in d[k]) for k in ("frequency", "amplitude", "phase", "offset")))
+        f, a, p, o = (tuple(float(v) for v in d[k]) for k in ("frequency", "amplitude", "phase", "offset"))
+        if "feedback" not in d:
+            return cls(f, a, p, o)
+        return cls(f, a, p, o, feedback=tuple(float(v) for v in d["feedback"]),
+                   foot=tuple(_node_index(v) for v in d["foot"]), leg_phase=tuple(float(v) for v in d["leg_phase"]))
 
     def perturbed(self, rng: np.random.Generator, sigma: float) -> CpgProgram:
         """Frequency, amplitude × (1 + N(0, sigma²)); phase and offset + N(0, sigma²) (see
@@ -103,12 +139,17 @@ class CpgProgram(Perturbable):
             return float(x * (1.0 + sigma * rng.normal()))
 
         n = len(self.amplitude)
-        return CpgProgram(
+        nudged = CpgProgram(
             tuple(max(1e-9, nudge(f)) for f in self.frequency),
             tuple(nudge(a) for a in self.amplitude),
             tuple(float(p + sigma * v) for p, v in zip(self.phase, rng.normal(size=n), strict=True)),
             tuple(float(o + sigma * v) for o, v in zip(self.offset, rng.normal(size=n), strict=True)),
         )
+        if not self.has_feedback:  # the open-loop program's draws, unchanged
+            return nudged
+        return replace(nudged, feedback=tuple(nudge(k) for k in self.feedback), foot=self.foot,
+                       leg_phase=tuple(float(p + sigma * v) for p, v in
+                                       zip(self.leg_phase, rng.normal(size=n), strict=True)))
 
     def parameter_gradient(
         self, device_gradient: Mapping[str, NDArray[np.float64]], creature: CreatureSpec
@@ -116,6 +157,12 @@ class CpgProgram(Perturbable):
         """d fitness / d (frequency [1/Hz], amplitude, phase [1/rad], offset), shape (4, channel_count), from the
         gradients of this world's slice of the compiled ``cpg_*`` arrays (one value per channel each)."""
         return np.stack([device_gradient[f"cpg_{name}"] for name in CPG_FIELDS])
+
+
+def _node_index(v) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < -1:
+        raise ValueError(f"cpg: foot: expected node indices (integers >= -1), got {v!r}")
+    return v
 
 
 def cpg_vector_gradient(grad: NDArray[np.float64], config: CpgConfig) -> NDArray[np.float64]:

@@ -10,7 +10,10 @@ diagonal legs half a cycle apart. The gait genome says exactly that and no more:
   :mod:`crawlies.creatures.limbs`) an amplitude, a phase and an offset, and for the *k*-th claw of every
   leg a phase and an offset;
 - for every channel outside the legs (body muscles, actuated joints, body claws) its own amplitude, phase
-  and offset.
+  and offset;
+- with ``contact_feedback``, two more: a feedback gain and the stroke's lift-off phase. Each leg's channels
+  are then held back while its foot is loaded near lift-off (:class:`~crawlies.optim.genomes.cpg.CpgProgram`'s
+  Tegotae rule), so a foot stays planted until the body has moved over it.
 
 It decodes to a :class:`~crawlies.optim.genomes.cpg.CpgProgram` with one shared frequency, channel *j*
 of leg *ℓ* in role *r* being ``u_j(t) = clip(o_r + a_r · sin(2π f t + φ_r + θ_ℓ), −1, 1)``: the stance
@@ -44,12 +47,18 @@ class GaitConfig:
             larger than half the range throw the body into hops and bounds rather than steps.
         symmetric: The right leg of each left–right pair moves half a stride after the left (Hildebrand's
             symmetrical gaits); else every leg has a free phase (bounds and gallops become possible).
+        contact_feedback: Hold each leg in stance while its foot is loaded (two more genes: the gain and the
+            lift-off phase). Not differentiable: the gradient path refuses such programs.
+        max_feedback: Largest feedback gain [rad/s per body weight]; a leg carrying a quarter of the body
+            is held against a stride of f Hz from a gain of about 8π f.
     """
 
     min_frequency: float = 0.5
     max_frequency: float = 3.0
     max_amplitude: float = 0.6
     symmetric: bool = False
+    contact_feedback: bool = False
+    max_feedback: float = 80.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_frequency) and math.isfinite(self.max_frequency)
@@ -58,62 +67,76 @@ class GaitConfig:
                              f"got {self.min_frequency!r}, {self.max_frequency!r}")
         if not (math.isfinite(self.max_amplitude) and 0 < self.max_amplitude <= 2):
             raise ValueError(f"gait.max_amplitude: expected a number in (0, 2], got {self.max_amplitude!r}")
-        if not isinstance(self.symmetric, bool):
-            raise ValueError(f"gait.symmetric: expected true or false, got {self.symmetric!r}")
+        for name in ("symmetric", "contact_feedback"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"gait.{name}: expected true or false, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.max_feedback) and 0 < self.max_feedback <= 1000):
+            raise ValueError(f"gait.max_feedback: expected a number in (0, 1000], got {self.max_feedback!r}")
 
 
 @dataclass(frozen=True)
 class GaitLayout:
     """How a gait genome of one creature maps onto its CPG channels: ``cpg = matrix · x + bias``.
 
-    ``cpg`` stacks the CPG program's per-channel frequency, amplitude, phase and offset (shape
-    (4 · channel_count,)); ``x`` is the genome in the unit box (shape (dimension,)).
+    ``cpg`` stacks the CPG program's per-channel frequency, amplitude, phase and offset and, with contact
+    feedback, its feedback gain and leg phase (shape (fields · channel_count,), fields 4 or 6); ``x`` is the
+    genome in the unit box (shape (dimension,)).
 
     Attributes:
         legs: The creature's legs.
         names: One name per genome entry (``frequency``, ``leg 2 phase``, ``role 0 amplitude``, ...).
-        matrix: Shape (4 · channel_count, dimension).
-        bias: Shape (4 · channel_count,).
+        matrix: Shape (fields · channel_count, dimension).
+        bias: Shape (fields · channel_count,).
+        feet: Per channel, the foot node of its leg (-1 outside the legs); used with contact feedback.
     """
 
     legs: tuple[Leg, ...]
     names: tuple[str, ...]
     matrix: NDArray[np.float64]
     bias: NDArray[np.float64]
+    feet: tuple[int, ...] = ()
 
     @property
     def dimension(self) -> int:
         return len(self.names)
 
     @property
+    def fields(self) -> int:
+        return 6 if self.feet else 4
+
+    @property
     def channel_count(self) -> int:
-        return self.bias.shape[0] // 4
+        return self.bias.shape[0] // self.fields
 
     def program(self, x: NDArray[np.float64]) -> CpgProgram:
         """The CPG program of genome ``x`` (clipped into the unit box)."""
         x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
         if x.shape != (self.dimension,):
             raise ValueError(f"gait: genome shape: expected ({self.dimension},), got {x.shape}")
-        f, a, p, o = (self.matrix @ x + self.bias).reshape(4, self.channel_count)
-        return CpgProgram(*(tuple(float(v) for v in row) for row in (f, a, p, o)))
+        rows = [tuple(float(v) for v in row) for row in (self.matrix @ x + self.bias).reshape(self.fields, -1)]
+        f, a, p, o = rows[:4]
+        if not self.feet:
+            return CpgProgram(f, a, p, o)
+        return CpgProgram(f, a, p, o, feedback=rows[4], foot=self.feet, leg_phase=rows[5])
 
     def vector_gradient(self, grad: NDArray[np.float64]) -> NDArray[np.float64]:
         """d fitness / d genome from d fitness / d (frequency, amplitude, phase, offset), shape (4, channels)."""
-        return self.matrix.T @ np.asarray(grad, dtype=np.float64).reshape(-1)
+        return self.matrix[: 4 * self.channel_count].T @ np.asarray(grad, dtype=np.float64).reshape(-1)
 
 
 class _Builder:
     """Accumulates genome entries and their columns of the layout matrix."""
 
-    def __init__(self, channel_count: int) -> None:
+    def __init__(self, channel_count: int, fields: int) -> None:
         self.c = channel_count
         self.columns: list[NDArray[np.float64]] = []
         self.names: list[str] = []
-        self.bias = np.zeros(4 * channel_count)
+        self.bias = np.zeros(fields * channel_count)
 
     def entry(self, name: str, targets: list[tuple[int, int]], scale: float) -> None:
-        """A genome entry that adds ``scale`` × x to each (field, channel) target (field 0-3: f, a, p, o)."""
-        column = np.zeros(4 * self.c)
+        """A genome entry that adds ``scale`` × x to each (field, channel) target (field 0-3: f, a, p, o; 4, 5:
+        feedback gain, leg phase)."""
+        column = np.zeros(self.bias.shape[0])
         for fld, channel in targets:
             column[fld * self.c + channel] += scale
         self.columns.append(column)
@@ -135,18 +158,23 @@ def gait_layout(spec: CreatureSpec, config: GaitConfig | None = None) -> GaitLay
     config = config or GaitConfig()
     legs = require_legs(spec, advice="the gait controller drives legs: use opcodes, trees or cpg")
     claw_channel0 = spec.channel_count - len(spec.claws)
-    b = _Builder(spec.channel_count)
+    feedback = config.contact_feedback
+    b = _Builder(spec.channel_count, 6 if feedback else 4)
     b.entry("frequency", [(0, j) for j in range(spec.channel_count)], config.max_frequency - config.min_frequency)
     b.bias[: spec.channel_count] = config.min_frequency
     channels_of = [list(leg.muscles) + [claw_channel0 + k for k in leg.claws] for leg in legs]
     pairs = mirror_pairs(legs) if config.symmetric else []
     paired = {i for pair in pairs for i in pair}
+    # A leg's phase moves its channels' phases and, with feedback, its leg phase (fields 2 and 5) alike.
+    phase_fields = (2, 5) if feedback else (2,)
     for p, (left, right) in enumerate(pairs):
-        b.entry(f"pair {p} phase", [(2, j) for j in channels_of[left] + channels_of[right]], 2.0 * math.pi)
-        b.bias[[2 * b.c + j for j in channels_of[right]]] += math.pi  # half a stride after the left
+        b.entry(f"pair {p} phase", [(k, j) for j in channels_of[left] + channels_of[right] for k in phase_fields],
+                2.0 * math.pi)
+        for k in phase_fields:
+            b.bias[[k * b.c + j for j in channels_of[right]]] += math.pi  # half a stride after the left
     for i, channels in enumerate(channels_of):
         if i not in paired:
-            b.entry(f"leg {i} phase", [(2, j) for j in channels], 2.0 * math.pi)
+            b.entry(f"leg {i} phase", [(k, j) for j in channels for k in phase_fields], 2.0 * math.pi)
     for r in range(max(len(leg.muscles) for leg in legs)):
         b.stroke(f"role {r}", [leg.muscles[r] for leg in legs if r < len(leg.muscles)],
                  amplitude=config.max_amplitude)
@@ -157,4 +185,11 @@ def gait_layout(spec: CreatureSpec, config: GaitConfig | None = None) -> GaitLay
     for j in range(spec.channel_count):
         if j not in in_legs:
             b.stroke(f"channel {j}", [j], amplitude=None if j >= claw_channel0 else config.max_amplitude)
-    return GaitLayout(legs, tuple(b.names), np.stack(b.columns, axis=1), b.bias)
+    feet: tuple[int, ...] = ()
+    if feedback:
+        leg_channels = sorted(in_legs)
+        b.entry("feedback gain", [(4, j) for j in leg_channels], config.max_feedback)
+        b.entry("lift-off phase", [(5, j) for j in leg_channels], 2.0 * math.pi)
+        foot_of = {j: leg.foot for leg, channels in zip(legs, channels_of, strict=True) for j in channels}
+        feet = tuple(foot_of.get(j, -1) for j in range(spec.channel_count))
+    return GaitLayout(legs, tuple(b.names), np.stack(b.columns, axis=1), b.bias, feet)
