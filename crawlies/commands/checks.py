@@ -57,3 +57,14 @@ def check_flag_limits(args: argparse.Namespace, limits: Mapping[str, str]) -> No
                 check_count(value, name=flag, limit=limit)
         elif value > limit or value in (float("inf"), float("-inf")):
             check_number(value, name=flag, limit=limit)
+
+
+def task_with_options(task: str | None, options: Mapping[str, object]) -> str | dict | None:
+    """The ``--task`` value with the options other flags set (``--loop-weight``, ``--robust``...): the name alone
+    when there are none; a table when the task is a bare name; else the task string with ``:key=value`` appended,
+    so that ``--task natural-walk:slip_weight=40 --loop-weight 40`` keeps both (the flags win over the string)."""
+    if not options:
+        return task
+    if task is None or ":" not in task:
+        return {"name": task or "walk", **options}
+    return task + "".join(f":{key}={value}" for key, value in options.items())

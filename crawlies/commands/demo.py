@@ -98,7 +98,7 @@ def _run(args) -> int:
     import sys
 
     from crawlies.cli import UserError
-    from crawlies.commands.checks import check_flag_limits
+    from crawlies.commands.checks import check_flag_limits, task_with_options
     from crawlies.commands.evolve import ProgressLine
     from crawlies.commands.render import ProgressBar, caption_for
     from crawlies.creatures.gait import ANALYSIS_FPS
@@ -113,7 +113,7 @@ def _run(args) -> int:
     loop_weight = args.loop_weight
     if loop_weight is None:
         loop_weight = preset.loop_weight if args.task in LOOP_TASKS else 0.0
-    task = {"name": args.task, "loop_weight": loop_weight} if loop_weight else args.task
+    task = task_with_options(args.task, {"loop_weight": loop_weight} if loop_weight else {})
     label = f"{args.task} (loop weight {loop_weight:g})" if loop_weight else args.task
     creature = args.creature or preset.creature
     controller = args.controller or preset.controller

@@ -114,15 +114,16 @@ def _default_out(args) -> str:
 
 
 def _task(args):
-    """The task as the flags give it: its name (or ``None``), or a table with the options set."""
+    """The task as the flags give it: its name (or ``None``), or a table or string with the options set."""
     from crawlies.cli import UserError
+    from crawlies.commands.checks import task_with_options
 
     table = {"loop_weight": args.loop_weight or None, "robust_copies": args.robust or None,
              "robust_sigma": args.robust_sigma}
     table = {k: v for k, v in table.items() if v is not None}
     if args.robust_sigma is not None and not args.robust:
         raise UserError("--robust-sigma: applies only with --robust K (K > 0)")
-    return {"name": args.task or "walk", **table} if table else args.task
+    return task_with_options(args.task, table)
 
 
 def _creature(args):
