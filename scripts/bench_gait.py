@@ -7,11 +7,12 @@ targets of issue 36.
     python scripts/bench_gait.py --smoke --out /tmp/g                 # seconds-long sanity run (tests)
 
 Controllers: ``opcodes``, ``cpg``, ``gait``, and ``gait-feedback`` (the gait controller with ``[gait]
-contact_feedback = true``). Tasks: ``walk`` (plain COM distance), ``walk-loop`` (walk with loop weight 40, the old demo's), ``natural-walk``
-(:mod:`crawlies.kernels.gait_objective`). Every run's best genome is replayed at 50 frames per second and
-measured by :func:`crawlies.gait_report` (feet: the legs' feet for a legged creature, else the nodes that
-touch the ground), then nudged 31 times (relative noise 1e-6, as ``crawlies replay --perturb 31``) for the
-median distance. Finished runs are skipped on a rerun, so an interrupted benchmark continues where it stopped.
+contact_feedback = true``). Tasks: ``walk`` (plain COM distance), ``walk-loop`` (walk with loop weight 40, the
+old demo's), ``natural-walk`` (:mod:`crawlies.kernels.gait_objective`). Every run's best genome is replayed at
+50 frames per second and measured by :func:`crawlies.gait_report` (feet: the legs' feet for a legged creature,
+else the nodes that touch the ground), then nudged 31 times (relative noise 1e-6, as ``crawlies replay --perturb
+31``) for the median distance. Finished runs are skipped on a rerun, so an interrupted benchmark continues where
+it stopped.
 """
 
 from __future__ import annotations
