@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from crawlies.creatures.bodyframe import euler_angles, fit_rotations, forward_axis, yaw_matrices
 from crawlies.creatures.footfall import CONTACT_MARGIN, MIN_PHASE, contact_mask, debounce
-from crawlies.creatures.gait import MIN_TRAVEL_SPEED, MOTION_WINDOW, heading_error, smooth
+from crawlies.creatures.gait import MIN_TRAVEL_SPEED, MOTION_WINDOW, heading_error, jitter, smooth
 from crawlies.creatures.spec import CreatureSpec
 
 
@@ -45,6 +45,9 @@ class GaitTerms:
         foot_down_share: Share of frames with a foot down [-].
         duty_factors: Each foot's share of frames in stance [-], shape (W, K).
         backward_share: Share of the frames whose COM velocity points backward along the heading [-].
+        jitter: Share of the motion energy above twice the stride frequency [-]
+            (:func:`crawlies.creatures.gait.jitter`), the stride frequency being the one given per world (the
+            controller's); NaN where none is given or nothing moves.
     """
 
     forward_distance: NDArray[np.float64]
@@ -58,6 +61,7 @@ class GaitTerms:
     foot_down_share: NDArray[np.float64]
     duty_factors: NDArray[np.float64]
     backward_share: NDArray[np.float64]
+    jitter: NDArray[np.float64]
 
 
 def _travel(spec: CreatureSpec, positions: NDArray[np.float64], axis: NDArray[np.float64], dt: float) -> dict:
@@ -114,6 +118,7 @@ def gait_terms(
     feet: NDArray[np.intp] | list[int],
     *,
     forward: tuple[float, float, float] | None = None,
+    stride_frequency: NDArray[np.float64] | None = None,
 ) -> GaitTerms:
     """The objective-facing gait metrics of W recorded rollouts of ``spec``.
 
@@ -123,14 +128,21 @@ def gait_terms(
         positions: Node positions [m], shape (W, F, N, 3), finite (a failed world's frozen frames are fine).
         feet: Node indices of the feet, shape (K,).
         forward: The body's forward axis at rest (default the spec's, else +x).
+        stride_frequency: Per world, the stride frequency [Hz] the jitter is measured against (the
+            controller's: the gait report takes it from the footfalls instead), shape (W,); NaN or ``None``:
+            no jitter term.
     """
     dt = float(times[1] - times[0])
     axis = forward_axis(forward if forward is not None else getattr(spec, "forward", None), dims=spec.dims)
     feet = np.asarray(feet, dtype=np.intp)
+    positions = np.asarray(positions, dtype=np.float64)
+    strides = np.full(len(positions), np.nan) if stride_frequency is None else np.asarray(stride_frequency, float)
     rows = []
-    for world in np.asarray(positions, dtype=np.float64):
+    for world, stride in zip(positions, strides, strict=True):
         p = np.array(world, dtype=np.float64, order="C", copy=True)  # the same memory layout for every batch
         travel = _travel(spec, p, axis, dt)
-        rows.append({**travel, **_footing(spec, p, feet, dt, travel["mean_speed"])})
+        shaking = jitter(np.gradient(p, dt, axis=0), spec.masses, dt, stride) if np.isfinite(stride) else None
+        rows.append({**travel, **_footing(spec, p, feet, dt, travel["mean_speed"]),
+                     "jitter": np.nan if shaking is None else shaking})
     return GaitTerms(**{f.name: np.array([row[f.name] for row in rows], dtype=np.float64)
                         for f in fields(GaitTerms)})

@@ -12,7 +12,8 @@ nothing and costs ``lateral_weight``), r the distance reward — d itself up to 
 better than by going faster — and one hinge per metric m_i with its target t_i and weight w_i
 [body lengths per unit of the metric]: stance slip, flight (frames with no foot down), ground contact
 by anything but feet, net yaw (turns: yaw off the commanded rate), heading error, body tilt, duty factors
-outside their band, backward surges, and forward distance short of a minimum. The hinges are zero inside
+outside their band, backward surges, jitter (motion energy above twice the controller's frequency; off by
+default), and forward distance short of a minimum. The hinges are zero inside
 the targets, so a gait that meets them all is ranked by distance alone; the minimum-distance hinge and
 the slip hinge (slip is undefined, and capped, for a body that does not travel) make standing still
 score far below any walk, and the flight and foot-contact hinges close the leaps and belly-slides that a
@@ -48,6 +49,8 @@ class GaitObjective:
         tilt_target_deg, tilt_weight: Mean body tilt from upright [deg] (per degree).
         duty_low, duty_high, duty_weight: Band of every foot's duty factor [-]; the mean distance outside it.
         backward_target, backward_weight: Share of frames moving backward along the heading [-].
+        jitter_target, jitter_weight: Share of the motion energy above twice the controller's frequency [-]
+            (vibration, shaking); no cost for a controller without a frequency (expression trees).
         min_body_lengths, distance_weight: Forward distance below which every missing body length costs
             ``distance_weight`` body lengths (per 10 s of evaluation).
         max_body_lengths: Forward distance (per 10 s) past which each body length earns only
@@ -77,6 +80,8 @@ class GaitObjective:
     duty_weight: float = 10.0
     backward_target: float = 0.05
     backward_weight: float = 10.0
+    jitter_target: float = 0.3
+    jitter_weight: float = 0.0
     min_body_lengths: float = 3.0
     distance_weight: float = 10.0
     max_body_lengths: float = 6.0
@@ -138,6 +143,7 @@ def gait_penalties(objective: GaitObjective, terms: GaitTerms, *, body_length: f
         "tilt": o.tilt_weight * _hinge(terms.tilt_mean_deg, o.tilt_target_deg),
         "duty": o.duty_weight * duty_cost / max(1, duty.shape[1]),
         "backward": o.backward_weight * _hinge(terms.backward_share, o.backward_target),
+        "jitter": o.jitter_weight * _hinge(np.nan_to_num(terms.jitter, nan=0.0), o.jitter_target),
         "distance": o.distance_weight * np.maximum(0.0, minimum - forward),
         "speed": o.speed_weight * np.maximum(0.0, o.target_speed - speed) * duration,
         "lateral": o.lateral_weight * np.abs(terms.lateral_drift) / body_length,

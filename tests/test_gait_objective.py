@@ -27,8 +27,14 @@ def _programs(spec, count, seed=0):
     return [layout.program(rng.random(layout.dimension)) for _ in range(count)]
 
 
-def _terms_from_report(traj: Trajectory, feet) -> GaitTerms:
+def _terms_from_report(traj: Trajectory, feet, stride: float | None = None) -> GaitTerms:
+    """The batch's terms from gait_report of one replay; the jitter against ``stride`` [Hz] (the controller's) by
+    the report's own formula (the report measures it against the footfalls' stride)."""
+    from crawlies.creatures.gait import jitter
+
     r = gait_report(traj, feet=feet)
+    dt = traj.times[1] - traj.times[0]
+    shaking = jitter(np.gradient(traj.positions, dt, axis=0), traj.creature.masses, dt, stride) if stride else None
     one = lambda v: np.array([0.0 if v is None else v])  # noqa: E731 - the report's None is the batch's 0 in 2D
     duty = np.array([[f.duty_factor for f in sorted(r.feet, key=lambda f: list(feet).index(f.node))]])
     com = r.series.com
@@ -37,7 +43,8 @@ def _terms_from_report(traj: Trajectory, feet) -> GaitTerms:
     return GaitTerms(one(r.forward_distance), one(r.lateral_drift), one(r.mean_speed), one(r.heading_error_deg),
                      one(r.net_yaw_deg), one(r.tilt_mean_deg),
                      np.array([np.nan if r.stance_slip is None else r.stance_slip]),
-                     one(r.foot_contact_share), one(r.foot_down_share), duty, backward)
+                     one(r.foot_contact_share), one(r.foot_down_share), duty, backward,
+                     np.array([np.nan if shaking is None else shaking]))
 
 
 def _smoothed(com, traj):
@@ -48,19 +55,23 @@ def _smoothed(com, traj):
 
 
 @pytest.mark.parametrize(("name", "task"), [("quadruped-3d", "natural-walk"), ("hexapod-3d", "turn-left"),
-                                            ("quadruped-2d", "natural-walk"), ("crab-3d", "run")])
+                                            ("quadruped-2d", "natural-walk"), ("crab-3d", "run"),
+                                            ("quadruped-3d", "natural-walk-jitter")])
 def test_evaluator_scores_equal_the_gait_analysis_of_the_replay(name, task):
-    """The evaluator's fitness and penalties equal gait_report's metrics of the replay, through the formula."""
+    """The evaluator's fitness and penalties equal gait_report's metrics of the replay, through the formula (the
+    jitter against the controller's frequency, with a weight that makes it count)."""
     spec = load_creature(name)
-    t = Task(task)
+    t = Task.parse("natural-walk:jitter_weight=20:jitter_target=0.05") if task == "natural-walk-jitter" else Task(task)
     evaluator = make_evaluator(spec, t, device="cpu", seconds=SECONDS)
     programs = _programs(spec, 6)
     score = evaluator.evaluate(programs)
     feet = [leg.foot for leg in find_legs(spec)]
     for w in (0, 3, 5):
         traj, _ = evaluator.replay(programs[w], record_every=evaluator.record_every)
-        terms = _terms_from_report(traj, feet)
+        terms = _terms_from_report(traj, feet, stride=programs[w].frequency[0])
         fitness, penalties = gait_fitness(t.gait, terms, body_length=spec.body_length, duration=SECONDS)
+        if task == "natural-walk-jitter":
+            assert terms.jitter[0] > 0.05 and penalties["jitter"][0] > 0  # the term is live
         if score.failed[w]:
             continue
         np.testing.assert_allclose(score.fitness[w], fitness[0], rtol=1e-9, atol=1e-9)
@@ -75,9 +86,10 @@ def test_batched_terms_equal_the_report_world_by_world():
     programs = _programs(spec, 4, seed=7)
     feet = [leg.foot for leg in find_legs(spec)]
     trajs = [evaluator.replay(p, record_every=evaluator.record_every)[0] for p in programs]
-    batch = gait_terms(spec, trajs[0].times, np.stack([t.positions for t in trajs]), feet)
+    strides = np.array([p.frequency[0] for p in programs])
+    batch = gait_terms(spec, trajs[0].times, np.stack([t.positions for t in trajs]), feet, stride_frequency=strides)
     for w, traj in enumerate(trajs):
-        one = _terms_from_report(traj, feet)
+        one = _terms_from_report(traj, feet, stride=strides[w])
         for f in dataclasses.fields(GaitTerms):
             np.testing.assert_allclose(getattr(batch, f.name)[w], getattr(one, f.name)[0], rtol=1e-12, atol=1e-12,
                                        err_msg=f.name)
@@ -88,7 +100,7 @@ def _terms(**changes) -> GaitTerms:
     base = dict(forward_distance=np.array([5.0]), lateral_drift=np.array([0.0]), mean_speed=np.array([0.5]),
                 heading_error_deg=np.array([2.0]), net_yaw_deg=np.array([3.0]), tilt_mean_deg=np.array([4.0]),
                 stance_slip=np.array([0.05]), foot_contact_share=np.array([1.0]), foot_down_share=np.array([1.0]),
-                duty_factors=np.array([[0.5, 0.6]]), backward_share=np.array([0.0]))
+                duty_factors=np.array([[0.5, 0.6]]), backward_share=np.array([0.0]), jitter=np.array([0.1]))
     base.update({k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in changes.items()})
     if "duty_factors" in changes:
         base["duty_factors"] = np.atleast_2d(changes["duty_factors"])
