@@ -24,7 +24,7 @@ def _script(name: str):
 
 
 @pytest.mark.parametrize("script", ["bench_sim.py", "bench_evolve.py", "bench_robustness.py", "bench_caps.py",
-                                    "bench_gait.py"])
+                                    "bench_gait.py", "check_replays.py"])
 def test_smoke_mode(script, tmp_path):
     """`python scripts/<script> --smoke` exits 0 and prints a result line."""
     args = [sys.executable, str(ROOT / "scripts" / script), "--smoke"]
