@@ -236,7 +236,7 @@ class _BestRun:
         from crawlies.optim.genomes import program_from_dict
 
         try:
-            return cls(
+            run = cls(
                 creature=spec_from_dict(doc["creature"], source=f"{source}: creature"),
                 program=program_from_dict(doc["genome"], source=f"{source}: genome"),
                 task=Task.from_dict(doc["task"]),
@@ -247,6 +247,11 @@ class _BestRun:
             )
         except KeyError as exc:
             raise ValueError(f"{source}: missing field {exc}") from exc
+        feet = getattr(run.program, "foot", ())
+        if feet and max(feet) >= run.creature.node_count:
+            raise ValueError(f"{source}: genome.foot: expected node indices of the creature (below "
+                             f"{run.creature.node_count}) or -1, got {max(feet)}")
+        return run
 
 
 def _available(device: str | None) -> str | None:

@@ -139,7 +139,10 @@ class EvolveConfig:
         if self.islands is not None:  # only then, so one-population digests are unchanged
             table["islands"] = asdict(self.islands)
         if self.controller == "gait":  # likewise: other runs' digests stay as they were
-            table["gait"] = _toml_ready(asdict(self.gait))
+            gait = asdict(self.gait)
+            if not self.gait.contact_feedback:  # and open-loop gait runs' digests (and resumes) too
+                del gait["contact_feedback"], gait["max_feedback"]
+            table["gait"] = _toml_ready(gait)
         table["sim"] = _toml_ready(self.sim.to_dict())
         return table
 
@@ -292,7 +295,7 @@ def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: 
         _check_section(source, name, sub, cls)
         out[name] = _construct(source, name, lambda d, cls=cls: cls(**d), _tuples(cls, sub))
     algorithm = getattr(out["optimizer_config"], "algorithm", None) or top["optimizer"].partition(":")[2]
-    gradient_based = top["optimizer"] in ("grad", "hybrid") or str(algorithm)[:2] in ("LD", "GD")
+    gradient_based = top["optimizer"] in ("grad", "hybrid") or str(algorithm).startswith("LD_")
     if top["controller"] == "gait" and out["gait"].contact_feedback and gradient_based:
         raise ValueError(f"{source}: [gait] contact_feedback: a leg held by its foot's contact is not differentiable, "
                          f"so optimizer {top['optimizer']!r} cannot evolve it; use ga, cmaes or a derivative-free "

@@ -50,7 +50,9 @@ class GaitObjective:
         duty_low, duty_high, duty_weight: Band of every foot's duty factor [-]; the mean distance outside it.
         backward_target, backward_weight: Share of frames moving backward along the heading [-].
         jitter_target, jitter_weight: Share of the motion energy above twice the controller's frequency [-]
-            (vibration, shaking); no cost for a controller without a frequency (expression trees).
+            (vibration, shaking); no cost for a controller without one frequency (expression trees, a CPG with a
+            frequency per channel). With contact feedback the stride runs slower than the controller's
+            frequency, so the share is measured against a frequency a little too high.
         min_body_lengths, distance_weight: Forward distance below which every missing body length costs
             ``distance_weight`` body lengths (per 10 s of evaluation).
         max_body_lengths: Forward distance (per 10 s) past which each body length earns only
@@ -113,7 +115,10 @@ class GaitObjective:
         return cls()
 
     def to_dict(self) -> dict[str, float]:
-        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+        """Every field; the jitter's only when its weight is set, so tasks written before the jitter term existed
+        keep their form (and the runs their config digest, so they resume)."""
+        skip = () if self.jitter_weight else ("jitter_target", "jitter_weight")
+        return {f.name: float(getattr(self, f.name)) for f in fields(self) if f.name not in skip}
 
 
 def _hinge(value: NDArray[np.float64], target: float) -> NDArray[np.float64]:

@@ -121,8 +121,9 @@ class LoopScoringEvaluator(Evaluator):
     def _score_gait(self, programs: list[ControlProgram], times: np.ndarray, frames: np.ndarray) -> None:
         """The natural-gait fitness of every world from its frames (F, W, N, 3), kept per program."""
         per_world = np.nan_to_num(np.swapaxes(frames, 0, 1))  # a failed world's NaNs: it scores as failed anyway
-        periods = [controller_period(p) for p in programs]
-        strides = np.array([1.0 / t if t else np.nan for t in periods])  # the jitter's reference frequency
+        strides = None  # the jitter's reference frequency, only where it costs something (it costs a spectrum)
+        if self.task.gait is not None and self.task.gait.jitter_weight > 0:
+            strides = np.array([1.0 / t if t else np.nan for t in map(controller_period, programs)])
         terms = gait_terms(self.creature, times, per_world, self.feet, stride_frequency=strides)
         assert self.task.gait is not None
         fitness, penalties = gait_fitness(self.task.gait, terms, body_length=self.creature.body_length,

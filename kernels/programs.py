@@ -193,7 +193,13 @@ class ExpressionProgram(ControlProgram, Protocol):
 
 
 class PeriodicProgram(DifferentiableProgram, Protocol):
-    """Per-channel sines (``kind == "cpg"``): u = offset + amplitude · sin(2π · frequency · t + phase)."""
+    """Per-channel sines (``kind == "cpg"``): u = offset + amplitude · sin(2π · frequency · t + phase − lag).
+
+    Contact feedback is optional: a program with non-empty ``feedback`` (gain per channel), ``foot`` (its leg's
+    foot node, -1 for none) and ``leg_phase`` (one value per channel each) gets the lag of
+    :func:`crawlies.kernels.control.cpg_lag_next`; :func:`crawlies.kernels.control.compile_cpg` reads them when
+    present (a Protocol cannot declare an optional attribute).
+    """
 
     @property
     def frequency(self) -> Sequence[float]:

@@ -18,5 +18,5 @@ git log -1 --format='%h %s' >> "$out/device.txt" 2>/dev/null || true
 python -m pytest -q -p no:cacheprovider -k "cuda or gpu" \
   tests/test_backends.py tests/test_tiled.py tests/test_unrolled.py tests/test_diff.py tests/test_evaluate.py \
   tests/test_physics.py tests/test_force_caps.py tests/test_loop_fitness.py tests/test_cuda_compile.py \
-  tests/test_evolve.py tests/test_diff_adjoints.py 2>&1 | tee "$out/pytest.txt" | tail -25
+  tests/test_evolve.py tests/test_diff_adjoints.py tests/test_contact_feedback.py 2>&1 | tee "$out/pytest.txt" | tail -25
 python scripts/bench_sim.py --device cuda --populations 1024,16384,262144 --no-numpy 2>&1 | tee "$out/bench_sim.txt" | tail -20

@@ -175,3 +175,17 @@ def test_the_step_pieces_match_their_numpy_formulas():
     np.testing.assert_allclose(got[:, 9], (i * 7 - (i * 7) % 3) * dt, rtol=1e-6)
     np.testing.assert_array_equal(got[:, 10], np.where((i * 7 + 1) % 5 == 0, (i * 7 + 1) // 5, -1))
     assert math.isclose(float(got[1, 9]), 6 * dt, rel_tol=1e-6)  # step 7 holds the command of step 6
+
+
+def test_a_recording_the_kernel_would_overrun_is_refused():
+    """A full recording whose muscle-length rows are too few, and a continued rollout (step0) whose frames would run
+    past the recording's end: refused before the launch, not written out of bounds."""
+    spec = load_creature("worm-2d")
+    cm, control, params = _population(spec, 1, 0.2, seed=0)
+    model = fused.prepare(cm)
+    full = new_recording(cm, 100, 10, full=True)
+    full.spring_length = wp.zeros((2, 1), dtype=wp.float32, device="cpu")
+    with pytest.raises(ValueError, match="spring_length: expected shape"):
+        fused.rollout(model, control, params, new_state(cm), 100, record=full)
+    with pytest.raises(ValueError, match="record"):
+        fused.rollout(model, control, params, new_state(cm), 100, record=new_recording(cm, 100, 10), step0=100)

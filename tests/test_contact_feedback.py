@@ -85,15 +85,15 @@ def test_zero_gain_is_the_open_loop_program_bit_for_bit():
 
 
 @pytest.mark.parametrize("name", ["per-step", "unrolled", "tiled"])
-def test_every_backend_runs_contact_feedback_like_fused(name, monkeypatch):
-    """The lag and the motion agree with the fused backend: bit for bit (per-step, unrolled), to summation-order
-    tolerance over a short rollout (tiled, its blocks emulated on the CPU)."""
+def test_every_backend_runs_contact_feedback_like_fused(name, device, monkeypatch):
+    """The lag and the motion agree with the fused backend: on the CPU bit for bit (per-step, unrolled), to
+    summation-order tolerance over a short rollout (tiled, its blocks emulated; and every backend on CUDA)."""
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     spec = load_creature("quadruped-3d")
     layout = gait_layout(spec, GaitConfig(contact_feedback=True))
     rng = np.random.default_rng(2)
     programs = [layout.program(rng.random(layout.dimension)) for _ in range(3)]
-    cm = compile_model([spec] * 3, "cpu")
+    cm = compile_model([spec] * 3, device)
     control = compile_control(cm, programs, 0.5)
     params = sim_params(SimOptions())
     want = fused.rollout(fused.prepare(cm), control, params, new_state(cm), 500)
@@ -101,7 +101,7 @@ def test_every_backend_runs_contact_feedback_like_fused(name, monkeypatch):
     got = chosen.rollout(chosen.prepare(cm), control, params, new_state(cm), 500)
     assert np.abs(want.channel_lag.numpy()).max() > 0.01  # the feedback acted
     for field in ("node_q", "channel_lag", "world_work"):
-        if name == "tiled":
+        if name == "tiled" or device != "cpu":
             np.testing.assert_allclose(getattr(got, field).numpy(), getattr(want, field).numpy(), atol=2e-3,
                                        err_msg=field)
         else:
@@ -139,7 +139,9 @@ def test_a_feedback_program_round_trips_and_bad_feet_are_refused():
     program = _program(12.5, 0.25)
     again = program_from_dict(program_to_dict(program))
     assert again == program
-    assert "feedback" not in program_to_dict(CpgProgram((1.0,), (0.5,), (0.0,), (0.0,)))
+    open_loop = program_to_dict(CpgProgram((1.0,), (0.5,), (0.0,), (0.0,)))
+    assert "feedback" not in open_loop and open_loop["format_version"] == 2  # as before feedback existed
+    assert program_to_dict(program)["format_version"] == 3  # a reader of version 2 refuses it, not runs it open-loop
     bad = program_to_dict(program) | {"foot": ["0"]}
     with pytest.raises(ValueError, match="foot"):
         program_from_dict(bad, source="best.json")
@@ -181,3 +183,43 @@ def test_a_gradient_optimizer_with_contact_feedback_is_refused_before_the_run(op
     assert "[gait] contact_feedback" in err and "not differentiable" in err and err.count("\n") == 1
     assert not out.exists()
     assert main([*argv, "--optimizer", "cmaes"]) == 0
+
+
+@pytest.mark.parametrize("foot", [10**30, 16, -2, 2.5])
+def test_a_shared_best_json_with_a_hostile_foot_is_one_error_line(foot, tmp_path, capsys):
+    """A best.json whose feedback names a foot that is no node of its creature (or no integer at all) is refused
+    with one line naming the file, not a traceback from deep in the compile."""
+    import json
+    from pathlib import Path
+
+    from crawlies.cli import main
+
+    doc = json.loads((Path(__file__).resolve().parents[1] / "demo" / "quadruped-3d-gait" / "best.json").read_text())
+    n = len(doc["genome"]["amplitude"])
+    doc["genome"].update(feedback=[1.0] * n, foot=[7] * n, leg_phase=[0.0] * n)
+    doc["genome"]["foot"][0] = foot
+    path = tmp_path / "best.json"
+    path.write_text(json.dumps(doc))
+    assert main(["replay", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "foot" in err and err.count("\n") == 1
+
+
+def test_recording_does_not_change_a_feedback_rollout():
+    """A foot loaded from the first step: the fused backend's recorded rollout (simulate, replays, renders) ends
+    where its unrecorded one and the unrolled one do — frame 0 must not evaluate the controller a second time."""
+    from crawlies.kernels.backends import unrolled
+    from crawlies.kernels.backends.contract import new_recording
+
+    spec = _resting_pair(0.03)  # the foot starts 2 cm into the ground
+    cm = compile_model([spec], "cpu")
+    control = compile_control(cm, [_program(40.0)], 0.3)
+    params = sim_params(SimOptions())
+    plain = fused.rollout(fused.prepare(cm), control, params, new_state(cm), 300)
+    recorded = fused.rollout(fused.prepare(cm), control, params, new_state(cm), 300,
+                             record=new_recording(cm, 300, 10, full=True))
+    other = unrolled.rollout(unrolled.prepare(cm), control, params, new_state(cm), 300)
+    assert float(plain.channel_lag.numpy()[0]) != 0.0
+    for state in (recorded, other):
+        np.testing.assert_array_equal(state.node_q.numpy(), plain.node_q.numpy())
+        np.testing.assert_array_equal(state.channel_lag.numpy(), plain.channel_lag.numpy())

@@ -179,7 +179,7 @@ def test_json_round_trip_and_format_1_files():
     with pytest.raises(ValueError, match=r"f\.json: controller \(opcodes\): op 0: expected a list of 4 numbers"):
         program_from_dict(wave_in_v1, source="f.json")
     with pytest.raises(ValueError, match="format_version"):
-        program_from_dict({**old, "format_version": 3})
+        program_from_dict({**old, "format_version": 4})
 
 
 def test_wave_strides_are_divisors():

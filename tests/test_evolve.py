@@ -872,3 +872,32 @@ def test_a_gpu_run_repeats_itself(tmp_path, cuda_device, controller):
     assert runs[0].fitness == runs[1].fitness
     assert json.loads((runs[0].run_dir / "best.json").read_text())["genome"] == json.loads(
         (runs[1].run_dir / "best.json").read_text())["genome"]
+
+
+@pytest.mark.parametrize("flags", [["--loop-weight", "40"], ["--robust", "2", "--robust-sigma", "0.01"]])
+def test_task_options_in_the_task_string_and_from_flags_both_apply(flags, capsys):
+    """``--task natural-walk:jitter_weight=10`` with ``--loop-weight`` or ``--robust`` keeps the string's options and
+    the flags' (the flags used to rename the task to the whole string, an unknown task)."""
+    import tomllib
+
+    argv = ["evolve", "--creature", "quadruped-3d", "--controller", "gait", "--task",
+            "natural-walk:jitter_weight=10:loop_weight=5", *flags, "--dry-run"]
+    assert main(argv) == 0
+    task = tomllib.loads(capsys.readouterr().out)["task"]
+    assert task["name"] == "natural-walk" and task["gait"]["jitter_weight"] == 10.0
+    if flags[0] == "--loop-weight":
+        assert task["loop_weight"] == 40.0  # the flag wins over the string
+    else:
+        assert task["robust_copies"] == 2 and task["robust_sigma"] == 0.01 and task["loop_weight"] == 5.0
+
+
+def test_runs_written_before_contact_feedback_and_jitter_resume(tmp_path):
+    """The committed demo run (gait controller, natural walk, written before the gait genome's feedback keys and
+    the objective's jitter keys existed) still resumes: its stored config digests as it did."""
+    import shutil
+    from pathlib import Path
+
+    run = tmp_path / "demo"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "demo" / "quadruped-3d-gait", run)
+    result = crawlies.evolve(out=run, resume=True, generations=81, device="cpu")
+    assert result.resumed_from.name == "gen_0080.json" and (run / "log.csv").read_text().splitlines()[-1].startswith("81,")

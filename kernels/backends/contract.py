@@ -7,7 +7,10 @@ A backend is a module with
 - ``rollout(model, control, params, state, steps, *, record=None) -> State``: advance every world of
   ``state`` by ``steps`` steps in place (a failed world stays frozen) and return it. ``record``: a
   :class:`Recording` whose frame f receives the state after f × ``every`` steps (frame 0: the start), a
-  failed world's later frames its last good state;
+  failed world's later frames its last good state. The fused and unrolled backends also take ``step0`` to
+  continue a rollout in pieces; the per-step and tiled ones start the controller's clock at step 0, and the
+  tiled gather layout starts muscles at their rest lengths, so they take a fresh state (:func:`new_state`),
+  which is what every evaluation gives them;
 - ``suits(spec) -> bool``: whether the evaluator's automatic choice should use it for a creature;
 - ``RECORDS_FULL``: whether it can fill a full recording (muscle lengths, commands, grips) or only node
   positions.
@@ -97,6 +100,13 @@ class Recording:
                 f"record: expected node positions of shape (> {steps // max(self.every, 1)}, {cm.node_count}) "
                 f"and every >= 1, got shape {self.node_q.shape} and every {self.every}"
             )
+        if self.full:
+            frames = self.node_q.shape[0]
+            for name, width, _ in _columns(cm, True)[1:]:
+                array = getattr(self, name)
+                if array is None or array.shape != (frames, width):
+                    raise ValueError(f"record: {name}: expected shape ({frames}, {width}), got "
+                                     f"{None if array is None else array.shape}")
 
 
 _NO_FRAMES: dict[str, wp.array] = {}

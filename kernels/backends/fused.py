@@ -27,7 +27,7 @@ def _rollout_fused(m: Model, c: Control, s: State, p: SimParams, r: Recorder, st
     # The step body is spelled out here (not wrapped in one more @wp.func): on the CPU a wrapper that
     # takes the model, control and recorder structs by value costs more than the physics itself.
     w = wp.tid()
-    if r.every > 0 and step0 == 0:
+    if r.every > 0 and step0 == 0 and steps == 0:
         if c.kind != 0:
             eval_controller(m, c, s, p, w, 0.0)
         record_world(m, s, r, w, 0)
@@ -35,6 +35,10 @@ def _rollout_fused(m: Model, c: Control, s: State, p: SimParams, r: Recorder, st
         step = step0 + k
         if c.kind != 0 and control_due(p, step):
             eval_controller(m, c, s, p, w, control_time(p, step))
+        # Frame 0 (the start, with the first commands) once they are evaluated: evaluating them a second time for
+        # the frame would advance a contact-feedback lag twice.
+        if r.every > 0 and step == 0:
+            record_world(m, s, r, w, 0)
         step_world(m, s, p, w, step)
         if s.world_failed[w] != 0:
             break
@@ -66,7 +70,7 @@ def rollout(model: GenericModel, control: Control, params: SimParams, state: Sta
     if steps < 0:
         raise ValueError(f"steps: expected >= 0, got {steps}")
     if record is not None:
-        record.check(cm, steps, full_allowed=True, backend="fused")
+        record.check(cm, step0 + steps, full_allowed=True, backend="fused")
     inputs = [cm.model, control, state, params, device_recorder(record, cm.device), int(step0), int(steps)]
     wp.launch(_rollout_fused, dim=cm.world_count, inputs=inputs, device=cm.device)
     return state

@@ -12,7 +12,10 @@ import numpy as np
 
 #: Version 2 added the wave op-codes (7-entry op lists); version 1 files (4-entry ops only) still load.
 CONTROLLER_FORMAT_VERSION = 2
-READABLE_CONTROLLER_FORMAT_VERSIONS = (1, 2)
+#: Version 3: a CPG with contact feedback (``feedback``, ``foot``, ``leg_phase``), which a reader of version 2
+#: would run open-loop; it is written only for such a program, so every other file stays version 2.
+FEEDBACK_FORMAT_VERSION = 3
+READABLE_CONTROLLER_FORMAT_VERSIONS = (1, 2, 3)
 
 #: Seed of :func:`~crawlies.optim.genomes.perturbed_copies`: ``crawlies replay --perturb`` and ``crawlies
 #: compare``'s re-scoring of a best genome draw the same copies, so their numbers agree.

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from crawlies.creatures.limits import LIMITS
 from crawlies.creatures.spec import CreatureSpec
 from crawlies.optim.genomes.common import Perturbable
 
@@ -160,8 +161,9 @@ class CpgProgram(Perturbable):
 
 
 def _node_index(v) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < -1:
-        raise ValueError(f"cpg: foot: expected node indices (integers >= -1), got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int) or not -1 <= v < LIMITS.node_count:
+        raise ValueError(f"cpg: foot: expected node indices (integers from -1 below {LIMITS.node_count:,}), "
+                         f"got {v!r}")
     return v
 
 

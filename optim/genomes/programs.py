@@ -7,6 +7,7 @@ import numpy as np
 
 from crawlies.optim.genomes.common import (
     CONTROLLER_FORMAT_VERSION,
+    FEEDBACK_FORMAT_VERSION,
     PERTURB_SEED,
     READABLE_CONTROLLER_FORMAT_VERSIONS,
     check_sigma,
@@ -43,8 +44,10 @@ def perturbed_copies(program: Program, copies: int, sigma: float, *, seed: int =
 
 
 def program_to_dict(program: Program) -> dict:
-    """JSON-ready form with a format version."""
-    return {"format_version": CONTROLLER_FORMAT_VERSION, **program.to_dict()}
+    """JSON-ready form with a format version (:data:`FEEDBACK_FORMAT_VERSION` for a CPG with contact feedback,
+    which an older reader must refuse rather than run open-loop)."""
+    version = FEEDBACK_FORMAT_VERSION if getattr(program, "has_feedback", False) else CONTROLLER_FORMAT_VERSION
+    return {"format_version": version, **program.to_dict()}
 
 
 def program_from_dict(d: dict, *, source: str = "<dict>") -> Program:
