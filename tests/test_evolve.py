@@ -900,4 +900,5 @@ def test_runs_written_before_contact_feedback_and_jitter_resume(tmp_path):
     run = tmp_path / "demo"
     shutil.copytree(Path(__file__).resolve().parents[1] / "demo" / "quadruped-3d-gait", run)
     result = crawlies.evolve(out=run, resume=True, generations=81, device="cpu")
-    assert result.resumed_from.name == "gen_0080.json" and (run / "log.csv").read_text().splitlines()[-1].startswith("81,")
+    assert result.resumed_from.name == "gen_0080.json"
+    assert (run / "log.csv").read_text().splitlines()[-1].startswith("81,")
