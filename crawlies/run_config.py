@@ -141,7 +141,9 @@ class EvolveConfig:
         if self.controller == "gait":  # likewise: other runs' digests stay as they were
             gait = asdict(self.gait)
             if not self.gait.contact_feedback:  # and open-loop gait runs' digests (and resumes) too
-                del gait["contact_feedback"], gait["max_feedback"]
+                del gait["contact_feedback"], gait["max_feedback"], gait["feedback_limit"]
+            elif not self.gait.feedback_limit:  # and those of feedback runs from before the limit existed
+                del gait["feedback_limit"]
             table["gait"] = _toml_ready(gait)
         table["sim"] = _toml_ready(self.sim.to_dict())
         return table

@@ -46,6 +46,7 @@ class Control:
     cpg_foot: wp.array(dtype=wp.int32)
     cpg_feedback: wp.array(dtype=wp.float32)
     cpg_leg_phase: wp.array(dtype=wp.float32)
+    cpg_feedback_limit: wp.array(dtype=wp.float32)  # most σ N as a share of 2π f (0: no limit), per channel
     cpg_feedback_on: int
     # opcodes: slots of world w are op_world_start[w]:op_world_start[w+1]; command tables are
     # (slot, channel) row-major starting at op_table_start[w]
@@ -268,7 +269,12 @@ def cpg_lag_next(c: Control, g: int, t: float, lag: float, load: float, p: SimPa
     still loaded where ψ passes 0 (its lift-off) is held in stance until it unloads; one that lands early
     (ψ near π) is advanced into stance."""
     psi = TWO_PI * c.cpg_frequency[g] * t + c.cpg_leg_phase[g] - lag
-    return lag + float(p.control_every) * p.dt * c.cpg_feedback[g] * load * wp.cos(psi)
+    step_gain = float(p.control_every) * p.dt * c.cpg_feedback[g] * load
+    limit = c.cpg_feedback_limit[g]
+    if limit > 0.0:  # σ N < 2π f: the phase always advances, so a leg is slowed in stance but never stopped
+        most = limit * TWO_PI * c.cpg_frequency[g]
+        step_gain = float(p.control_every) * p.dt * wp.min(c.cpg_feedback[g] * load, most)
+    return lag + step_gain * wp.cos(psi)
 
 
 @wp.func
@@ -325,7 +331,7 @@ def _empty_control(device: str) -> Control:
     c.table_frame_dt = 1.0
     c.cpg_frequency = c.cpg_amplitude = c.cpg_phase = c.cpg_offset = zf
     c.cpg_foot = zi
-    c.cpg_feedback = c.cpg_leg_phase = zf
+    c.cpg_feedback = c.cpg_leg_phase = c.cpg_feedback_limit = zf
     c.cpg_feedback_on = 0
     c.op_world_start = zi
     c.op_period = zf
@@ -419,6 +425,13 @@ def compile_cpg(cm: CompiledModel, programs: Sequence[PeriodicProgram]) -> Contr
         foot, gain, leg_phase = _cpg_feedback_arrays(cm, programs)
         c.cpg_foot, c.cpg_feedback, c.cpg_leg_phase = _i32(foot, cm.device), _f32(gain, cm.device), \
             _f32(leg_phase, cm.device)
+        limits = []
+        for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
+            limit = float(getattr(prog, "feedback_limit", 0.0))
+            if not 0.0 <= limit < 1.0:
+                raise ValueError(f"cpg: world {w}: feedback_limit: expected a share in [0, 1), got {limit!r}")
+            limits.append(np.full(spec.channel_count, limit))
+        c.cpg_feedback_limit = _f32(np.concatenate(limits), cm.device)
         c.cpg_feedback_on = 1
     return c
 

@@ -223,3 +223,24 @@ def test_recording_does_not_change_a_feedback_rollout():
     for state in (recorded, other):
         np.testing.assert_array_equal(state.node_q.numpy(), plain.node_q.numpy())
         np.testing.assert_array_equal(state.channel_lag.numpy(), plain.channel_lag.numpy())
+
+
+def test_a_feedback_limit_keeps_a_loaded_leg_stepping_at_the_predicted_rate():
+    """With σ N capped at κ · 2π f the phase obeys dψ/dt = ω − κ ω cos ψ, whose cycle takes 2π / (ω √(1 − κ²)):
+    a loaded foot that the unlimited gain holds for good completes about √(1 − κ²) · f · T cycles in T."""
+    options = SimOptions()
+    spec = _resting_pair(0.05)
+    seconds, kappa = 6.0, 0.5
+    held = _run(spec, _program(40.0), seconds, options)
+    limited_program = CpgProgram((FREQUENCY,), (0.0,), (0.0,), (0.0,), feedback=(40.0,), foot=(0,),
+                                 leg_phase=(0.0,), feedback_limit=kappa)
+    limited = _run(spec, limited_program, seconds, options)
+    omega = 2 * math.pi * FREQUENCY
+    t = seconds - options.dt
+    cycles_held = (omega * t - float(held.channel_lag.numpy()[0])) / (2 * math.pi)
+    cycles = (omega * t - float(limited.channel_lag.numpy()[0])) / (2 * math.pi)
+    assert cycles_held < 0.5  # held short of its first lift-off
+    expected = math.sqrt(1 - kappa**2) * FREQUENCY * t  # 5.19 cycles
+    assert abs(cycles - expected) < 0.5
+    with pytest.raises(ValueError, match="feedback_limit"):
+        CpgProgram((1.0,), (0.0,), (0.0,), (0.0,), feedback=(1.0,), foot=(0,), leg_phase=(0.0,), feedback_limit=1.0)

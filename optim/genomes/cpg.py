@@ -65,6 +65,9 @@ class CpgProgram(Perturbable):
         foot: The foot node (creature-local index) whose load drives channel k, -1 for none; empty or
             (channel_count,).
         leg_phase: Phase [rad] of channel k's leg at which its foot lifts off; empty or (channel_count,).
+        feedback_limit: With feedback, the most feedback_k · N may reach, as a share of 2π f_k (0: no limit).
+            Below 1 the phase always advances: a loaded leg is slowed in stance, never held for good, so
+            every leg of a standing body cannot lock at once.
     """
 
     frequency: tuple[float, ...]
@@ -74,6 +77,7 @@ class CpgProgram(Perturbable):
     feedback: tuple[float, ...] = ()
     foot: tuple[int, ...] = ()
     leg_phase: tuple[float, ...] = ()
+    feedback_limit: float = 0.0
     kind: str = field(default="cpg", init=False)
 
     def __post_init__(self) -> None:
@@ -82,6 +86,8 @@ class CpgProgram(Perturbable):
         if lengths != {n}:
             raise ValueError(f"cpg: expected frequency, amplitude, phase and offset of one length, got "
                              f"{[len(self.frequency), n, len(self.phase), len(self.offset)]}")
+        if not (isinstance(self.feedback_limit, int | float) and 0.0 <= self.feedback_limit < 1.0):
+            raise ValueError(f"cpg: feedback_limit: expected a share in [0, 1), got {self.feedback_limit!r}")
         if (self.feedback or self.foot or self.leg_phase) and \
                 not (len(self.feedback) == len(self.foot) == len(self.leg_phase) == n):
             raise ValueError(f"cpg: feedback, foot and leg_phase: expected {n} values each, got "
@@ -113,7 +119,7 @@ class CpgProgram(Perturbable):
         return cls(fields[0], fields[1], fields[2], fields[3])
 
     def to_dict(self) -> dict:
-        d = {
+        d: dict[str, object] = {
             "kind": self.kind,
             "frequency": list(self.frequency),
             "amplitude": list(self.amplitude),
@@ -122,6 +128,8 @@ class CpgProgram(Perturbable):
         }
         if self.has_feedback:  # only then: files of open-loop programs stay as they were
             d.update(feedback=list(self.feedback), foot=list(self.foot), leg_phase=list(self.leg_phase))
+            if self.feedback_limit:
+                d["feedback_limit"] = float(self.feedback_limit)
         return d
 
     @classmethod
@@ -130,7 +138,8 @@ class CpgProgram(Perturbable):
         if "feedback" not in d:
             return cls(f, a, p, o)
         return cls(f, a, p, o, feedback=tuple(float(v) for v in d["feedback"]),
-                   foot=tuple(_node_index(v) for v in d["foot"]), leg_phase=tuple(float(v) for v in d["leg_phase"]))
+                   foot=tuple(_node_index(v) for v in d["foot"]), leg_phase=tuple(float(v) for v in d["leg_phase"]),
+                   feedback_limit=float(d.get("feedback_limit", 0.0)))
 
     def perturbed(self, rng: np.random.Generator, sigma: float) -> CpgProgram:
         """Frequency, amplitude × (1 + N(0, sigma²)); phase and offset + N(0, sigma²) (see
@@ -149,6 +158,7 @@ class CpgProgram(Perturbable):
         if not self.has_feedback:  # the open-loop program's draws, unchanged
             return nudged
         return replace(nudged, feedback=tuple(nudge(k) for k in self.feedback), foot=self.foot,
+                       feedback_limit=self.feedback_limit,
                        leg_phase=tuple(float(p + sigma * v) for p, v in
                                        zip(self.leg_phase, rng.normal(size=n), strict=True)))
 

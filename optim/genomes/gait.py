@@ -51,6 +51,8 @@ class GaitConfig:
             lift-off phase). Not differentiable: the gradient path refuses such programs.
         max_feedback: Largest feedback gain [rad/s per body weight]; a leg carrying a quarter of the body
             is held against a stride of f Hz from a gain of about 8π f.
+        feedback_limit: The most a leg's feedback may slow its phase, as a share of 2π f (0: no limit, legs
+            can be held in stance for good; below 1 every leg keeps stepping).
     """
 
     min_frequency: float = 0.5
@@ -59,6 +61,7 @@ class GaitConfig:
     symmetric: bool = False
     contact_feedback: bool = False
     max_feedback: float = 80.0
+    feedback_limit: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_frequency) and math.isfinite(self.max_frequency)
@@ -70,6 +73,8 @@ class GaitConfig:
         for name in ("symmetric", "contact_feedback"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"gait.{name}: expected true or false, got {getattr(self, name)!r}")
+        if not (isinstance(self.feedback_limit, int | float) and 0.0 <= self.feedback_limit < 1.0):
+            raise ValueError(f"gait.feedback_limit: expected a share in [0, 1), got {self.feedback_limit!r}")
         if not (math.isfinite(self.max_feedback) and 0 < self.max_feedback <= 1000):
             raise ValueError(f"gait.max_feedback: expected a number in (0, 1000], got {self.max_feedback!r}")
 
@@ -95,6 +100,7 @@ class GaitLayout:
     matrix: NDArray[np.float64]
     bias: NDArray[np.float64]
     feet: tuple[int, ...] = ()
+    feedback_limit: float = 0.0
 
     @property
     def dimension(self) -> int:
@@ -117,7 +123,8 @@ class GaitLayout:
         f, a, p, o = rows[:4]
         if not self.feet:
             return CpgProgram(f, a, p, o)
-        return CpgProgram(f, a, p, o, feedback=rows[4], foot=self.feet, leg_phase=rows[5])
+        return CpgProgram(f, a, p, o, feedback=rows[4], foot=self.feet, leg_phase=rows[5],
+                          feedback_limit=self.feedback_limit)
 
     def vector_gradient(self, grad: NDArray[np.float64]) -> NDArray[np.float64]:
         """d fitness / d genome from d fitness / d (frequency, amplitude, phase, offset), shape (4, channels)."""
@@ -192,4 +199,5 @@ def gait_layout(spec: CreatureSpec, config: GaitConfig | None = None) -> GaitLay
         b.entry("lift-off phase", [(5, j) for j in leg_channels], 2.0 * math.pi)
         foot_of = {j: leg.foot for leg, channels in zip(legs, channels_of, strict=True) for j in channels}
         feet = tuple(foot_of.get(j, -1) for j in range(spec.channel_count))
-    return GaitLayout(legs, tuple(b.names), np.stack(b.columns, axis=1), b.bias, feet)
+    return GaitLayout(legs, tuple(b.names), np.stack(b.columns, axis=1), b.bias, feet,
+                      config.feedback_limit if feedback else 0.0)
