@@ -194,9 +194,9 @@ def test_a_shared_best_json_with_a_hostile_foot_is_one_error_line(foot, tmp_path
 
     from crawlies.cli import main
 
-    doc = json.loads((Path(__file__).resolve().parents[1] / "demo" / "quadruped-3d-gait" / "best.json").read_text())
-    n = len(doc["genome"]["amplitude"])
-    doc["genome"].update(feedback=[1.0] * n, foot=[7] * n, leg_phase=[0.0] * n)
+    runs = Path(__file__).resolve().parents[1] / "benchmarks" / "gait" / "runs"
+    run = runs / "quadruped-3d-natural-walk-gait-feedback-s0"
+    doc = json.loads((run / "best.json").read_text())
     doc["genome"]["foot"][0] = foot
     path = tmp_path / "best.json"
     path.write_text(json.dumps(doc))

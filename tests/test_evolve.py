@@ -891,14 +891,16 @@ def test_task_options_in_the_task_string_and_from_flags_both_apply(flags, capsys
         assert task["robust_copies"] == 2 and task["robust_sigma"] == 0.01 and task["loop_weight"] == 5.0
 
 
-def test_runs_written_before_contact_feedback_and_jitter_resume(tmp_path):
-    """The committed demo run (gait controller, natural walk, written before the gait genome's feedback keys and
-    the objective's jitter keys existed) still resumes: its stored config digests as it did."""
-    import shutil
+def test_every_committed_runs_config_round_trips_so_old_runs_resume():
+    """Each committed benchmark run's config.toml, read and written again by today's code, is the same bytes: its
+    digest is what its checkpoints hold, so a run written before a config field existed (contact feedback, the
+    jitter term) still resumes."""
     from pathlib import Path
 
-    run = tmp_path / "demo"
-    shutil.copytree(Path(__file__).resolve().parents[1] / "demo" / "quadruped-3d-gait", run)
-    result = crawlies.evolve(out=run, resume=True, generations=81, device="cpu")
-    assert result.resumed_from.name == "gen_0080.json"
-    assert (run / "log.csv").read_text().splitlines()[-1].startswith("81,")
+    from crawlies.run_config import build_config, read_config_file
+
+    files = sorted((Path(__file__).resolve().parents[1] / "benchmarks").rglob("runs/*/config.toml"))
+    assert len(files) > 100
+    for path in files:
+        config = build_config(read_config_file(path), source=str(path), base_dir=path.parent)
+        assert config.to_toml() == path.read_text(), path
