@@ -6,13 +6,13 @@ targets of issue 36.
     python scripts/bench_gait.py --report benchmarks/gait             # re-tabulate the runs already there
     python scripts/bench_gait.py --smoke --out /tmp/g                 # seconds-long sanity run (tests)
 
-Controllers: ``opcodes``, ``cpg``, ``gait``, and ``gait-feedback`` (the gait controller with ``[gait]
-contact_feedback = true``). Tasks: ``walk`` (plain COM distance), ``walk-loop`` (walk with loop weight 40, the
-old demo's), ``natural-walk`` (:mod:`crawlies.kernels.gait_objective`). Every run's best genome is replayed at
-50 frames per second and measured by :func:`crawlies.gait_report` (feet: the legs' feet for a legged creature,
-else the nodes that touch the ground), then nudged 31 times (relative noise 1e-6, as ``crawlies replay --perturb
-31``) for the median distance. Finished runs are skipped on a rerun, so an interrupted benchmark continues where
-it stopped.
+Controllers: ``opcodes``, ``cpg``, ``gait``, ``gait-feedback`` (the gait controller with ``[gait]
+contact_feedback = true``) and ``gait-feedback-limit`` (the same with ``feedback_limit = 0.8``). Tasks: ``walk``
+(plain COM distance), ``walk-loop`` (walk with loop weight 40, the old demo's), ``natural-walk``
+(:mod:`crawlies.kernels.gait_objective`). Every run's best genome is replayed at 50 frames per second and
+measured by :func:`crawlies.gait_report` (feet: the legs' feet for a legged creature, else the nodes that touch
+the ground), then nudged 31 times (relative noise 1e-6, as ``crawlies replay --perturb 31``) for the median
+distance. Finished runs are skipped on a rerun, so an interrupted benchmark continues where it stopped.
 """
 
 from __future__ import annotations
@@ -34,9 +34,10 @@ from pathlib import Path
 LEGGED = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
 LIMBLESS = ("worm-2d", "inchworm-2d", "snake-3d", "starfish-3d")
 TASKS = {"walk": "walk", "walk-loop": "walk:loop_weight=40", "natural-walk": "natural-walk"}
-CONTROLLERS = ("opcodes", "cpg", "gait", "gait-feedback")
+CONTROLLERS = ("opcodes", "cpg", "gait", "gait-feedback", "gait-feedback-limit")
 #: Controllers that are another's with a config section: name -> (controller, TOML of the run's config file).
-VARIANTS = {"gait-feedback": ("gait", "[gait]\ncontact_feedback = true\n")}
+VARIANTS = {"gait-feedback": ("gait", "[gait]\ncontact_feedback = true\n"),
+            "gait-feedback-limit": ("gait", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n")}
 FIELDS = ("creature", "task", "controller", "seed", "fitness", "body_lengths", "nudged_body_lengths",
           "heading_error_deg", "net_yaw_deg", "straightness", "stance_slip", "tilt_mean_deg", "foot_contact_share",
           "foot_down_share", "duty_min", "duty_max", "loop_error_pct", "gait", "stride_frequency", "froude",
