@@ -422,24 +422,17 @@ def compile_cpg(cm: CompiledModel, programs: Sequence[PeriodicProgram]) -> Contr
         _f32(np.concatenate(cols[k]), cm.device) for k in ("frequency", "amplitude", "phase", "offset")
     )
     if any(len(getattr(prog, "feedback", ())) for prog in programs):
-        foot, gain, leg_phase = _cpg_feedback_arrays(cm, programs)
-        c.cpg_foot, c.cpg_feedback, c.cpg_leg_phase = _i32(foot, cm.device), _f32(gain, cm.device), \
-            _f32(leg_phase, cm.device)
-        limits = []
-        for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
-            limit = float(getattr(prog, "feedback_limit", 0.0))
-            if not 0.0 <= limit < 1.0:
-                raise ValueError(f"cpg: world {w}: feedback_limit: expected a share in [0, 1), got {limit!r}")
-            limits.append(np.full(spec.channel_count, limit))
-        c.cpg_feedback_limit = _f32(np.concatenate(limits), cm.device)
+        foot, gain, leg_phase, limit = _cpg_feedback_arrays(cm, programs)
+        c.cpg_foot = _i32(foot, cm.device)
+        c.cpg_feedback, c.cpg_leg_phase, c.cpg_feedback_limit = (_f32(x, cm.device) for x in (gain, leg_phase, limit))
         c.cpg_feedback_on = 1
     return c
 
 
 def _cpg_feedback_arrays(cm: CompiledModel, programs: Sequence[PeriodicProgram]):
-    """Per global channel: foot node (global index, -1 for none), feedback gain, leg phase; a program without
-    feedback contributes -1 / 0 / 0."""
-    foot, gain, leg_phase = [], [], []
+    """Per global channel: foot node (global index, -1 for none), feedback gain, leg phase and feedback limit; a
+    program without feedback contributes -1 / 0 / 0 / 0."""
+    foot, gain, leg_phase, limits = [], [], [], []
     for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
         n = spec.channel_count
         f = np.asarray(getattr(prog, "foot", ()) or [-1] * n, dtype=np.int64)
@@ -450,10 +443,14 @@ def _cpg_feedback_arrays(cm: CompiledModel, programs: Sequence[PeriodicProgram])
                              f"{k.shape[0]}, {f.shape[0]} and {lp.shape[0]}")
         if np.any((f < -1) | (f >= spec.node_count)) or not np.all(np.isfinite(k)) or not np.all(np.isfinite(lp)):
             raise ValueError(f"cpg: world {w}: feet must be node indices (or -1) and gains and phases finite")
+        limit = float(getattr(prog, "feedback_limit", 0.0))
+        if not 0.0 <= limit < 1.0:
+            raise ValueError(f"cpg: world {w}: feedback_limit: expected a share in [0, 1), got {limit!r}")
         foot.append(np.where(f >= 0, f + cm.starts["node"][w], -1))
         gain.append(k)
         leg_phase.append(lp)
-    return np.concatenate(foot), np.concatenate(gain), np.concatenate(leg_phase)
+        limits.append(np.full(n, limit))
+    return tuple(np.concatenate(x) for x in (foot, gain, leg_phase, limits))
 
 
 def compile_opcodes(cm: CompiledModel, programs: Sequence[OpcodeSequence]) -> Control:

@@ -109,14 +109,23 @@ class Recording:
                                      f"{None if array is None else array.shape}")
 
 
-_NO_FRAMES: dict[str, wp.array] = {}
+_PLACEHOLDERS: dict[tuple[str, type], wp.array] = {}
+
+
+def _placeholder(device: str, dtype) -> wp.array:
+    if (device, dtype) not in _PLACEHOLDERS:
+        _PLACEHOLDERS[device, dtype] = wp.zeros((1, 1), dtype=dtype, device=device)
+    return _PLACEHOLDERS[device, dtype]
 
 
 def no_frames(device: str) -> wp.array:
-    """A (1, 1) placeholder for the frames argument of a kernel that records nothing (one per device)."""
-    if device not in _NO_FRAMES:
-        _NO_FRAMES[device] = wp.zeros((1, 1), dtype=wp.vec3, device=device)
-    return _NO_FRAMES[device]
+    """A (1, 1) placeholder for the positions argument of a kernel that records nothing (one per device)."""
+    return _placeholder(device, wp.vec3)
+
+
+def no_values(device: str) -> wp.array:
+    """A (1, 1) float placeholder for a recorded column a kernel does not write (one per device)."""
+    return _placeholder(device, wp.float32)
 
 
 def available_host_memory() -> int | None:

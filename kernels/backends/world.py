@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from crawlies.kernels.backends.contract import no_frames, no_values
 from crawlies.kernels.model import Model
 from crawlies.kernels.physics import SimParams, State, angular_force, claw_force, integrate_node, spring_force
 from crawlies.kernels.step import (
@@ -186,13 +187,9 @@ def step_world(m: Model, s: State, p: SimParams, w: int, step: int):
 def device_recorder(record, device: str) -> Recorder:
     """The :class:`Recorder` a kernel writes ``record`` (a Recording, or ``None``) through."""
     r = Recorder()
-    if record is None:
-        placeholder = wp.zeros((1, 1), dtype=wp.vec3, device=device)
-        r.every, r.full, r.node_q = 0, 0, placeholder
-    else:
-        r.every, r.full, r.node_q = int(record.every), int(record.full), record.node_q
-    unused = wp.zeros((1, 1), dtype=wp.float32, device=device) if record is None or not record.full else None
-    r.spring_length = record.spring_length if unused is None else unused
-    r.channel_command = record.channel_command if unused is None else unused
-    r.claw_grip = record.claw_grip if unused is None else unused
+    r.every, r.full = (0, 0) if record is None else (int(record.every), int(record.full))
+    r.node_q = no_frames(device) if record is None else record.node_q
+    full = record is not None and record.full
+    for name in ("spring_length", "channel_command", "claw_grip"):  # unwritten placeholders unless full
+        setattr(r, name, getattr(record, name) if full else no_values(device))
     return r
