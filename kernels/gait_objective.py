@@ -70,13 +70,13 @@ class GaitObjective:
     flight_target: float = 0.05
     flight_weight: float = 20.0
     contact_target: float = 0.05
-    contact_weight: float = 20.0
+    contact_weight: float = 60.0
     yaw_target_deg: float = 10.0
     yaw_weight: float = 0.25
     heading_target_deg: float = 10.0
     heading_weight: float = 0.25
     tilt_target_deg: float = 8.0
-    tilt_weight: float = 0.5
+    tilt_weight: float = 2.0
     duty_low: float = 0.3
     duty_high: float = 0.8
     duty_weight: float = 10.0

@@ -7,7 +7,9 @@ targets of issue 36.
     python scripts/bench_gait.py --smoke --out /tmp/g                 # seconds-long sanity run (tests)
 
 Controllers: ``opcodes``, ``cpg``, ``gait``, ``gait-feedback`` (the gait controller with ``[gait]
-contact_feedback = true``) and ``gait-feedback-limit`` (the same with ``feedback_limit = 0.8``). Tasks: ``walk``
+contact_feedback = true``) and ``gait-feedback-limit`` (the same with ``feedback_limit = 0.8``), all evolved by
+the GA, and ``gait-cmaes`` / ``gait-feedback-limit-cmaes`` (the gait controller, open loop or with the limited
+feedback, evolved by CMA-ES with the same population and generations). Tasks: ``walk``
 (plain COM distance), ``walk-loop`` (walk with loop weight 40, the old demo's), ``natural-walk``
 (:mod:`crawlies.kernels.gait_objective`). Every run's best genome is replayed at 50 frames per second and
 measured by :func:`crawlies.gait_report` (feet: the legs' feet for a legged creature, else the nodes that touch
@@ -34,10 +36,14 @@ from pathlib import Path
 LEGGED = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
 LIMBLESS = ("worm-2d", "inchworm-2d", "snake-3d", "starfish-3d")
 TASKS = {"walk": "walk", "walk-loop": "walk:loop_weight=40", "natural-walk": "natural-walk"}
-CONTROLLERS = ("opcodes", "cpg", "gait", "gait-feedback", "gait-feedback-limit")
-#: Controllers that are another's with a config section: name -> (controller, TOML of the run's config file).
-VARIANTS = {"gait-feedback": ("gait", "[gait]\ncontact_feedback = true\n"),
-            "gait-feedback-limit": ("gait", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n")}
+CONTROLLERS = ("opcodes", "cpg", "gait", "gait-feedback", "gait-feedback-limit", "gait-cmaes",
+               "gait-feedback-limit-cmaes")
+#: Controllers that are another's with another optimizer or a config section: name -> (controller, optimizer,
+#: TOML of the run's config file). The others run with the GA.
+VARIANTS = {"gait-feedback": ("gait", "ga", "[gait]\ncontact_feedback = true\n"),
+            "gait-feedback-limit": ("gait", "ga", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n"),
+            "gait-cmaes": ("gait", "cmaes", ""),
+            "gait-feedback-limit-cmaes": ("gait", "cmaes", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n")}
 FIELDS = ("creature", "task", "controller", "seed", "fitness", "body_lengths", "nudged_body_lengths",
           "heading_error_deg", "net_yaw_deg", "straightness", "stance_slip", "tilt_mean_deg", "foot_contact_share",
           "foot_down_share", "duty_min", "duty_max", "loop_error_pct", "gait", "stride_frequency", "froude",
@@ -73,16 +79,17 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
     if (run_dir / "best.json").exists() and (run_dir / "gait.json").exists():
         return json.loads((run_dir / "gait.json").read_text())
     resume = (run_dir / "config.toml").exists()
-    kind, config = controller, None
-    if controller in VARIANTS:
-        kind, section = VARIANTS[controller]
+    kind, optimizer, section = VARIANTS.get(controller, (controller, "ga", ""))
+    config = None
+    if section:
         config = Path(root) / f"{controller}.toml"
         config.parent.mkdir(parents=True, exist_ok=True)
         tmp = config.with_name(f".{config.name}.{os.getpid()}")
         tmp.write_text(section)
         tmp.replace(config)  # whole, whichever process wrote it last
     result = crawlies.evolve(out=run_dir, resume=True) if resume else crawlies.evolve(
-        creature, task=TASKS[task], controller=kind, seed=seed, device="cpu", out=run_dir, config=config, **budget)
+        creature, task=TASKS[task], controller=kind, optimizer=optimizer, seed=seed, device="cpu", out=run_dir,
+        config=config, **budget)
     replayed = replay(run_dir / "best.json", record=True, fps=ANALYSIS_FPS)
     nudged = replay(run_dir / "best.json", perturb=31, sigma=1e-6)
     report = replayed.gait_report()

@@ -2,8 +2,8 @@
 
 Embedded defaults evolve ``quadruped-3d`` on the natural walk (``natural-walk``: distance along its own
 heading, with its feet planted, its body upright and no spin, see :mod:`crawlies.kernels.gait_objective`)
-with the gait-structured controller (one stroke shared by the legs, shifted per leg), a walk that must
-also repeat itself (loop weight 40) — then render the best gait (``best.mp4``), plot fitness over
+with the gait-structured controller (one stroke shared by the legs, shifted per leg) evolved by CMA-ES, a
+walk that must also repeat itself (loop weight 40) — then render the best gait (``best.mp4``), plot fitness over
 generations (``fitness.png``), measure the gait (``gait.md``, ``gait-diagram.png``) and print its numbers
 beside the distance.
 Running it again continues (or simply re-renders) the same run directory: nothing is lost.
@@ -27,6 +27,11 @@ class DemoPreset:
     size: tuple[int, int]
     task: str = "natural-walk"
     loop_weight: float = 40.0  # walk tasks only
+    optimizer: str = "cmaes"  # for the controllers that are vectors (cpg, gait); the others use the GA
+
+
+#: The controllers whose genome is a vector, which CMA-ES searches (the others are evolved by the GA).
+VECTOR_CONTROLLERS = ("cpg", "gait")
 
 
 FULL = DemoPreset("quadruped-3d", "gait", population=64, generations=80, seconds=10.0, size=(640, 480))
@@ -54,12 +59,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--controller", choices=("opcodes", "trees", "cpg", "gait"), default=None,
                    help=f"controller representation (default {FULL.controller})")
+    p.add_argument("--optimizer", default=None,
+                   help=f"ga, cmaes, hybrid, grad, nlopt:ALGORITHM (default {FULL.optimizer} for the cpg and gait "
+                   "controllers, ga for the others)")
     p.add_argument("--population", type=int, default=None, help="individuals per generation")
     p.add_argument("--generations", type=int, default=None, help="generations after the random start")
     p.add_argument("--seconds", type=float, default=None, help="evaluation length [s]")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
-    p.add_argument("--out", default=None, help="run directory (default demo/<creature>-<controller>[-quick])")
+    p.add_argument("--out", default=None,
+                   help="run directory (default demo/<creature>-<controller>[-<optimizer>][-quick], the optimizer "
+                   "named unless it is the GA)")
     p.set_defaults(func=_run)
 
 
@@ -117,11 +127,13 @@ def _run(args) -> int:
     label = f"{args.task} (loop weight {loop_weight:g})" if loop_weight else args.task
     creature = args.creature or preset.creature
     controller = args.controller or preset.controller
+    optimizer = args.optimizer or (preset.optimizer if controller in VECTOR_CONTROLLERS else "ga")
     generations = args.generations if args.generations is not None else preset.generations
-    out = Path(args.out or f"demo/{Path(creature).stem}-{controller}{'-quick' if args.quick else ''}")
+    named = f"-{optimizer.replace(':', '-')}" if optimizer != "ga" else ""
+    out = Path(args.out or f"demo/{Path(creature).stem}-{controller}{named}{'-quick' if args.quick else ''}")
     resume = (out / "config.toml").exists()
     start = time.perf_counter()
-    print(f"crawlies demo: evolving {creature} ({label}, {controller}) into {out}"
+    print(f"crawlies demo: evolving {creature} ({label}, {controller}, {optimizer}) into {out}"
           + (" (continuing the run there)" if resume else ""), file=sys.stderr)
     progress = ProgressLine(generations)
     try:
@@ -129,7 +141,8 @@ def _run(args) -> int:
             result = evolve(out=out, resume=True, generations=generations, device=args.device, callbacks=[progress])
         else:
             result = evolve(
-                creature, task=task, controller=controller, population=args.population or preset.population,
+                creature, task=task, controller=controller, optimizer=optimizer,
+                population=args.population or preset.population,
                 generations=generations, seed=args.seed, seconds=args.seconds or preset.seconds,
                 device=args.device, out=out, callbacks=[progress],
             )
