@@ -35,7 +35,13 @@ from pathlib import Path
 
 LEGGED = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
 LIMBLESS = ("worm-2d", "inchworm-2d", "snake-3d", "starfish-3d")
-TASKS = {"walk": "walk", "walk-loop": "walk:loop_weight=40", "natural-walk": "natural-walk"}
+PLANAR = ("quadruped-2d", "biped-2d", "jumper-2d", "worm-2d", "inchworm-2d")
+TASKS = {"walk": "walk", "walk-loop": "walk:loop_weight=40", "natural-walk": "natural-walk",
+         "turn-left": "turn-left", "turn-right": "turn-right", "run": "run"}
+#: Tasks a 2D creature cannot do (it cannot yaw).
+TASKS_3D = ("turn-left", "turn-right")
+#: The run task's target speed [body lengths / s] (its default ``target_speed``).
+RUN_SPEED = 2.5
 CONTROLLERS = ("opcodes", "cpg", "gait", "gait-feedback", "gait-feedback-limit", "gait-cmaes",
                "gait-feedback-limit-cmaes")
 #: Controllers that are another's with another optimizer or a config section: name -> (controller, optimizer,
@@ -51,19 +57,36 @@ FIELDS = ("creature", "task", "controller", "seed", "fitness", "body_lengths", "
 
 
 def targets(r: dict) -> list[str]:
-    """The natural-walk targets a result row misses (issue 36); an empty list means all are met."""
-    checks = [
-        ("heading", r["heading_error_deg"] is not None and r["heading_error_deg"] <= 15.0),
-        ("yaw", r["net_yaw_deg"] is None or abs(r["net_yaw_deg"]) <= 20.0),
-        ("straightness", r["straightness"] is not None and r["straightness"] >= 0.9),
-        ("slip", r["stance_slip"] is not None and r["stance_slip"] <= 0.15),
-        ("tilt", r["tilt_mean_deg"] <= 10.0),
-        ("foot contacts", r["foot_contact_share"] >= 0.9),
-        ("foot down", r["foot_down_share"] >= 0.9),
-        ("loop", r["loop_error_pct"] is not None and r["loop_error_pct"] <= 1.0),
-        ("duty", 0.3 <= r["duty_min"] and r["duty_max"] <= 0.8),
-        ("distance", r["body_lengths"] >= 3.0),
-    ]
+    """The targets of issue 36 that a result row misses; an empty list means all are met.
+
+    Walks (every walk task is judged against the natural walk's targets): heading, yaw, straightness, slip,
+    tilt, feet-only contacts, a foot down, loop, duty factors, distance. Turns: ≥ 90° of yaw in 10 s in the
+    commanded direction, with the walk's slip and tilt limits. The run: the run task's own speed (≥ 2.5 body
+    lengths per second) with the walk's heading, slip and tilt limits.
+    """
+    slip = r["stance_slip"] is not None and r["stance_slip"] <= 0.15
+    tilt = r["tilt_mean_deg"] <= 10.0
+    heading = r["heading_error_deg"] is not None and r["heading_error_deg"] <= 15.0
+    if r["task"] in TASKS_3D:
+        sign = 1.0 if r["task"] == "turn-left" else -1.0
+        yaw = r["net_yaw_deg"] is not None and sign * r["net_yaw_deg"] * 10.0 / r.get("duration", 10.0) >= 90.0
+        checks = [("turn", yaw), ("slip", slip), ("tilt", tilt)]
+    elif r["task"] == "run":
+        fast = r["body_lengths"] / r.get("duration", 10.0) >= RUN_SPEED
+        checks = [("speed", fast), ("heading", heading), ("slip", slip), ("tilt", tilt)]
+    else:
+        checks = [
+            ("heading", heading),
+            ("yaw", r["net_yaw_deg"] is None or abs(r["net_yaw_deg"]) <= 20.0),
+            ("straightness", r["straightness"] is not None and r["straightness"] >= 0.9),
+            ("slip", slip),
+            ("tilt", tilt),
+            ("foot contacts", r["foot_contact_share"] >= 0.9),
+            ("foot down", r["foot_down_share"] >= 0.9),
+            ("loop", r["loop_error_pct"] is not None and r["loop_error_pct"] <= 1.0),
+            ("duty", 0.3 <= r["duty_min"] and r["duty_max"] <= 0.8),
+            ("distance", r["body_lengths"] >= 3.0),
+        ]
     return [name for name, ok in checks if not ok]
 
 
@@ -100,7 +123,7 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
            **{k: getattr(report, k) for k in ("heading_error_deg", "net_yaw_deg", "straightness", "stance_slip",
                                               "tilt_mean_deg", "foot_contact_share", "foot_down_share", "gait",
                                               "stride_frequency", "froude", "cost_of_transport", "jitter")},
-           "duty_min": min(duties), "duty_max": max(duties),
+           "duty_min": min(duties), "duty_max": max(duties), "duration": report.duration,
            "loop_error_pct": None if report.loop_error is None else 100.0 * report.loop_error,
            "wall_seconds": result.wall_seconds if not resume else time.perf_counter() - t0}
     misses = targets(row)
@@ -116,7 +139,7 @@ def _fmt(value, spec: str) -> str:
 
 
 TARGET_NAMES = ("heading", "yaw", "straightness", "slip", "tilt", "foot contacts", "foot down", "loop", "duty",
-                "distance")
+                "distance", "turn", "speed")
 
 
 def _medians(rows: list[dict]) -> str:
@@ -171,9 +194,11 @@ def summary(rows: list[dict], *, command: str, budget: dict, commit: str | None 
                             f"cores, {platform.system()}, Python {platform.python_version()}), device cpu")
     return (f"# Gait quality of evolved motion\n\n{measured}, commit {commit}; budget "
             f"{budget or 'the defaults (GA, 64 x 250 x 10 s)'}; command:\n\n    {command}\n\n"
-            "Runs that meet every natural-walk target (heading ≤ 15°, |yaw| ≤ 20°, straightness ≥ 0.9, slip ≤ 0.15, "
-            "tilt ≤ 10°, ≥ 90 % of contacts by feet, a foot down in ≥ 90 % of frames, loop error ≤ 1 % BL, every "
-            "duty factor in 0.3–0.8, ≥ 3 body lengths):\n\n" + "\n".join(tally) + "\n\nEvery run:\n\n"
+            "Runs that meet every target of their task: walks, the natural walk's (heading ≤ 15°, |yaw| ≤ 20°, "
+            "straightness ≥ 0.9, slip ≤ 0.15, tilt ≤ 10°, ≥ 90 % of contacts by feet, a foot down in ≥ 90 % of "
+            "frames, loop error ≤ 1 % BL, every duty factor in 0.3–0.8, ≥ 3 body lengths); turns, ≥ 90° of yaw in "
+            "10 s in the commanded direction with slip ≤ 0.15 and tilt ≤ 10°; the run, ≥ 2.5 body lengths/s with "
+            "heading ≤ 15°, slip ≤ 0.15 and tilt ≤ 10°:\n\n" + "\n".join(tally) + "\n\nEvery run:\n\n"
             + "\n".join(lines) + "\n")
 
 
@@ -206,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--jobs: expected 1 to 256, got {args.jobs}")
         # Tasks outermost, in the order given: a benchmark cut short has whole tasks done first.
         cells = [(c, t, k, int(s), str(args.out), budget) for t in args.tasks.split(",")
-                 for k in args.controllers.split(",") for c in args.creatures.split(",") for s in args.seeds.split(",")]
+                 for k in args.controllers.split(",") for c in args.creatures.split(",") for s in args.seeds.split(",")
+                 if not (t in TASKS_3D and c in PLANAR)]
         if unknown := {t for _, t, *_ in cells} - set(TASKS):
             p.error(f"--tasks: unknown {sorted(unknown)}; expected some of {','.join(TASKS)}")
         rows = []

@@ -219,3 +219,27 @@ def test_api_reference_builds(tmp_path):
     page = (tmp_path / "crawlies" / "creatures" / "gait.html").read_text()
     assert "gait_report" in page and "heading_error" in page
     assert len(list(tmp_path.rglob("*.html"))) > 60
+
+
+def _gait_row(task: str, **values) -> dict:
+    row = {"task": task, "heading_error_deg": 2.0, "net_yaw_deg": 0.0, "straightness": 0.99, "stance_slip": 0.1,
+           "tilt_mean_deg": 5.0, "foot_contact_share": 1.0, "foot_down_share": 1.0, "loop_error_pct": 0.1,
+           "duty_min": 0.5, "duty_max": 0.6, "body_lengths": 5.0, "duration": 10.0}
+    return {**row, **values}
+
+
+@pytest.mark.parametrize("task, values, misses", [
+    ("natural-walk", {}, []),
+    ("natural-walk", {"stance_slip": 0.2, "tilt_mean_deg": 12.0}, ["slip", "tilt"]),
+    ("turn-left", {"net_yaw_deg": 95.0}, []),
+    ("turn-left", {"net_yaw_deg": -95.0}, ["turn"]),  # the wrong way round
+    ("turn-right", {"net_yaw_deg": -95.0, "stance_slip": 0.3}, ["slip"]),
+    ("turn-right", {"net_yaw_deg": -60.0}, ["turn"]),
+    ("turn-left", {"net_yaw_deg": 50.0, "duration": 5.0}, []),  # 100° per 10 s
+    ("run", {"body_lengths": 30.0}, []),
+    ("run", {"body_lengths": 20.0, "heading_error_deg": 30.0}, ["speed", "heading"]),
+])
+def test_bench_gait_judges_each_task_by_its_own_targets(task, values, misses):
+    """Walks by the natural walk's targets; turns by ≥ 90° per 10 s in the commanded direction, slip and tilt;
+    the run by ≥ 2.5 body lengths per second, heading, slip and tilt."""
+    assert _script("bench_gait").targets(_gait_row(task, **values)) == misses
