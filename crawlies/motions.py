@@ -54,6 +54,14 @@ class MotionSetResult:
     clips: tuple[MotionClipResult, ...]
 
 
+def default_optimizer(controller: str) -> str:
+    """The optimizer natural gaits are evolved with by default: CMA-ES for a controller whose genome is a vector
+    (``cpg``, ``gait``; see benchmarks/gait/cmaes), the GA for the others."""
+    from crawlies.optim.problem import VECTOR_CONTROLLERS
+
+    return "cmaes" if controller in VECTOR_CONTROLLERS else "ga"
+
+
 def parse_motions(text: str | Sequence[str]) -> tuple[str, ...]:
     """``"walk,jump"`` (or a sequence) as motion names, checked; ``ValueError`` naming the allowed ones."""
     names = [m for m in (text.split(",") if isinstance(text, str) else text) if m]
@@ -69,6 +77,7 @@ def motion_set(
     *,
     motions: Sequence[str] = MOTIONS,
     controller: str = "gait",
+    optimizer: str | None = None,
     population: int | None = None,
     generations: int | None = None,
     seed: int = 0,
@@ -82,7 +91,8 @@ def motion_set(
 
     A run directory already there is resumed (so a finished one is only re-read, and an interrupted one
     continues); ``on_motion(name, index, count)`` is called as each motion starts. ``seconds`` is each
-    evaluation's duration (default 10 s); the videos show the evaluated motion.
+    evaluation's duration (default 10 s); the videos show the evaluated motion. ``optimizer`` defaults to
+    :func:`default_optimizer` of the controller.
 
     Raises:
         ValueError: an unknown motion, or a creature the natural-gait tasks cannot score (no legs; 2D and
@@ -99,11 +109,12 @@ def motion_set(
         raise ValueError(f"motions: creature {spec.name!r} is 2D and cannot turn; leave turn-left and turn-right "
                          "out (--motions walk,run,jump)")
     out = Path(out)
+    optimizer = optimizer or default_optimizer(controller)
     results = []
     for k, motion in enumerate(motions):
         if on_motion is not None:
             on_motion(motion, k, len(motions))
-        results.append(_motion(creature, out, motion, controller=controller, population=population,
+        results.append(_motion(creature, out, motion, controller=controller, optimizer=optimizer, population=population,
                                generations=generations, seed=seed, seconds=seconds, device=device, size=size,
                                callbacks=callbacks))
     glb = _export(out, results)
@@ -111,8 +122,8 @@ def motion_set(
     return MotionSetResult(glb, summary, tuple(r[0] for r in results))
 
 
-def _motion(creature, out: Path, motion: str, *, controller, population, generations, seed, seconds, device, size,
-            callbacks):
+def _motion(creature, out: Path, motion: str, *, controller, optimizer, population, generations, seed, seconds, device,
+            size, callbacks):
     """Evolve or resume one motion's run; replay it, cut its loop, render it, measure it."""
     from crawlies.commands.export import load_gait
     from crawlies.creatures.loop import find_loop
@@ -123,7 +134,8 @@ def _motion(creature, out: Path, motion: str, *, controller, population, generat
     if (run_dir / "config.toml").exists():
         result = evolve(out=run_dir, resume=True, generations=generations, device=device, callbacks=callbacks)
     else:
-        result = evolve(creature, task=MOTION_TASKS[motion], controller=controller, population=population,
+        result = evolve(creature, task=MOTION_TASKS[motion], controller=controller, optimizer=optimizer,
+                        population=population,
                         generations=generations, seed=seed, seconds=seconds, device=device, out=run_dir,
                         callbacks=callbacks)
     traj, period = load_gait(str(run_dir), device=device, loop=motion in LOOPING)

@@ -26,6 +26,7 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
     config = (out / "config.toml").read_text()
     assert "loop_weight = 40.0" in config
     assert 'controller = "gait"' in config and 'name = "natural-walk"' in config
+    assert 'optimizer = "cmaes"' in config  # the gait genome is a vector: CMA-ES (benchmarks/gait/cmaes)
     assert "walked" in text and "loop weight 40" in text
     # The summary prints the gait numbers of the same replay that gait.json and the diagram describe.
     import json

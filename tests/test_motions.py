@@ -66,6 +66,7 @@ def test_motions_evolves_and_exports_every_motion(tmp_path):
     for motion in ("walk", "jump"):
         assert (out / f"{motion}.mp4").stat().st_size > 0
         assert (out / "runs" / motion / "best.json").is_file()
+        assert 'optimizer = "cmaes"' in (out / "runs" / motion / "config.toml").read_text()  # the gait default
     summary = result.summary.read_text()
     assert "| walk |" in summary and "| jump |" in summary
     rows = json.loads((out / "summary.json").read_text())

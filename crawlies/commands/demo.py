@@ -27,11 +27,7 @@ class DemoPreset:
     size: tuple[int, int]
     task: str = "natural-walk"
     loop_weight: float = 40.0  # walk tasks only
-    optimizer: str = "cmaes"  # for the controllers that are vectors (cpg, gait); the others use the GA
 
-
-#: The controllers whose genome is a vector, which CMA-ES searches (the others are evolved by the GA).
-VECTOR_CONTROLLERS = ("cpg", "gait")
 
 
 FULL = DemoPreset("quadruped-3d", "gait", population=64, generations=80, seconds=10.0, size=(640, 480))
@@ -60,8 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=("opcodes", "trees", "cpg", "gait"), default=None,
                    help=f"controller representation (default {FULL.controller})")
     p.add_argument("--optimizer", default=None,
-                   help=f"ga, cmaes, hybrid, grad, nlopt:ALGORITHM (default {FULL.optimizer} for the cpg and gait "
-                   "controllers, ga for the others)")
+                   help="ga, cmaes, hybrid, grad, nlopt:ALGORITHM (default cmaes for the cpg and gait controllers, "
+                   "ga for the others)")
     p.add_argument("--population", type=int, default=None, help="individuals per generation")
     p.add_argument("--generations", type=int, default=None, help="generations after the random start")
     p.add_argument("--seconds", type=float, default=None, help="evaluation length [s]")
@@ -115,6 +111,7 @@ def _run(args) -> int:
     from crawlies.creatures.limits import InputLimitError
     from crawlies.evolve import evolve
     from crawlies.kernels.tasks import LOOP_TASKS
+    from crawlies.motions import default_optimizer
     from crawlies.render import render_trajectory
     from crawlies.replays import replay
 
@@ -127,7 +124,7 @@ def _run(args) -> int:
     label = f"{args.task} (loop weight {loop_weight:g})" if loop_weight else args.task
     creature = args.creature or preset.creature
     controller = args.controller or preset.controller
-    optimizer = args.optimizer or (preset.optimizer if controller in VECTOR_CONTROLLERS else "ga")
+    optimizer = args.optimizer or default_optimizer(controller)
     generations = args.generations if args.generations is not None else preset.generations
     named = f"-{optimizer.replace(':', '-')}" if optimizer != "ga" else ""
     out = Path(args.out or f"demo/{Path(creature).stem}-{controller}{named}{'-quick' if args.quick else ''}")

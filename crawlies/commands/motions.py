@@ -21,6 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output directory (runs go to DIR/runs/<motion>)")
     p.add_argument("--motions", default=",".join(MOTIONS), help=f"comma-separated subset (default {','.join(MOTIONS)})")
     p.add_argument("--controller", default="gait", help="controller of every run (default gait)")
+    p.add_argument("--optimizer", default=None, help="optimizer of every run (default cmaes for the cpg and gait "
+                   "controllers, ga for the others)")
     p.add_argument("--population", type=int, default=None, help="individuals per generation (default 64)")
     p.add_argument("--generations", type=int, default=None, help="generations per motion (default 250)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -52,8 +54,9 @@ def _run(args) -> int:
 
     try:
         result = motion_set(args.creature, args.out, motions=motions, controller=args.controller,
-                            population=args.population, generations=args.generations, seed=args.seed,
-                            seconds=args.seconds, device=args.device, on_motion=on_motion, callbacks=[forward])
+                            optimizer=args.optimizer, population=args.population, generations=args.generations,
+                            seed=args.seed, seconds=args.seconds, device=args.device, on_motion=on_motion,
+                            callbacks=[forward])
     finally:
         for line in progress:
             line.close()
