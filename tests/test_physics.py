@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -70,34 +71,158 @@ def _wobbly(dims: int):
     return b.build()
 
 
-@pytest.mark.parametrize("dims", [2, 3])
-def test_energy_never_grows_without_actuation(device, dims):
-    """Unactuated, undamped motion with ground impacts never gains mechanical energy."""
-    spec = _wobbly(dims)
-    rng = np.random.default_rng(1)
-    v0 = rng.normal(0, 1.0, (spec.node_count, 3))
-    traj = simulate(spec, seconds=3.0, device=device, initial_velocities=v0, record_every=1)[0]
-    assert not traj.failed
-    ref = ReferenceSim(spec)
-    q = traj.positions
-    qd = np.gradient(q, traj.times, axis=0)
-    st = ref.initial_state()
-    energies = []
-    for f in range(0, traj.frame_count, 20):
-        st.q, st.qd = q[f][None], qd[f][None]
-        energies.append(ref.energy(st)[0] + _angular_energy(spec, q[f]))
-    energies = np.array(energies)
-    assert energies.max() <= energies[0] * 1.0 + abs(energies[0]) * 0.02 + 0.05
-    assert energies[-1] < energies[0]
+def _spring_body(dims: int, *, damping: float = 0.0):
+    """Four nodes 1 m above the ground, three bones, two muscles (one pre-stretched) and an angular spring: soft
+    enough (ω_max h ≈ 0.05) that the step's energy error is small, stiff enough to ring through 3 s."""
+    b = CreatureBuilder(dims, "springs")
+    z = 0.0 if dims == 2 else 0.1
+    p = [b.node((0.0, 1.0, 0.0)), b.node((0.3, 1.1, z), mass=0.5), b.node((0.5, 1.4, 0.0)),
+         b.node((0.1, 1.5, -z), mass=0.8)]
+    b.bone(p[0], p[1], stiffness=800.0, damping=damping)
+    b.muscle(p[1], p[2], stiffness=300.0, damping=damping, rest_length=0.25)
+    b.muscle(p[2], p[3], stiffness=500.0, damping=damping)
+    b.bone(p[3], p[0], stiffness=600.0, damping=damping)
+    b.bone(p[0], p[2], stiffness=400.0, damping=damping)
+    b.angular_spring(p[0], p[1], p[2], stiffness=2.0, damping=0.0)
+    return b.build()
 
 
-def _angular_energy(spec, q):
+def _potential(spec, q):
+    """Elastic energy [J] of springs and angular springs at positions q (..., node_count, 3), in float64."""
     from crawlies.creatures.builder import rest_angle
 
-    return sum(
-        0.5 * s.stiffness * (rest_angle(q[s.a], q[s.b], q[s.c], spec.dims) - s.target) ** 2
-        for s in spec.angular_springs
-    )
+    energy = np.zeros(q.shape[:-2])
+    for s in (*spec.bones, *spec.muscles):
+        length = np.linalg.norm(q[..., s.b, :] - q[..., s.a, :], axis=-1)
+        energy = energy + 0.5 * s.stiffness * (length - s.rest_length) ** 2
+    for s in spec.angular_springs:
+        angle = np.vectorize(lambda *abc: rest_angle(*abc, spec.dims), signature="(3),(3),(3)->()")(
+            q[..., s.a, :], q[..., s.b, :], q[..., s.c, :])
+        energy = energy + 0.5 * s.stiffness * (angle - s.target) ** 2
+    return energy
+
+
+def _energy_and_dissipation(spec, q, dt, air_damping=0.0):
+    """Mechanical energy [J] and the power its dampers dissipate [W] at frames 1 … F−2 of a trajectory recorded
+    every step, q (F, node_count, 3). Semi-implicit Euler is leapfrog with the velocity it stores half a step
+    behind the positions, so the velocity in step with q_n is the central difference (q_{n+1} − q_{n−1}) / 2h;
+    the energy built from it errs by O(h²) and does not drift. Dissipation: Σ c (dl/dt)² over damped springs
+    plus air_damping · Σ m |v|², every rate a central difference of the positions."""
+    m = np.array([n.mass for n in spec.nodes])
+    v = (q[2:] - q[:-2]) / (2 * dt)
+    kinetic = 0.5 * (m[:, None] * v**2).sum((-1, -2))
+    power = air_damping * (m[:, None] * v**2).sum((-1, -2))
+    for s in (*spec.bones, *spec.muscles):
+        length = np.linalg.norm(q[:, s.b] - q[:, s.a], axis=-1)
+        power = power + s.damping * ((length[2:] - length[:-2]) / (2 * dt)) ** 2
+    return kinetic + _potential(spec, q[1:-1]), power
+
+
+def _step_energy_error(spec, v0, dt) -> float:
+    """Leapfrog's bound on the energy error, relative to the energy, of a body starting at rest with velocities
+    v0: a harmonic mode of angular frequency ω conserves ½v² + ½ω²x²(1 − (ωh)²/4), so its energy H strays
+    from that invariant by at most (ωh)²/4 · H; weighting each mode of the linearised body (stiffness: the
+    Hessian of :func:`_potential` at rest, by central differences) by its share of the initial kinetic
+    energy gives the whole body's bound."""
+    d = spec.dims
+    rest = np.array([n.position for n in spec.nodes], dtype=float)
+    m = np.repeat([n.mass for n in spec.nodes], d)
+    n, eps = rest.shape[0] * d, 1e-5
+    hessian = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            def at(si, sj, i=i, j=j):
+                q = rest.copy()
+                q[i // d, i % d] += si * eps
+                q[j // d, j % d] += sj * eps
+                return _potential(spec, q)
+            hessian[i, j] = (at(1, 1) - at(1, -1) - at(-1, 1) + at(-1, -1)) / (4 * eps * eps)
+    omega2, modes = np.linalg.eigh(hessian / np.sqrt(m[:, None] * m[None, :]))
+    share = (modes.T @ (np.sqrt(m) * v0[:, :d].ravel())) ** 2
+    return float((np.clip(omega2, 0.0, None) * dt * dt / 4 * share).sum() / share.sum())
+
+
+def _kick(spec, rng, speed=1.0):
+    """Random node velocities [m/s] with no net momentum (the body stays where it is)."""
+    v0 = rng.normal(0.0, speed, (spec.node_count, 3))
+    if spec.dims == 2:
+        v0[:, 2] = 0.0
+    m = np.array([n.mass for n in spec.nodes])
+    return v0 - (m[:, None] * v0).sum(0) / m.sum()
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_undamped_springs_conserve_energy_momentum_and_angular_momentum(device, dims):
+    """A free-flying undamped spring body (no gravity, no ground contact, no drag) keeps its energy within
+    leapfrog's (ωh)²/4 bound for 3 s, and its momentum and angular momentum to float32 rounding."""
+    spec = _spring_body(dims)
+    v0 = _kick(spec, np.random.default_rng(1))
+    traj = simulate(spec, seconds=3.0, device=device, options=FREE, initial_velocities=v0, record_every=1)[0]
+    q = traj.positions.astype(np.float64)
+    assert not traj.failed and q[:, :, 1].min() > 0.5  # never near the ground
+    energy, _ = _energy_and_dissipation(spec, q, FREE.dt)
+    bound = _step_energy_error(spec, v0, FREE.dt)
+    assert 1e-5 < bound < 1e-3  # soft springs: a bound tight enough to see a 1 % force-law error
+    np.testing.assert_allclose(energy, energy[0], rtol=bound, atol=0)
+    assert np.ptp(_potential(spec, q)) > 0.3 * energy[0]  # energy really moved between kinetic and elastic
+    # Symplectic Euler conserves Σ m v_n and Σ m q_n × v_n exactly (v_n = (q_n − q_{n−1}) / h, the velocity
+    # that moved q_{n−1} to q_n), for forces that are equal, opposite and torque-free; float32 positions round
+    # each velocity by about eps(|q|) / h.
+    m = np.array([n.mass for n in spec.nodes])[:, None]
+    v = np.diff(q, axis=0) / FREE.dt
+    rounding = 4 * m.sum() * np.spacing(np.float32(np.abs(q).max())) / FREE.dt
+    np.testing.assert_allclose((m * v).sum(1), np.zeros((len(v), 3)), atol=rounding)
+    angular = (m * np.cross(q[1:], v)).sum(1)
+    assert np.abs(angular[0]).max() > 0.01  # it spins
+    np.testing.assert_allclose(angular, np.broadcast_to(angular[0], angular.shape), atol=rounding * np.abs(q).max())
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_damped_energy_loss_equals_the_damping_work(device, dims):
+    """With spring damping and air drag, the energy lost by each frame equals the work of the dampers up to
+    then, computed independently from the positions (Σ c (dl/dt)² + drag · Σ m v²)."""
+    spec = _spring_body(dims, damping=0.5)
+    air = 0.2
+    opts = replace(FREE, air_damping=air)
+    v0 = _kick(spec, np.random.default_rng(1))
+    traj = simulate(spec, seconds=3.0, device=device, options=opts, initial_velocities=v0, record_every=1)[0]
+    q = traj.positions.astype(np.float64)
+    energy, power = _energy_and_dissipation(spec, q, opts.dt, air)
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * opts.dt)])  # trapezoid rule
+    assert energy[-1] < 0.5 * energy[0]  # the dampers took most of it
+    # Tolerance: the undamped step's bound, plus the dampers' lag: they act on the velocity half a step behind
+    # the positions, v − (h/2) a, which adds (h/4) c (dl/dt)² |₀ᵗ to the work, at most (h/2) (c/μ) of the energy
+    # per spring (μ: its reduced mass), (h/2) · drag for the air.
+    masses = np.array([n.mass for n in spec.nodes])
+    rates = sum(s.damping * (1 / masses[s.a] + 1 / masses[s.b]) for s in (*spec.bones, *spec.muscles)) + air
+    tolerance = (_step_energy_error(spec, v0, opts.dt) + opts.dt / 2 * rates) * energy[0]
+    assert tolerance < 0.01 * (energy[0] - energy[-1])  # 1 % more damping would show
+    np.testing.assert_allclose(energy[0] - energy, work, rtol=0, atol=tolerance)
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_a_frictionless_bounce_conserves_energy_and_ground_damping_takes_it(device, dims):
+    """Thrown at an undamped, frictionless ground (no gravity), a spring body bounces with its energy plus the
+    contact's penalty energy ½ m k_g depth² within (ω_g h)²/4 (ω_g = √k_g, the contact's own frequency); with
+    the default ground damping the same throw loses over a third and never gains."""
+    spec = _spring_body(dims)
+    v0 = _kick(spec, np.random.default_rng(1), speed=0.3) - np.array([0.0, 1.5, 0.0])
+    m = np.array([n.mass for n in spec.nodes])
+    radius = np.array([n.radius for n in spec.nodes])
+    totals = {}
+    for damping in (0.0, 150.0):
+        opts = replace(FREE, ground_damping=damping, ground_friction=0.0)
+        traj = simulate(spec, seconds=2.0, device=device, options=opts, initial_velocities=v0, record_every=1)[0]
+        q = traj.positions.astype(np.float64)
+        depth = np.clip(radius - q[1:-1, :, 1], 0.0, None)
+        assert (depth > 0).any(axis=1).sum() > 20 and q[-1, :, 1].min() > 0.2  # it hit the ground and left it
+        energy, _ = _energy_and_dissipation(spec, q, opts.dt)
+        totals[damping] = energy + 0.5 * opts.ground_stiffness * (m * depth**2).sum(1)
+    bound = opts.ground_stiffness * opts.dt**2 / 4
+    np.testing.assert_allclose(totals[0.0], totals[0.0][0], rtol=bound, atol=0)
+    damped = totals[150.0]
+    assert damped[-1] < 0.67 * damped[0]
+    assert np.diff(damped).max() < bound * damped[0]
 
 
 @pytest.mark.parametrize("dims", [2, 3])
@@ -138,8 +263,6 @@ def test_warp_step_matches_numpy_reference(device):
 
 def _lowered(spec):
     """The same creature with its lowest node touching the ground (so the reference exercises contact)."""
-    from dataclasses import replace
-
     drop = min(n.position[1] - n.radius for n in spec.nodes) + 0.002
     nodes = tuple(replace(n, position=(n.position[0], n.position[1] - drop, n.position[2])) for n in spec.nodes)
     return replace(spec, nodes=nodes)

@@ -2,6 +2,15 @@
 
 It is the CUDA product path; on the CPU it runs through Warp's experimental cooperative CPU blocks,
 so these tests check its logic here and on the GPU when one is present.
+
+What is exact and what is not, on the CPU: the two layouts (split and gather) give bit-identical positions,
+velocities, grips, commands, failure flags and COM peaks, so bit-identical walk, jump and loop scores; their work
+differs by float32 rounding (each sums its lanes' power in its own order; measured ≤ 1e-6 relative). Against
+the fused kernel, which sums forces spring by spring instead of gathering them per node, the tiled kernel agrees
+to float32 summation order only: after 1 s of quadruped-3d, inchworm-2d and crab-3d under CPG, op-code and
+open-loop tree controllers, up to 4.6e-5 m of fitness, 6.8e-6 m of height gain and 6.4e-5 relative work
+(benchmarks/exactness.md, `python scripts/check_exactness.py`). The per-step and unrolled backends are
+bit-identical to the fused kernel on the CPU (tests/test_backends.py, tests/test_unrolled.py).
 """
 
 from __future__ import annotations
@@ -54,6 +63,7 @@ def test_tiled_matches_fused(device, name, kind):
     progs = _programs(kind, spec, 6, np.random.default_rng(0))
     fused = Evaluator(spec, Task("walk"), seconds=1.0, device=device, path="fused", threads=1).evaluate(progs)
     tiled = Evaluator(spec, Task("walk"), seconds=1.0, device=device, path="tiled").evaluate(progs)
+    # Not bit for bit, even on the CPU: float32 summation order (module docstring; CPU maximum 4.6e-5 m).
     np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=2e-4)
     np.testing.assert_allclose(tiled.height_gain, fused.height_gain, atol=2e-4)
     np.testing.assert_allclose(tiled.work, fused.work, rtol=1e-3, atol=1e-3)
@@ -246,14 +256,70 @@ def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device, split):
     fused = LoopScoringEvaluator(spec, task, seconds=1.5, device=device, path="fused", threads=1).evaluate(progs)
     tiled = LoopScoringEvaluator(spec, task, seconds=1.5, device=device, path="tiled").evaluate(progs)
     assert np.ptp(fused.loop_mismatch) > 0
-    # On the CPU the layouts are bit-identical to the fused kernel. On CUDA the split layout sums each node's
-    # spring forces in lane order, a different rounding from the fused kernel's, which 1.5 s of contacts
-    # amplify: 1.5e-4 m of loop mismatch (0.1 %) on an H200, 2026-12-18.
+    # Neither layout is bit-identical to the fused kernel (float32 summation order; on the CPU 3.1e-5 m of loop
+    # mismatch and 7.3e-4 m of fitness, the same in both layouts, which are bit-identical to each other there:
+    # test_the_split_and_gather_layouts_are_bit_identical_on_the_cpu). On CUDA the split layout sums each node's
+    # spring forces in lane order, a different rounding again, which 1.5 s of contacts amplify: 1.5e-4 m of loop
+    # mismatch (0.1 %) on an H200, 2026-12-18.
     reordered = split and device.startswith("cuda")
     mismatch_tol = 1e-3 if reordered else 1e-4
     np.testing.assert_allclose(tiled.loop_mismatch, fused.loop_mismatch, atol=mismatch_tol)
     fitness_tol = 5e-3 + task.loop_weight * 1e-3 if reordered else 5e-3
     np.testing.assert_allclose(tiled.fitness, fused.fitness, atol=fitness_tol)
+
+
+def test_the_split_and_gather_layouts_are_bit_identical_on_the_cpu(split):
+    """On the CPU each layout sums a node's spring forces in its incidence list's order, so the two give the same
+    final positions, velocities, grips, anchors, commands, failure flags and COM peak bit for bit (every element
+    kind: claws on the crab, angular springs on the arm), hence the same walk fitness with sensor-fed trees and
+    the same loop scores; their work (lane sums in different orders) agrees to float32 rounding."""
+    if split:
+        pytest.skip("compares both layouts itself; runs once, under the gather parameter")
+    from crawlies.kernels.backends.contract import new_state
+    from crawlies.kernels.backends.tiled import build_incidence, rollout
+    from crawlies.kernels.control import compile_control
+    from crawlies.kernels.loop_fitness import LoopScoringEvaluator
+    from crawlies.kernels.model import compile_model
+    from crawlies.kernels.options import SimOptions
+    from crawlies.kernels.physics import sim_params
+    from crawlies.optim.problem import ControllerProblem
+
+    # spring_natural is left out: the gather layout does not write its muscle lengths back to the state.
+    exact = ("node_q", "node_qd", "claw_anchor", "claw_grip", "channel_command", "world_failed", "world_failed_step",
+             "world_com_max_y")
+    params = sim_params(SimOptions())
+    for spec in (load_creature("quadruped-3d"), load_creature("crab-3d"), arm_creature(3, claw=True)):
+        for kind in ("cpg", "opcodes"):
+            cm = compile_model([spec] * 4, "cpu")
+            control = compile_control(cm, _programs(kind, spec, 4, np.random.default_rng(0)), 1.0)
+            gather = rollout(build_incidence(cm, split=False), control, params, new_state(cm), 1000)
+            both = build_incidence(cm, split=True)
+            assert both.split
+            spread = rollout(both, control, params, new_state(cm), 1000)
+            assert np.abs(gather.node_q.numpy() - new_state(cm).node_q.numpy()).max() > 0.01
+            for field in exact:
+                np.testing.assert_array_equal(getattr(spread, field).numpy(), getattr(gather, field).numpy(),
+                                              err_msg=f"{spec.name} {kind} {field}")
+            np.testing.assert_allclose(spread.world_work.numpy(), gather.world_work.numpy(), rtol=1e-5)
+
+    import crawlies.kernels.backends.tiled as tiled
+
+    spec = load_creature("quadruped-3d")
+    walks, loops = [], []
+    for layout in (False, True):
+        tiled.SPLIT = layout  # the split fixture restores it
+        ev = Evaluator(spec, Task("walk"), seconds=0.5, device="cpu", path="tiled")
+        problem = ControllerProblem(ev, "trees")
+        rng = np.random.default_rng(5)
+        walks.append(ev.evaluate([problem.decode(problem.random_genome(rng)) for _ in range(6)]))
+        loops.append(LoopScoringEvaluator(spec, Task("walk", loop_weight=40.0), seconds=1.5, device="cpu",
+                                          path="tiled").evaluate(_programs("opcodes", spec, 4,
+                                                                           np.random.default_rng(6))))
+    assert np.ptp(walks[0].fitness) > 0.01
+    for a, b in (walks, loops):
+        np.testing.assert_array_equal(a.fitness, b.fitness)
+        np.testing.assert_array_equal(a.height_gain, b.height_gain)
+    np.testing.assert_array_equal(loops[0].loop_mismatch, loops[1].loop_mismatch)
 
 
 def _chain(nodes: int):
@@ -311,3 +377,22 @@ def test_the_automatic_layout_follows_the_measured_crossover(monkeypatch):
                      ("quadruped-3d", 2432): True, ("hexapod-3d", 4096): True}
     monkeypatch.setattr(tiled, "SPLIT", True)  # a fixed default still wins
     assert tiled.build_incidence(compile_model([quadruped] * 2048, "cpu")).split
+
+
+def test_the_exactness_script_smoke_mode_reports_the_exact_pairs(split):
+    """`python scripts/check_exactness.py --smoke` (the script behind benchmarks/exactness.md) compares every CPU
+    pair and finds per-step and unrolled bit for bit with the fused kernel."""
+    if split:
+        pytest.skip("runs both layouts itself; runs once, under the gather parameter")
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "check_exactness.py"
+    res = subprocess.run([sys.executable, str(script), "--smoke"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    cells = [[c.strip() for c in line.split("|")[1:-1]] for line in res.stdout.splitlines() if "(cpu) |" in line]
+    exact = {(c[0], c[1]): c[3:5] for c in cells}  # (path, against) -> (scores, work) bit for bit
+    assert exact[("per-step (cpu)", "fused (cpu)")] == ["yes", "yes"]
+    assert exact[("unrolled (cpu)", "fused (cpu)")] == ["yes", "yes"]
+    assert exact[("tiled-split (cpu)", "tiled-gather (cpu)")][0] == "yes"

@@ -164,14 +164,27 @@ def test_unrolled_opcode_slots_across_many_loops_match_fused():
         np.testing.assert_array_equal(unrolled[f], fused[f], err_msg=f)
 
 
-def test_cuda_auto_path_picks_by_batch_size(cuda_device):
+def test_cuda_auto_path_picks_by_batch_size_and_scores_what_the_cpu_scores(cuda_device):
+    """On CUDA "auto" runs small batches on the tiled kernel and large ones on the unrolled kernel, and both
+    score what the CPU's fused kernel scores, to float32 rounding: CUDA contracts multiply-adds its own way,
+    and 0.3 s of contacts amplify the difference (tolerance: 1e-4 m of fitness, as test_cpu_and_cuda_agree
+    allows positions, and 1e-3 of work, against moves of centimetres; on an H100 every CUDA path stayed within
+    9.8e-5 m of the CPU over 1 s of larger bodies, benchmarks/exactness.md)."""
     from crawlies.kernels.evaluate import CUDA_UNROLLED_MIN_WORLDS
 
-    ev = Evaluator(load_creature("worm-2d"), Task("walk"), seconds=0.1, device=cuda_device)
+    spec = load_creature("worm-2d")
+    ev = Evaluator(spec, Task("walk"), seconds=0.3, device=cuda_device)
     assert ev.path_for(256) == "tiled"
     assert ev.path_for(CUDA_UNROLLED_MIN_WORLDS) == "unrolled"
-    progs = _programs("cpg", load_creature("worm-2d"), 4, np.random.default_rng(6))
-    assert np.isfinite(ev.evaluate(progs).fitness).all()
+    progs = _programs("cpg", spec, CUDA_UNROLLED_MIN_WORLDS, np.random.default_rng(6))
+    cpu = Evaluator(spec, Task("walk"), seconds=0.3, device="cpu", path="fused").evaluate(progs)
+    assert np.abs(cpu.fitness).max() > 0.01 and not cpu.failed.any()
+    for count in (4, CUDA_UNROLLED_MIN_WORLDS):
+        gpu = ev.evaluate(progs[:count])
+        assert ev.tiled_failure is None  # the tiled kernel ran (no fallback to the fused one)
+        np.testing.assert_array_equal(gpu.failed, cpu.failed[:count])
+        np.testing.assert_allclose(gpu.fitness, cpu.fitness[:count], rtol=0, atol=1e-4, err_msg=f"{count} worlds")
+        np.testing.assert_allclose(gpu.work, cpu.work[:count], rtol=1e-3, atol=1e-6, err_msg=f"{count} worlds")
 
 
 def test_auto_path_falls_back_to_fused_for_big_morphologies():
