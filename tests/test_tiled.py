@@ -270,9 +270,10 @@ def test_loop_scoring_on_the_tiled_kernel_matches_the_fused_one(device, split):
 
 def test_the_split_and_gather_layouts_are_bit_identical_on_the_cpu(split):
     """On the CPU each layout sums a node's spring forces in its incidence list's order, so the two give the same
-    final positions, velocities, grips, anchors, commands, failure flags and COM peak bit for bit (every element
-    kind: claws on the crab, angular springs on the arm), hence the same walk fitness with sensor-fed trees and
-    the same loop scores; their work (lane sums in different orders) agrees to float32 rounding."""
+    final positions, velocities, muscle natural lengths, grips, anchors, commands, failure flags and COM peak bit
+    for bit (every element kind: claws on the crab, angular springs on the arm), hence the same walk fitness with
+    sensor-fed trees and the same loop scores; their work (lane sums in different orders) agrees to float32
+    rounding."""
     if split:
         pytest.skip("compares both layouts itself; runs once, under the gather parameter")
     from crawlies.kernels.backends.contract import new_state
@@ -284,9 +285,8 @@ def test_the_split_and_gather_layouts_are_bit_identical_on_the_cpu(split):
     from crawlies.kernels.physics import sim_params
     from crawlies.optim.problem import ControllerProblem
 
-    # spring_natural is left out: the gather layout does not write its muscle lengths back to the state.
-    exact = ("node_q", "node_qd", "claw_anchor", "claw_grip", "channel_command", "world_failed", "world_failed_step",
-             "world_com_max_y")
+    exact = ("node_q", "node_qd", "spring_natural", "claw_anchor", "claw_grip", "channel_command", "world_failed",
+             "world_failed_step", "world_com_max_y")
     params = sim_params(SimOptions())
     for spec in (load_creature("quadruped-3d"), load_creature("crab-3d"), arm_creature(3, claw=True)):
         for kind in ("cpg", "opcodes"):
@@ -297,6 +297,8 @@ def test_the_split_and_gather_layouts_are_bit_identical_on_the_cpu(split):
             assert both.split
             spread = rollout(both, control, params, new_state(cm), 1000)
             assert np.abs(gather.node_q.numpy() - new_state(cm).node_q.numpy()).max() > 0.01
+            # the muscles moved, and the gather layout hands their lengths back to the state as the split one does
+            assert np.abs(gather.spring_natural.numpy() - new_state(cm).spring_natural.numpy()).max() > 0.01
             for field in exact:
                 np.testing.assert_array_equal(getattr(spread, field).numpy(), getattr(gather, field).numpy(),
                                               err_msg=f"{spec.name} {kind} {field}")

@@ -545,6 +545,13 @@ def _make_rollout_tiled(split: bool, angular: bool):
             s.channel_lag[chan0 + local] = cpg_lag
         if own_spring:
             s.spring_natural[spring_state] = own_natural
+        if wp.static(not split):
+            if active:  # each spring's natural length, from its entry at its first end (both ends hold the same)
+                for k in range(sp_lo, sp_hi):
+                    if inc.spring_sign[k] > 0.0:
+                        s.spring_natural[m.world_spring_start[w] + inc.spring_index[k] - ps0] = inc.spring_natural[
+                            nat0 + k
+                        ]
         if active:
             s.node_q[node] = q
             s.node_qd[node] = qd
