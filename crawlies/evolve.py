@@ -386,9 +386,21 @@ def _find_checkpoint(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec
             continue
         for _, reason in skipped:
             log.warning("%s; resuming from %s (generation %d) instead", reason, path.name, generation)
+        _warn_if_other_versions(path, payload)
         return checkpoint, path, tuple(skipped)
     reasons = "; ".join(reason for _, reason in skipped)
     raise ValueError(f"resume: no usable checkpoint in {rundir.checkpoint_dir}: {reasons}")
+
+
+def _warn_if_other_versions(path: Path, payload: Mapping[str, Any]) -> None:
+    """Say so when a checkpoint was written under other package versions: the run resumes, but need not end as
+    the uninterrupted one would have (``best.json`` records the versions of the process that writes it)."""
+    from crawlies.optim.versions import package_versions, recorded_versions, version_differences
+
+    drift = version_differences(recorded_versions(payload), package_versions())
+    if drift:
+        log.warning("resume: %s was written with %s; the resumed run need not end as an uninterrupted one", path,
+                    ", ".join(f"{name} {then} (here {here})" for name, then, here in drift))
 
 
 def _check_island_state(cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem, state) -> None:
@@ -473,7 +485,11 @@ class _RunWriter:
                  writes: WriteBehind, trace_lines: Sequence[str] = ()) -> None:
         self.rundir, self.cfg, self.spec, self.problem, self.files = rundir, cfg, spec, problem, files
         self.writes = writes
-        self.digests = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec)}
+        from crawlies.optim.versions import version_fields
+
+        # the versions too, so that a resume under other versions says so (_warn_if_other_versions)
+        self.checkpoint_fields = {"config_digest": cfg.digest(), "creature_digest": _creature_digest(spec),
+                                  **version_fields()}
         self.last_checkpoint: float | None = None  # time.monotonic() when the last checkpoint was due
         # trace.jsonl as the queued writes leave it (``trace_lines``: its lines when the run starts): line count
         # and running SHA-256, so a checkpoint's digest of it costs nothing however long the trace.
@@ -495,7 +511,7 @@ class _RunWriter:
             self.writes.submit(self.rundir.write_best, doc)
         if self._checkpoint_due(record.iteration, opt.done):
             trace = {"trace_count": self.trace_count, "trace_sha256": self.trace_hash.hexdigest()}
-            payload = {**self.digests, "run": progress.checkpoint().to_dict(trace=False) | trace}
+            payload = {**self.checkpoint_fields, "run": progress.checkpoint().to_dict(trace=False) | trace}
             keep = self.cfg.run.keep_checkpoints
             self.writes.submit(self.rundir.save_checkpoint, record.iteration, payload, keep=keep)
             self.files["checkpoint"] = self.rundir.checkpoint_path(record.iteration)

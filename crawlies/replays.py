@@ -37,11 +37,12 @@ def best_document(
     resumed and uninterrupted runs write identical files)."""
     from crawlies.creatures.format import spec_to_dict
     from crawlies.optim.genomes import program_to_dict
+    from crawlies.optim.versions import version_fields
 
     doc: dict[str, Any] = {
         "format_version": BEST_FORMAT_VERSION,
         "kind": "crawlies-best",
-        **{f"{name}_version": version for name, version in _replay_versions().items()},
+        **version_fields(),
         "fitness": fitness,
         "score": {k: (bool(v) if k == "failed" else v) for k, v in metrics.items()},
         "controller": cfg.controller,
@@ -63,16 +64,11 @@ def best_document(
     return doc
 
 
-def _replay_versions() -> dict[str, str]:
-    """The versions a replay's numbers depend on: crawlies' model, Warp's compiled kernels, and NumPy (the gait
-    tasks' body-frame fit is an SVD from the LAPACK NumPy's wheel bundles, whose last bits change between
-    NumPy releases)."""
-    import numpy as np
-    import warp as wp
-
-    from crawlies import __version__
-
-    return {"crawlies": __version__, "warp": wp.__version__, "numpy": np.__version__}
+#: The packages a replay's numbers depend on (of those every ``best.json`` records, :mod:`crawlies.optim.versions`):
+#: crawlies' model, Warp's compiled kernels, and NumPy (the gait tasks' body-frame fit is an SVD from the LAPACK
+#: NumPy's wheel bundles, whose last bits change between NumPy releases). The optimizers' packages shaped the run,
+#: not its replay.
+REPLAY_PACKAGES = ("crawlies", "warp", "numpy")
 
 
 @dataclass(frozen=True)
@@ -162,6 +158,7 @@ def replay(
     """
     from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.optim.genomes import check_sigma, perturbed_copies
+    from crawlies.optim.versions import package_versions, recorded_versions, version_differences
 
     path = Path(path)
     if path.is_dir():
@@ -187,8 +184,8 @@ def replay(
     else:
         score = evaluator.evaluate([best.program])
     fitness = float(score.fitness[0])
-    drift = tuple(f"{name} {doc[name + '_version']} (here {here})" for name, here in _replay_versions().items()
-                  if doc.get(name + "_version", here) != here)
+    drift = tuple(f"{name} {logged} (here {here})" for name, logged, here in
+                  version_differences(recorded_versions(doc), package_versions(), packages=REPLAY_PACKAGES))
     if fitness != best.fitness and not math.isnan(best.fitness):
         log.warning("%s: replayed fitness %r differs from the logged %r", source, fitness, best.fitness)
     perturbed = None

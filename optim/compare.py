@@ -10,12 +10,17 @@ writes into ``out``::
     convergence.png    best fitness vs rollouts and vs wall time, median and IQR band over seeds
     best_grid.mp4      every optimizer's best run side by side (rows: creature × task)
     compare.toml       the resolved configuration (``crawlies compare --config`` takes it back)
-    calls.json         every call that worked on this directory: when, runs done, wall time, load average
-    runs/<creature>/<task>/<optimizer>/seed_<k>.json   one result per run, written atomically
+    calls.json         every call that worked on this directory: when, runs done, wall time, load average,
+                       package versions
+    runs/<creature>/<task>/<optimizer>/seed_<k>.json   one result per run, written atomically, with the package
+                       versions it was made with (:mod:`crawlies.optim.versions`)
 
 Resumable: a run whose result file exists (same settings) is not run again; a run that raises is
 recorded as failed (``status`` column) and the others go on; a run in progress checkpoints itself every
-``checkpoint_seconds`` and resumes from there (ending as it would have). Budgets count rollouts (a
+``checkpoint_seconds`` and resumes from there (ending as it would have; a checkpoint written under other package
+versions is not resumed). One table holds runs made with one set of package versions: a directory whose
+finished runs were made with other versions than the runs still to do (or each other) is refused unless
+``mixed_versions`` is given (:class:`MixedVersionsError`). Budgets count rollouts (a
 backward pass counts as one); every run stops before the batch that would exceed its budget.
 
 Genomes: by default the GA and the hybrid evolve op-code programs (the seed's representation, whose
@@ -57,6 +62,13 @@ from crawlies.optim.compare_config import (
     plain,
     top_level_keys,
 )
+from crawlies.optim.versions import (
+    describe_versions,
+    package_versions,
+    recorded_versions,
+    version_differences,
+    version_fields,
+)
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +80,9 @@ __all__ = [
     "CompareEvent",
     "CompareResult",
     "Executor",
+    "MixedVersionsError",
     "RunSpec",
+    "check_versions",
     "compare",
     "config_from_table",
     "execute_run",
@@ -255,6 +269,7 @@ def _document(spec: RunSpec, status: str, message: str, trace: list, *, wall_sec
         "message": message,
         "trace": trace,
         "wall_seconds": wall_seconds,
+        **version_fields(),  # of the process that did the run (a Ray task's may differ from the caller's)
     }
 
 
@@ -318,6 +333,8 @@ def _read_checkpoint(spec: RunSpec):
         doc = load_json_file(path, depth=LIMITS.genome_nesting_depth)
         if doc.get("key") != spec.key():
             raise ValueError("written with other settings")
+        if drift := version_differences(recorded_versions(doc), package_versions()):
+            raise ValueError("written with " + ", ".join(f"{n} {then} (here {now})" for n, then, now in drift))
         checkpoint = RunCheckpoint.from_dict(doc["run"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         log.warning("%s: unusable checkpoint (%s); starting the run afresh", path, exc)
@@ -338,7 +355,7 @@ class _CheckpointSaver:
             return
         from crawlies.creatures.atomic import atomic_write_text
 
-        doc = {"key": self.spec.key(), "run": progress.checkpoint().to_dict()}
+        doc = {"key": self.spec.key(), **version_fields(), "run": progress.checkpoint().to_dict()}
         path = self.spec.checkpoint_path
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, json.dumps(doc) + "\n")
@@ -425,6 +442,7 @@ def compare(
     progress: Callable[[CompareEvent], None] | None = None,
     executor: Executor | None = None,
     render_video: Callable[[Any, Path], Path | None] | None = None,
+    mixed_versions: bool = False,
     **overrides: Any,
 ) -> CompareResult:
     """Run the comparison (what is not finished yet) and write its outputs into ``out``.
@@ -439,11 +457,15 @@ def compare(
         executor: How runs are executed (default: in this process, or ``config.workers`` processes).
         render_video: Renders best_grid.mp4 from a :class:`~crawlies.optim.compare_report.VideoGrid` (``None``:
             no video; ``crawlies.compare`` passes :func:`crawlies.comparison.render_best_grid`).
+        mixed_versions: Put runs made with different package versions into one table (``summary.md`` then
+            lists each set of versions and its runs); without it such a directory is refused.
         **overrides: :class:`CompareConfig` fields that replace the file's or object's values
             (``None`` values are ignored).
 
     Raises:
         ValueError: bad configuration (naming the file, the key, the expected and actual value).
+        MixedVersionsError: the table would hold runs made with different package versions (checked before any
+            run, against this process's versions, and again after, when workers elsewhere did runs).
     """
     from crawlies.optim import compare_report as report
     from crawlies.optim import compare_summary
@@ -461,6 +483,9 @@ def compare(
             docs[spec.result_path] = doc
         else:
             todo.append(spec)
+    if not mixed_versions:
+        rescore = any(_needs_robustness(d, config.robustness_copies, config.robustness_sigma) for d in docs.values())
+        check_versions(specs, docs, here=package_versions() if todo or rescore else None, out=out)
     handled = 0
     for spec in specs:
         if spec.result_path in docs:
@@ -486,14 +511,57 @@ def compare(
                 continue
             docs[spec.result_path] = {**finished, "robustness": entry}
             _write_result(spec, docs[spec.result_path])
+    if not mixed_versions and todo:  # the runs done now record their workers' versions
+        check_versions(specs, docs, out=out)
     runs = tuple(docs[s.result_path] for s in specs)
     call = {"started": started_at, "ran": len(todo), "skipped": len(specs) - len(todo),
-            "load_average": load_at_start}
+            "load_average": load_at_start, "versions": package_versions()}
     files = report.write_reports(config, specs, runs, out, command=command, started=started, notes=notes, call=call,
                                  render_video=render_video)
     summary = compare_summary.summarize(config, specs, runs)
     return CompareResult(config, out, runs, tuple(summary), files, len(todo), len(specs) - len(todo),
                          time.perf_counter() - started)
+
+
+class MixedVersionsError(ValueError):
+    """A comparison table would hold runs made with different package versions (:func:`check_versions`)."""
+
+
+def check_versions(specs: Sequence[RunSpec], docs: Mapping[str, Mapping[str, Any]], *,
+                   here: Mapping[str, str | None] | None = None, out: str | os.PathLike[str] = ".") -> None:
+    """Raise :class:`MixedVersionsError` unless every finished run in ``docs`` (result path -> document) and,
+    when given, ``here`` (the versions the runs still to do will be made with) record the same package versions.
+
+    A run file that records no versions (written before crawlies recorded them) is of unknown versions: it
+    agrees only with others that record none. The message names the first two runs that differ, the package
+    and both versions.
+    """
+    seen: list[tuple[str, dict[str, str | None]]] = [
+        (_relative(spec.result_path, out), recorded_versions(docs[spec.result_path]))
+        for spec in specs if spec.result_path in docs]
+    if here is not None:
+        seen.append(("here (the runs still to do)", dict(here)))
+    if not seen:
+        return
+    first, reference = seen[0]
+    advice = "pass --mixed-versions (mixed_versions=True) to put them in one table anyway, or use a new --out"
+    for name, versions in seen[1:]:
+        if bool(versions) != bool(reference):
+            (unknown, _), (known, made) = sorted([(first, reference), (name, versions)], key=lambda nv: bool(nv[1]))
+            raise MixedVersionsError(
+                f"compare: {unknown} records no package versions (written before crawlies recorded them), {known}: "
+                f"{describe_versions(made)}; one table would mix them: {advice}")
+        if drift := version_differences(reference, versions):
+            what = "; ".join(f"{n} {a} in {first}, {b} {'' if name.startswith('here') else 'in '}{name}"
+                             for n, a, b in drift)
+            raise MixedVersionsError(f"compare: runs made with different package versions ({what}): {advice}")
+
+
+def _relative(path: str, out: str | os.PathLike[str]) -> str:
+    try:
+        return str(Path(path).relative_to(out))
+    except ValueError:
+        return path
 
 
 def _load_average() -> float | None:

@@ -33,6 +33,7 @@ from crawlies.optim.compare_summary import (
     summarize,
     trace_arrays,
     verdict,
+    versions_text,
     winners,
 )
 
@@ -90,6 +91,7 @@ def summary_markdown(config: CompareConfig, rows: Sequence[SummaryRow], specs: S
         "",
         *_calls_text(calls),
         *([""] if calls else []),
+        *([text, ""] if (text := versions_text(runs)) else []),
         "Genomes: " + ", ".join(f"{o} → {config.controller_of(o)}" for o in config.optimizers) + ".",
         "",
         "## Who won",
@@ -122,7 +124,7 @@ def summary_markdown(config: CompareConfig, rows: Sequence[SummaryRow], specs: S
                  "- `best_grid.mp4`: not rendered (see the log)")
     lines.append("- `runs/`: one result file per run (trace, best genome, status, the nudged copies' fitness)")
     lines.append("- `compare.toml`: the resolved configuration (`crawlies compare --config compare.toml --out DIR`)")
-    lines.append("- `calls.json`: the calls above (when, runs done, wall time, load average)")
+    lines.append("- `calls.json`: the calls above (when, runs done, wall time, load average, package versions)")
     if notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     return "\n".join(lines) + "\n"

@@ -2,7 +2,8 @@
 task over seeds, rank tests of how sure a lead is, and the verdict in words.
 
 Everything here reads the run result documents of :mod:`crawlies.optim.compare` (their traces of
-(rollouts, wall seconds, best so far)); :mod:`crawlies.optim.compare_report` writes the files.
+(rollouts, wall seconds, best so far), and the package versions each was made with);
+:mod:`crawlies.optim.compare_report` writes the files.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from crawlies.optim.versions import describe_versions, recorded_versions
 
 if TYPE_CHECKING:
     from crawlies.optim.compare import RunSpec
@@ -43,6 +46,31 @@ def rollouts_to(doc: Mapping[str, Any], target: float, budget: int) -> float:
     r, _, b = trace_arrays(doc)
     hit = np.flatnonzero((b >= target) & (r <= budget))
     return float(r[hit[0]]) if hit.size else math.nan
+
+
+def version_sets(runs: Sequence[Mapping[str, Any]]) -> list[tuple[dict[str, str | None], int]]:
+    """The distinct sets of package versions the runs were made with, each with its number of runs, in order of
+    first appearance (an empty set: runs that record none, written before crawlies recorded versions)."""
+    counts: dict[tuple, int] = {}
+    for doc in runs:
+        key = tuple(recorded_versions(doc).items())
+        counts[key] = counts.get(key, 0) + 1
+    return [(dict(key), n) for key, n in counts.items()]
+
+
+def versions_text(runs: Sequence[Mapping[str, Any]]) -> str:
+    """One sentence for ``summary.md``: the package versions every run was made with, or each set and its runs."""
+    sets = version_sets(runs)
+    if not sets:
+        return ""
+    if len(sets) == 1:
+        versions = sets[0][0]
+        if not versions:
+            return "Package versions: not recorded (the runs were made before crawlies recorded them)."
+        return f"Package versions (every run): {describe_versions(versions)}."
+    parts = [f"{n} run(s) with {describe_versions(v)}" if v else f"{n} run(s) recording none" for v, n in sets]
+    return ("**Runs made with different package versions are mixed in these tables** (`--mixed-versions`): "
+            + "; ".join(parts) + ".")
 
 
 # -- how sure a lead is ---------------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ the CPG controller's unit-box vector for every continuous optimizer.
 
 Settings (all in :func:`comparison_config`): 1000 rollouts per run (a backward pass counts as one),
 3 s evaluations (instead of the default 10 s, so that the whole comparison fits in under an hour on a
-2-core CPU: the 225 runs of 5 seeds take about 5,100 s of run wall time, two at a time), GA population 32,
+2-core CPU; summary.md gives the run wall time it took), GA population 32,
 CMA-ES with its default population and IPOP restarts, ``grad`` with 8 starts; NLopt with 4 instances
 in lockstep (8 for LD_*, whose backward passes are cheaper per world in larger batches; 2 for
 CRS2/ISRES/ESCH with a population of 60, since NLopt's defaults of 10-20 × D points would use up the
@@ -38,7 +38,7 @@ NLOPT_GRADIENT = ("LD_LBFGS", "LD_MMA", "LD_SLSQP")
 
 SETTINGS_NOTES = (
     "Evaluations last 3 s (not the default 10 s) so that the comparison fits in under an hour on the 2-core CPU "
-    "(about 42 min for 5 seeds, two runs at a time). GA "
+    "(the calls above give the time it took, two runs at a time). GA "
     "population 32 (elitism 2, tournaments of 3); CMA-ES with its default population (4 + 3 ln D) and IPOP restarts; "
     "grad: 8 Adam starts; NLopt: 4 instances in lockstep (8 for LD_*; 2 for CRS2/ISRES/ESCH, with a population of "
     "60), each restarting from a random point when it ends. Wall times are per run, two runs at a time on the 2 "

@@ -401,3 +401,128 @@ def test_verdict_names_every_optimizer_tied_for_most_wins():
                                             "each won 1 of 2 creature × task pairs")
     sole = [row("ga", "a", 2.0), row("cmaes", "a", 1.0), row("ga", "b", 4.0), row("cmaes", "b", 3.0)]
     assert verdict(config, sole).startswith("**ga** won 2 of 2 creature × task pairs")
+
+
+def _load_json(path: Path):
+    import json
+
+    return json.loads(path.read_text())
+
+
+def _write_json(path: Path, doc) -> None:
+    import json
+
+    path.write_text(json.dumps(doc) + "\n")
+
+
+def test_every_run_records_its_package_versions_and_the_summary_shows_them(tmp_path, capsys):
+    """Each run file and each call of calls.json records crawlies, warp, numpy, cmaes, nlopt and Python's versions
+    (those of the process that did it), and summary.md and the CLI's table say which versions made every run."""
+    import cmaes
+    import nlopt
+    import numpy as np
+    import warp as wp
+
+    import crawlies
+    from crawlies.optim.versions import PACKAGES, package_versions
+
+    out = tmp_path / "out"
+    code = cli.main(["compare", "--out", str(out), "--optimizers", "ga", "--creatures", "quadruped-2d", "--seeds", "0",
+                     "--budget", "12", "--seconds", "0.2", "--checkpoints", "2", "--device", "cpu", "--no-video",
+                     "--robustness-copies", "0"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    here = package_versions()
+    assert set(here) == set(PACKAGES) == {"crawlies", "warp", "numpy", "cmaes", "nlopt", "python"}
+    assert (here["crawlies"], here["warp"], here["numpy"]) == (crawlies.__version__, wp.__version__, np.__version__)
+    assert (here["cmaes"], here["nlopt"], here["python"]) == (cmaes.__version__, nlopt.__version__,
+                                                              sys.version.split()[0])
+    doc = _load_json(out / "runs" / "quadruped-2d" / "walk" / "ga" / "seed_0.json")
+    assert {name: doc[f"{name}_version"] for name in PACKAGES} == here
+    assert _load_json(out / "calls.json")[-1]["versions"] == here
+    line = (f"Package versions (every run): crawlies {here['crawlies']}, warp {here['warp']}, numpy {here['numpy']}, "
+            f"cmaes {here['cmaes']}, nlopt {here['nlopt']}, Python {here['python']}.")
+    assert line in (out / "summary.md").read_text().splitlines() and line in captured.out.splitlines()
+
+
+def test_runs_of_other_versions_are_refused_in_one_table_unless_mixed_versions(tmp_path, capsys):
+    """A directory whose finished runs were made with other package versions than the runs still to do is refused
+    in one line naming the package, both versions and the file; --mixed-versions puts them in one table and the
+    summary lists each set. The check is done before any run (nothing new is written)."""
+    from crawlies.optim.compare import MixedVersionsError
+    from crawlies.optim.versions import package_versions
+
+    config = replace(TINY, optimizers=("ga",), seeds=(0,), robustness_copies=0)
+    out = tmp_path / "out"
+    compare(config, out=out)
+    first = out / "runs" / "quadruped-2d" / "walk" / "ga" / "seed_0.json"
+    _write_json(first, {**_load_json(first), "numpy_version": "1.0.0"})
+    numpy = package_versions()["numpy"]
+    with pytest.raises(MixedVersionsError, match=rf"^compare: runs made with different package versions \(numpy "
+                       rf"1\.0\.0 in runs/quadruped-2d/walk/ga/seed_0\.json, {numpy} here \(the runs still to do\)\): "
+                       r"pass --mixed-versions"):
+        compare(replace(config, seeds=(0, 1)), out=out)
+    assert not (out / "runs" / "quadruped-2d" / "walk" / "ga" / "seed_1.json").exists()
+    assert compare(config, out=out).ran == 0  # nothing to do: one finished run mixes with nothing
+
+    from crawlies.optim.compare_report import config_toml
+
+    (tmp_path / "compare.toml").write_text(config_toml(config))
+    args = ["compare", "--config", str(tmp_path / "compare.toml"), "--out", str(out), "--seeds", "0,1"]
+    code = cli.main(args)
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert f"numpy 1.0.0 in runs/quadruped-2d/walk/ga/seed_0.json, {numpy} here" in err
+    assert cli.main([*args, "--mixed-versions"]) == 0
+    summary = (out / "summary.md").read_text()
+    assert "**Runs made with different package versions are mixed in these tables**" in summary
+    assert "1 run(s) with crawlies" in summary and ", numpy 1.0.0," in summary and f", numpy {numpy}," in summary
+    assert "--mixed-versions" in summary  # the command quoted
+
+
+def test_run_files_from_before_versions_were_recorded_load_as_unknown(tmp_path):
+    """A run file without version fields still loads: alone it makes a table whose summary says the versions were
+    not recorded, and beside runs that record versions it is refused unless mixed_versions is given."""
+    from crawlies.optim.compare import MixedVersionsError
+    from crawlies.optim.compare_summary import versions_text
+    from crawlies.optim.versions import PACKAGES
+
+    config = replace(TINY, optimizers=("ga",), robustness_copies=0)
+    out = tmp_path / "out"
+    result = compare(config, out=out)
+    for spec in plan_runs(config, out):
+        path = Path(spec.result_path)
+        _write_json(path, {k: v for k, v in _load_json(path).items() if k.removesuffix("_version") not in PACKAGES})
+    again = compare(config, out=out)
+    assert again.ran == 0 and [d["best_fitness"] for d in again.runs] == [d["best_fitness"] for d in result.runs]
+    assert versions_text(again.runs) in (out / "summary.md").read_text()
+    assert versions_text(again.runs) == ("Package versions: not recorded (the runs were made before crawlies "
+                                         "recorded them).")
+    with pytest.raises(MixedVersionsError, match=r"seed_0\.json records no package versions \(written before "
+                       r"crawlies recorded them\), here \(the runs still to do\): crawlies "):
+        compare(replace(config, seeds=(0, 1, 2)), out=out)
+    mixed = compare(replace(config, seeds=(0, 1, 2)), out=out, mixed_versions=True)
+    assert mixed.ran == 1 and "2 run(s) recording none" in (out / "summary.md").read_text()
+
+
+def test_a_checkpoint_written_under_other_versions_is_not_resumed(tmp_path, monkeypatch, caplog):
+    """A run's checkpoint records the versions; one written under other versions is set aside (the run starts
+    afresh, and its result file is then all of one set of versions)."""
+    config = replace(TINY, seeds=(0,), optimizers=("nlopt:LN_BOBYQA",), budget=30, checkpoint_seconds=1e-9)
+    spec = plan_runs(config, tmp_path)[0]
+    original = cmp._CheckpointSaver.__call__
+
+    def crash_after_two(self, progress):
+        original(self, progress)
+        if progress.record.iteration == 1:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cmp._CheckpointSaver, "__call__", crash_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        execute_run(spec)
+    monkeypatch.setattr(cmp._CheckpointSaver, "__call__", original)
+    saved = _load_json(spec.checkpoint_path)
+    assert saved["warp_version"] and saved["numpy_version"]
+    _write_json(spec.checkpoint_path, {**saved, "warp_version": "0.9.0"})
+    doc = execute_run(spec)
+    assert not doc["resumed"] and "unusable checkpoint (written with warp 0.9.0 (here " in caplog.text

@@ -46,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "the median (default 31; 0: skip)")
     p.add_argument("--robustness-sigma", type=float, metavar="S", help="relative size of that nudge (default 1e-6)")
     p.add_argument("--retry-failed", action="store_true", help="run again the runs recorded as failed")
+    p.add_argument("--mixed-versions", action="store_true",
+                   help="put runs made with different package versions (crawlies, warp, numpy, cmaes, nlopt, Python) "
+                   "into one table; without it such an --out is refused (summary.md lists each set of versions)")
     p.add_argument("--ray", nargs="?", const=True, metavar="ADDRESS|auto|local",
                    help="every run a Ray task (bare: RAY_ADDRESS, else this machine's cluster, else a new one)")
     p.add_argument("--out", help="output directory (reuse it to resume)")
@@ -115,6 +118,8 @@ def command_line(args) -> str:
         parts.append("--no-video")
     if args.retry_failed:
         parts.append("--retry-failed")
+    if args.mixed_versions:
+        parts.append("--mixed-versions")
     return shlex.join(parts)
 
 
@@ -161,7 +166,8 @@ def _run(args) -> int:
         "robustness_sigma": args.robustness_sigma,
     }
     try:
-        result = compare(args.config, out=args.out, retry_failed=args.retry_failed, command=command_line(args),
+        result = compare(args.config, out=args.out, retry_failed=args.retry_failed, mixed_versions=args.mixed_versions,
+                         command=command_line(args),
                          progress=None if args.quiet else ProgressLines(),
                          executor=ray_executor(args.ray) if args.ray else None, **overrides)
     except KeyboardInterrupt:
@@ -178,10 +184,11 @@ def _run(args) -> int:
 
 
 def _print_table(result) -> None:
-    from crawlies.optim.compare_summary import verdict
+    from crawlies.optim.compare_summary import verdict, versions_text
 
     rows = result.summary
     print(f"{result.ran} runs done, {result.skipped} found finished, {result.wall_seconds:.1f} s")
+    print(versions_text(result.runs).replace("**", "").replace("`", ""))
     width = max(len(r.optimizer) for r in rows)
     for creature in result.config.creatures:
         for task in result.config.tasks:
