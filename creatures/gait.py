@@ -112,8 +112,9 @@ def vertical_bounce(com_height: NDArray[np.float64]) -> float:
 
 # -- effort and quality -------------------------------------------------------------------------------------------
 def cost_of_transport(work: float | None, mass: float, distance: float) -> float | None:
-    """Cost of transport W⁺ / (m · g · d) (Tucker 1975): positive actuator work W⁺ [J] per weight m·g [N] and
-    distance d [m] [-]; None when the work is unknown or nothing travelled."""
+    """Cost of transport W / (m · g · d) (Tucker 1975, with mechanical work): actuator work W = ∫ Σ |F · v| dt [J]
+    (work done and absorbed both count) per weight m·g [N] and distance d [m] [-]; None when the work is unknown
+    or nothing travelled."""
     if work is None or not math.isfinite(work) or distance <= 0:
         return None
     return float(work) / (mass * GRAVITY * distance)
@@ -204,7 +205,7 @@ class GaitReport:
         stance_slip: Stance-weighted mean of the feet's slip [-].
         foot_contact_share: Share of ground contacts made by feet [-]; foot_down_share: of frames with a foot
             down [-].
-        work: Positive actuator work [J]; cost_of_transport [-]; jitter: motion energy share above twice the
+        work: Actuator work ∫ Σ |F · v| dt [J]; cost_of_transport [-]; jitter: motion energy share above twice the
             stride frequency [-].
         loop_error: RMS seam mismatch of the most periodic window in body lengths, with its ``loop_period``
             [s] and whether it is ``loop_periodic`` (:func:`crawlies.creatures.loop.find_loop`).

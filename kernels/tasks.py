@@ -215,7 +215,7 @@ class Score:
         distance: Forward COM displacement along +x [m].
         body_lengths: ``distance`` in body lengths.
         height_gain: Peak COM height above rest [m].
-        work: Positive actuator work [J].
+        work: Actuator work ∫ Σ |F · v| dt over muscles and actuated joints [J] (absorbed work counts too).
         loop_mismatch: :func:`loop_mismatch` [m] when the task scores loops, else None.
         penalties: A natural-gait task's hinge costs [body lengths], name -> shape (world_count,), else None.
     """
@@ -250,7 +250,7 @@ def score(
     Args:
         final_com: COM at the end [m], shape (W, 3).
         com_max_y: Peak COM height [m], shape (W,).
-        work: Positive actuator work [J], shape (W,).
+        work: Actuator work ∫ Σ |F · v| dt [J] (absorbed work counts too), shape (W,).
         failed: Failure flags, shape (W,).
 
     A task that scores loops gets its loop term from :func:`add_loop_penalty` (it needs recorded frames).

@@ -193,7 +193,8 @@ def summary(rows: list[dict], *, command: str, budget: dict, commit: str | None 
     measured = measured or (f"Measured {datetime.date.today()} on {platform.processor() or 'cpu'} ({os.cpu_count()} "
                             f"cores, {platform.system()}, Python {platform.python_version()}), device cpu")
     return (f"# Gait quality of evolved motion\n\n{measured}, commit {commit}; budget "
-            f"{budget or 'the defaults (GA, 64 x 250 x 10 s)'}; command:\n\n    {command}\n\n"
+            f"{budget or 'the defaults (64 x 250 x 10 s; the GA, or CMA-ES for the -cmaes controllers)'}; "
+            f"command:\n\n    {command}\n\n"
             "Runs that meet every target of their task: walks, the natural walk's (heading ≤ 15°, |yaw| ≤ 20°, "
             "straightness ≥ 0.9, slip ≤ 0.15, tilt ≤ 10°, ≥ 90 % of contacts by feet, a foot down in ≥ 90 % of "
             "frames, loop error ≤ 1 % BL, every duty factor in 0.3–0.8, ≥ 3 body lengths); turns, ≥ 90° of yaw in "

@@ -94,7 +94,7 @@ def _parse_forward(text: str | None) -> tuple[float, float, float] | None:
 
 
 def load_for_gait(source: str, *, device: str | None = None):
-    """(trajectory, positive actuator work [J] or None, controller period [s] or None) of a gait source.
+    """(trajectory, actuator work ∫ Σ |F · v| dt [J] or None, controller period [s] or None) of a gait source.
 
     A run (directory or best.json) is re-simulated by :func:`crawlies.replay`, whose score carries the work
     (the trajectory does not record it); a trajectory or clip is read by the exporter's loader.
