@@ -1,6 +1,10 @@
-"""Command-line pieces the evolve-and-tabulate benchmark scripts share (bench_robustness.py, bench_caps.py)."""
+"""Pieces the benchmark scripts share: command-line arguments (bench_robustness.py, bench_caps.py), the CPU's
+name and the results page a measurement is appended to (bench_render.py, bench_readme.py, check_exactness.py)."""
 
 from __future__ import annotations
+
+import platform
+from pathlib import Path
 
 from crawlies.runs import TOP_LEVEL_DEFAULTS
 
@@ -33,3 +37,22 @@ def creatures_and_budget(creatures: str, smoke: bool, generations: int) -> tuple
     creature alone and :data:`SMOKE_BUDGET`; else all of them and ``generations`` (the rest the defaults)."""
     names = [c for c in creatures.split(",") if c]
     return (names[:1], dict(SMOKE_BUDGET)) if smoke else (names, {"generations": generations})
+
+
+def cpu_name() -> str:
+    """The CPU's model name (from /proc/cpuinfo where there is one)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def append_section(out: Path, title: str, text: str) -> None:
+    """Append ``text`` to the results page ``out``, starting the page with ``# title`` if it does not exist."""
+    if not out.exists():
+        out.write_text(f"# {title}\n\n")
+    with out.open("a") as fh:
+        fh.write("\n" + text)

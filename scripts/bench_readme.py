@@ -31,6 +31,8 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+from bench_args import append_section, cpu_name
+
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE_EVOLVE = ["--generations", "1", "--population", "4", "--seconds", "0.2"]
 
@@ -42,14 +44,6 @@ def _command(run: str, device: str, out: Path, smoke: bool) -> list[str]:
             *(SMOKE_EVOLVE if smoke else [])]
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _gpu_name(device: str) -> str | None:
@@ -123,7 +117,7 @@ def section(results: list[dict], device: str, argv: list[str]) -> str:
     lines = [
         f"## {now}, {gpu or 'CPU'}, commit {_commit()}",
         "",
-        f"- device: {gpu + ' (host CPU: ' + _cpu_name() + ')' if gpu else _cpu_name()}, {cores} cores "
+        f"- device: {gpu + ' (host CPU: ' + cpu_name() + ')' if gpu else cpu_name()}, {cores} cores "
         f"seen by the OS",
         f"- versions: {_versions()}",
         f"- command: `python scripts/bench_readme.py {' '.join(argv)}`",
@@ -161,10 +155,7 @@ def main(argv: list[str] | None = None) -> None:
             results = [time_run(run, args.device, Path(tmp), args.smoke) for run in runs]
     text = section(results, args.device, argv)
     if args.out is not None and not args.smoke:
-        if not args.out.exists():
-            args.out.write_text("# Run times quoted in the README and docs\n\n")
-        with args.out.open("a") as fh:
-            fh.write("\n" + text)
+        append_section(args.out, "Run times quoted in the README and docs", text)
     print(text)
 
 

@@ -26,13 +26,13 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from bench_args import cpu_name
 
 import crawlies
 from crawlies.creatures.trajectory import Trajectory
@@ -130,14 +130,6 @@ def _gl_device(spec) -> str:
         return renderer.gl_device
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 # -- part-update strategies (--approaches) ---------------------------------------------------------------
@@ -343,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((shadows, rate, cpu, *mp4_fps(traj, size, shadows, clip)))
     approaches = approaches_table(spec, traj, size, frames, repeats) if args.approaches else []
 
-    device = f"{_cpu_name()} × {os.cpu_count()} cores; OpenGL: {_gl_device(spec)}"
+    device = f"{cpu_name()} × {os.cpu_count()} cores; OpenGL: {_gl_device(spec)}"
     lines = [
         f"creature: {spec.name} ({spec.node_count} nodes, {spec.spring_count} springs, {len(spec.claws)} claws)",
         f"size: {size[0]}x{size[1]}; device: {device}",

@@ -21,6 +21,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+from bench_args import append_section, cpu_name
 
 ROOT = Path(__file__).resolve().parents[1]
 CREATURES = ("quadruped-3d", "inchworm-2d", "crab-3d")
@@ -95,14 +96,6 @@ def compare(pairs: list[tuple[tuple[str, str], tuple[str, str]]], creatures, con
     return rows
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _commit() -> str:
@@ -120,7 +113,7 @@ def section(rows: list[dict], device: str, seconds: float, argv: list[str], crea
     from crawlies.kernels.backends.tiled import SPLIT
 
     now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-    where = wp.get_device(device).name if device.startswith("cuda") else _cpu_name()
+    where = wp.get_device(device).name if device.startswith("cuda") else cpu_name()
     lines = [
         f"## {now}, {device} ({where}), commit {_commit()}",
         "",
@@ -163,10 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = compare(pairs, creatures, controllers, seconds, 6)
     text = section(rows, args.device, seconds, argv, creatures, controllers)
     if args.out is not None and not args.smoke:
-        if not args.out.exists():
-            args.out.write_text("# Which forward paths agree bit for bit\n\n")
-        with args.out.open("a") as fh:
-            fh.write("\n" + text)
+        append_section(args.out, "Which forward paths agree bit for bit", text)
     print(text)
 
 
