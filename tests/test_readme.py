@@ -113,7 +113,8 @@ def test_the_natural_gait_tallies_follow_from_the_committed_gait_runs():
     heading ranges are what benchmarks/gait/results.csv gives."""
     import numpy as np
 
-    rows = _rows(BENCHMARKS / "gait" / "results.csv")
+    legged = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
+    rows = [r for r in _rows(BENCHMARKS / "gait" / "results.csv") if r["creature"] in legged]
     natural = [r for r in rows if r["task"] == "natural-walk"]
     creatures = {r["creature"] for r in natural}
     seeds = {r["seed"] for r in natural}
@@ -141,6 +142,13 @@ def test_the_natural_gait_tallies_follow_from_the_committed_gait_runs():
                              span([100 * v for v in medians("walk-loop", "foot_contact_share")], "{:.0f}"))
     heading = _number(r"the median heading error is ([\d–]+)°")
     assert heading.group(1) == span(medians("natural-walk", "heading_error_deg"), "{:.0f}")
+    cmaes = [r for r in _rows(BENCHMARKS / "gait" / "cmaes" / "results.csv")]
+    walks = [r for r in cmaes if r["task"] == "natural-walk"]
+    met = _number(r"natural walks\n  meet every target in (\d+) of (\d+) runs, with a median slip of ([\d.]+);")
+    assert met.groups() == (str(sum(r["meets"] == "True" for r in walks)), str(len(walks)),
+                            f"{np.median([float(r['stance_slip']) for r in walks]):.2f}")
+    turns = [abs(float(r["net_yaw_deg"])) for r in cmaes if r["task"].startswith("turn-")]
+    assert _number(r"turn yaws ([\d–]+)° the\n  commanded way").group(1) == span(turns, "{:.0f}")
 
 
 def test_the_distance_tallies_follow_from_the_committed_evolve_runs():
