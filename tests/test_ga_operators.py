@@ -1,4 +1,7 @@
-"""GA operators keep their genomes' invariants; selection behaves; the GA converges on test functions."""
+"""GA operators keep their genomes' invariants; selection behaves; the GA converges on test functions.
+
+What each operator does exactly (the cuts, slots, nodes and noise it draws) is checked in test_operator_semantics.py.
+"""
 
 from __future__ import annotations
 

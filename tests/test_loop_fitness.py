@@ -205,3 +205,26 @@ def test_loop_scoring_larger_than_free_memory_is_refused_before_anything_is_simu
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "loop scoring:" in err and "--loop-weight 0" in err
     assert not (tmp_path / "run" / "best.json").exists()
+
+
+def test_loop_mismatch_is_the_rms_pose_mismatch_at_the_period_lag():
+    """The loop term is the RMS over frames and nodes of |b(t) − b(t − period)| (catches loop-mismatch-rms-to-mean):
+    a planar gait that repeats except for one node rising steadily, with room for one period before the window,
+    scores exactly the RMS of the body-frame mismatches computed here, which is √N × their mean."""
+    from crawlies.creatures.format import load_creature
+    from crawlies.kernels.tasks import loop_mismatch
+
+    spec = load_creature("quadruped-2d")
+    fps, period, window = 50.0, 0.8, 2.0
+    t = np.arange(151) / fps  # 3 s: 1 s before the 2 s window, room for a lag of one period only
+    shape = np.random.default_rng(0).normal(0.0, 0.03, spec.rest_positions.shape) * np.array([1.0, 1.0, 0.0])
+    p = spec.rest_positions[None] + np.sin(2.0 * np.pi * t / period)[:, None, None] * shape
+    p[..., 0] += 0.3 * t[:, None]  # travels forward
+    p[:, 0, 1] += 0.02 * t  # node 0 rises 0.016 m per period: the only mismatch
+    w = spec.masses / spec.masses.sum()
+    b = p - np.einsum("n,fnk->fk", w, p)[:, None, :] * np.array([1.0, 0.0, 1.0])  # planar: no yaw
+    lag = round(period * fps)
+    mismatch = np.linalg.norm(b[-101:] - b[-101 - lag : -lag], axis=-1)  # the window's 101 frames
+    rms = float(np.sqrt((mismatch**2).mean()))
+    assert rms > 3.0 * mismatch.mean()
+    assert loop_mismatch(spec, t, p, period, window=window) == pytest.approx(rms, rel=1e-9)
