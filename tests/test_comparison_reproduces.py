@@ -1,4 +1,6 @@
-"""The committed optimizer comparison (benchmarks/comparison) reproduces at HEAD: seed 0 of every optimizer on
+"""Committed benchmarks reproduce at HEAD, one reduced cell each: the evolve benchmark's 30-generation table (a
+cell evolved again for its 30 generations), the gait benchmarks and the motion set (a cell's best.json replayed),
+and the optimizer comparison (benchmarks/comparison): seed 0 of every optimizer on
 quadruped-2d (and of the GA and CMA-ES on the other two creatures), re-run with the committed compare.toml for its
 first rollouts only, gives the committed results.csv's best fitness bit for bit at every checkpoint it reaches.
 
@@ -80,3 +82,33 @@ def test_the_committed_comparison_reproduces_its_first_rollouts(tmp_path):
                 differ.append(f"{spec.label} at {rollouts} rollouts: {here!r} here, {best!r} committed")
     assert not differ, "the committed comparison does not reproduce: " + "; ".join(differ)
     assert len(furthest) == len(wanted) and min(furthest.values()) >= 100, furthest
+
+
+def test_the_evolve_benchmark_reproduces_a_cell_at_its_reduced_size(tmp_path):
+    """benchmarks/evolve/results.csv is the 64 × 30 generation table (each 250-generation run of g250/ passes through
+    it: its "at generation 30" column); one cell, worm-2d op-codes seed 0, evolved again for 30 generations gives
+    its committed fitness bit for bit on the CPU."""
+    import crawlies
+
+    path = COMMITTED.parent / "evolve" / "results.csv"
+    with path.open(newline="") as fh:
+        row = next(r for r in csv.DictReader(fh) if (r["creature"], r["controller"], r["seed"]) == ("worm-2d",
+                                                                                                   "opcodes", "0"))
+    result = crawlies.evolve("worm-2d", task="walk", controller="opcodes", population=64, generations=30, seed=0,
+                             seconds=10.0, device="cpu", out=tmp_path / "run")
+    assert result.rollouts == int(row["rollouts"])
+    assert result.fitness == float(row["fitness_m"])
+
+
+@pytest.mark.parametrize("run", [
+    "gait/runs/quadruped-2d-natural-walk-gait-s0",
+    "gait/cmaes/runs/quadruped-2d-natural-walk-gait-cmaes-s0",
+    "motions/quadruped-3d/runs/walk",
+])
+def test_a_committed_gait_cell_replays_to_its_logged_fitness(run):
+    """The benchmarks that keep their genomes (the gait benchmarks, the motion set) reproduce a cell: its best.json
+    replays on the CPU to the fitness it logged, bit for bit (scripts/check_replays.py does every run)."""
+    from crawlies.replays import replay
+
+    result = replay(COMMITTED.parent / run / "best.json", device="cpu")
+    assert result.fitness == result.logged_fitness
