@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         "force capped at a fraction of its isometric strength, stiffness × (1 − min_ratio) × rest_length",
         f"- date {datetime.date.today()}, python {platform.python_version()}, "
         f"command `python scripts/bench_caps.py {command}`, {time.perf_counter() - t0:.0f} s",
-        "- cells: body lengths walked in 10 s, positive actuator work [J], and the 99th percentile of node "
+        "- cells: body lengths walked in 10 s, actuator work ∫ Σ |F · v| dt [J], and the 99th percentile of node "
         "accelerations [m/s²] over the replay",
         "",
         "| creature | cap | seed | body lengths | work [J] | p99 acceleration [m/s²] |",

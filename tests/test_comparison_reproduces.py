@@ -1,5 +1,6 @@
-"""Committed benchmarks reproduce at HEAD, one reduced cell each: the evolve benchmark's 30-generation table (a
-cell evolved again for its 30 generations), the gait benchmarks and the motion set (a cell's best.json replayed),
+"""Committed benchmarks reproduce at HEAD, one reduced cell each: the evolve benchmark's 30-generation table, the
+caps and the robustness benchmarks (a cell evolved again at its budget), the gait benchmarks and the motion set (a
+cell's best.json replayed),
 and the optimizer comparison (benchmarks/comparison): seed 0 of every optimizer on
 quadruped-2d (and of the GA and CMA-ES on the other two creatures), re-run with the committed compare.toml for its
 first rollouts only, gives the committed results.csv's best fitness bit for bit at every checkpoint it reaches.
@@ -112,3 +113,38 @@ def test_a_committed_gait_cell_replays_to_its_logged_fitness(run):
 
     result = replay(COMMITTED.parent / run / "best.json", device="cpu")
     assert result.fitness == result.logged_fitness
+
+
+def test_the_caps_benchmark_reproduces_a_cell(tmp_path):
+    """benchmarks/caps/summary.md's quadruped-2d row with every muscle capped at its isometric strength (1 ×),
+    seed 0, evolved again at its budget (op-codes, 64 × 30 generations, CPU), walks and works what it says (to the
+    two decimals it shows)."""
+    import re
+
+    import crawlies
+    from crawlies.creatures.format import load_creature
+
+    text = (COMMITTED.parent / "caps" / "summary.md").read_text()
+    committed = re.search(r"^\| quadruped-2d \| 1 × \| 0 \| ([\d.]+) \| ([\d.]+) \|", text, re.M)
+    assert committed, "benchmarks/caps/summary.md: no quadruped-2d 1 × seed 0 row"
+    spec = load_creature("quadruped-2d").with_muscle_caps(1.0)
+    crawlies.evolve(spec, controller="opcodes", seed=0, device="cpu", generations=30, out=tmp_path / "run")
+    score = crawlies.replay(tmp_path / "run", device="cpu").score
+    assert (f"{float(score.body_lengths[0]):.2f}", f"{float(score.work[0]):.2f}") == committed.groups()
+
+
+def test_the_robustness_benchmark_reproduces_a_cell(tmp_path):
+    """benchmarks/robustness/cpg/summary.md's worm-2d walk (CPG, seed 0, 64 × 30 generations, CPU), evolved again:
+    the evolved genome's body lengths and its 31 nudged copies' median are the committed ones (two decimals)."""
+    import re
+    import statistics
+
+    import crawlies
+
+    text = (COMMITTED.parent / "robustness" / "cpg" / "summary.md").read_text()
+    committed = re.search(r"^\| worm-2d \| walk \| ([\d.]+) \| ([\d.]+) \|", text, re.M)
+    assert committed, "benchmarks/robustness/cpg/summary.md: no worm-2d walk row"
+    crawlies.evolve("worm-2d", controller="cpg", seed=0, device="cpu", generations=30, out=tmp_path / "run")
+    result = crawlies.replay(tmp_path / "run", device="cpu", perturb=31, sigma=1e-6)
+    nudged = statistics.median(result.perturbed.body_lengths.tolist())
+    assert (f"{float(result.score.body_lengths[0]):.2f}", f"{nudged:.2f}") == committed.groups()
