@@ -114,7 +114,8 @@ def test_the_natural_gait_tallies_follow_from_the_committed_gait_runs():
     import numpy as np
 
     legged = ("quadruped-2d", "biped-2d", "jumper-2d", "quadruped-3d", "hexapod-3d", "crab-3d")
-    rows = [r for r in _rows(BENCHMARKS / "gait" / "results.csv") if r["creature"] in legged]
+    rows = [r for r in _rows(BENCHMARKS / "gait" / "results.csv")  # the three controllers the tallies are of
+            if r["creature"] in legged and r["controller"] in ("opcodes", "cpg", "gait")]
     natural = [r for r in rows if r["task"] == "natural-walk"]
     creatures = {r["creature"] for r in natural}
     seeds = {r["seed"] for r in natural}
