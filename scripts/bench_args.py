@@ -4,6 +4,7 @@ name and the results page a measurement is appended to (bench_render.py, bench_r
 from __future__ import annotations
 
 import platform
+import subprocess
 from pathlib import Path
 
 from crawlies.runs import TOP_LEVEL_DEFAULTS
@@ -56,3 +57,12 @@ def append_section(out: Path, title: str, text: str) -> None:
         out.write_text(f"# {title}\n\n")
     with out.open("a") as fh:
         fh.write("\n" + text)
+
+
+def commit(root: Path) -> str:
+    """The short commit of the checkout at ``root``, marked when tracked files have uncommitted changes."""
+    res = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                         check=False)
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
+                           text=True, check=False).stdout.strip()
+    return (res.stdout.strip() or "unknown") + (" (uncommitted changes in the tree)" if dirty else "")

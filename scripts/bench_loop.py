@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from bench_args import cpu_name
 
 
 def walkers() -> tuple[str, ...]:
@@ -222,15 +223,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _machine() -> str:
     """CPU model, core count and OS, for the benchmark header."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores ({platform.system()})"
+    return f"{cpu_name()}, {os.cpu_count()} cores ({platform.system()})"
 
 
 if __name__ == "__main__":

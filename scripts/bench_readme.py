@@ -31,7 +31,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
-from bench_args import append_section, cpu_name
+from bench_args import append_section, commit, cpu_name
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE_EVOLVE = ["--generations", "1", "--population", "4", "--seconds", "0.2"]
@@ -64,14 +64,6 @@ def _versions() -> str:
         except PackageNotFoundError:
             parts.append(f"{name} ?")
     return ", ".join(parts)
-
-
-def _commit() -> str:
-    res = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                         check=False)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
-                           text=True, check=False).stdout.strip()
-    return (res.stdout.strip() or "unknown") + (" (uncommitted changes in the tree)" if dirty else "")
 
 
 def time_run(run: str, device: str, work: Path, smoke: bool) -> dict:
@@ -115,7 +107,7 @@ def section(results: list[dict], device: str, argv: list[str]) -> str:
     gpu = _gpu_name(device)
     cores = os.cpu_count()
     lines = [
-        f"## {now}, {gpu or 'CPU'}, commit {_commit()}",
+        f"## {now}, {gpu or 'CPU'}, commit {commit(ROOT)}",
         "",
         f"- device: {gpu + ' (host CPU: ' + cpu_name() + ')' if gpu else cpu_name()}, {cores} cores "
         f"seen by the OS",

@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import argparse
 import platform
-import subprocess
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
-from bench_args import append_section, cpu_name
+from bench_args import append_section, commit, cpu_name
 
 ROOT = Path(__file__).resolve().parents[1]
 CREATURES = ("quadruped-3d", "inchworm-2d", "crab-3d")
@@ -98,14 +97,6 @@ def compare(pairs: list[tuple[tuple[str, str], tuple[str, str]]], creatures, con
 
 
 
-def _commit() -> str:
-    res = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                         check=False)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
-                           text=True, check=False).stdout.strip()
-    return (res.stdout.strip() or "unknown") + (" (uncommitted changes in the tree)" if dirty else "")
-
-
 def section(rows: list[dict], device: str, seconds: float, argv: list[str], creatures, controllers) -> str:
     """The markdown section one invocation appends to the page."""
     import warp as wp
@@ -115,7 +106,7 @@ def section(rows: list[dict], device: str, seconds: float, argv: list[str], crea
     now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     where = wp.get_device(device).name if device.startswith("cuda") else cpu_name()
     lines = [
-        f"## {now}, {device} ({where}), commit {_commit()}",
+        f"## {now}, {device} ({where}), commit {commit(ROOT)}",
         "",
         f"- versions: Python {platform.python_version()}, warp-lang {wp.config.version}, numpy {np.__version__}",
         f"- command: `python scripts/check_exactness.py {' '.join(argv)}`",

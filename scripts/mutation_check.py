@@ -26,7 +26,6 @@ import datetime
 import fnmatch
 import io
 import os
-import platform
 import re
 import shlex
 import shutil
@@ -378,14 +377,9 @@ def check_one(snapshot_root: Path, mutation: Mutation | None, patterns: list[str
 # -- report -------------------------------------------------------------------------------------------------
 def machine() -> str:
     """``"<cores>-core <CPU model>, CPU only"`` (or the GPUs nvidia-smi lists)."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    from bench_args import cpu_name  # a sibling script module (scripts/ is on the path when this one runs)
+
+    model = cpu_name()
     try:
         gpus = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=30).stdout.strip()
     except (OSError, subprocess.TimeoutExpired):
