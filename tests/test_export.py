@@ -344,8 +344,13 @@ def test_cli_export_from_a_run_directory(tmp_path, capsys):
 def test_bench_loop_smoke(capsys):
     """scripts/bench_loop.py --smoke runs end to end (random CPG and a tiny evolution) and prints its table."""
     import runpy
+    import sys
 
-    bench = runpy.run_path(str(ROOT / "scripts" / "bench_loop.py"))
+    sys.path.insert(0, str(ROOT / "scripts"))  # the scripts import their siblings (bench_args) as top-level modules
+    try:
+        bench = runpy.run_path(str(ROOT / "scripts" / "bench_loop.py"))
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
     assert bench["main"](["--smoke"]) == 0
     out = capsys.readouterr().out
     assert "| quadruped-2d | random CPG seed 0 |" in out and "gaits loop with an error below 2 %" in out
