@@ -395,12 +395,11 @@ def _find_checkpoint(rundir: RunDirectory, cfg: EvolveConfig, spec: CreatureSpec
 def _warn_if_other_versions(path: Path, payload: Mapping[str, Any]) -> None:
     """Say so when a checkpoint was written under other package versions: the run resumes, but need not end as
     the uninterrupted one would have (``best.json`` records the versions of the process that writes it)."""
-    from crawlies.optim.versions import package_versions, recorded_versions, version_differences
+    from crawlies.optim.versions import drift_from_here
 
-    drift = version_differences(recorded_versions(payload), package_versions())
-    if drift:
+    if drift := drift_from_here(payload):
         log.warning("resume: %s was written with %s; the resumed run need not end as an uninterrupted one", path,
-                    ", ".join(f"{name} {then} (here {here})" for name, then, here in drift))
+                    ", ".join(drift))
 
 
 def _check_island_state(cfg: EvolveConfig, spec: CreatureSpec, problem: ControllerProblem, state) -> None:

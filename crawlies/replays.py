@@ -158,7 +158,7 @@ def replay(
     """
     from crawlies.kernels.loop_fitness import make_evaluator
     from crawlies.optim.genomes import check_sigma, perturbed_copies
-    from crawlies.optim.versions import package_versions, recorded_versions, version_differences
+    from crawlies.optim.versions import drift_from_here
 
     path = Path(path)
     if path.is_dir():
@@ -184,8 +184,7 @@ def replay(
     else:
         score = evaluator.evaluate([best.program])
     fitness = float(score.fitness[0])
-    drift = tuple(f"{name} {logged} (here {here})" for name, logged, here in
-                  version_differences(recorded_versions(doc), package_versions(), packages=REPLAY_PACKAGES))
+    drift = tuple(drift_from_here(doc, packages=REPLAY_PACKAGES))
     if fitness != best.fitness and not math.isnan(best.fitness):
         log.warning("%s: replayed fitness %r differs from the logged %r", source, fitness, best.fitness)
     perturbed = None

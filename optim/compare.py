@@ -64,6 +64,7 @@ from crawlies.optim.compare_config import (
 )
 from crawlies.optim.versions import (
     describe_versions,
+    drift_from_here,
     package_versions,
     recorded_versions,
     version_differences,
@@ -333,8 +334,8 @@ def _read_checkpoint(spec: RunSpec):
         doc = load_json_file(path, depth=LIMITS.genome_nesting_depth)
         if doc.get("key") != spec.key():
             raise ValueError("written with other settings")
-        if drift := version_differences(recorded_versions(doc), package_versions()):
-            raise ValueError("written with " + ", ".join(f"{n} {then} (here {now})" for n, then, now in drift))
+        if drift := drift_from_here(doc):
+            raise ValueError("written with " + ", ".join(drift))
         checkpoint = RunCheckpoint.from_dict(doc["run"])
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         log.warning("%s: unusable checkpoint (%s); starting the run afresh", path, exc)

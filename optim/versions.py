@@ -19,8 +19,8 @@ from collections.abc import Iterable, Mapping
 from importlib import metadata
 from typing import Any
 
-__all__ = ["PACKAGES", "describe_versions", "package_versions", "recorded_versions", "version_differences",
-           "version_fields"]
+__all__ = ["PACKAGES", "describe_versions", "drift_from_here", "package_versions", "recorded_versions",
+           "version_differences", "version_fields"]
 
 #: Name recorded -> distribution name, in the order files and summaries list them (``python``: the interpreter).
 _DISTRIBUTIONS = {"crawlies": "crawlies", "warp": "warp-lang", "numpy": "numpy", "cmaes": "cmaes", "nlopt": "nlopt"}
@@ -60,6 +60,13 @@ def version_differences(a: Mapping[str, str | None], b: Mapping[str, str | None]
                         packages: Iterable[str] = PACKAGES) -> list[tuple[str, str | None, str | None]]:
     """``(package, version in a, version in b)`` for each of ``packages`` both record, where they differ."""
     return [(name, a[name], b[name]) for name in packages if name in a and name in b and a[name] != b[name]]
+
+
+def drift_from_here(doc: Mapping[str, Any], *, packages: Iterable[str] = PACKAGES) -> list[str]:
+    """What result document ``doc`` was written with that differs from the versions here, one
+    ``"warp 1.19.0 (here 1.20.1)"`` per package of ``packages`` it records (empty: no difference known)."""
+    return [f"{name} {then} (here {now})"
+            for name, then, now in version_differences(recorded_versions(doc), package_versions(), packages=packages)]
 
 
 def describe_versions(versions: Mapping[str, str | None]) -> str:
