@@ -133,6 +133,7 @@ def evolve(
     migration_interval: int | None = None,
     migrants: int | None = None,
     ray: str | bool | None = None,
+    sections: Mapping[str, Mapping[str, Any]] | None = None,
     callbacks: Sequence[Callable[[Progress], bool | None]] = (),
     on_start: Callable[[RunStart], None] | None = None,
 ) -> EvolveResult:
@@ -164,6 +165,9 @@ def evolve(
         ray: Run the islands on Ray, one actor each: ``True`` (Ray's discovery, else a new local cluster),
             ``"auto"``, ``"local"`` or a cluster address (see :func:`crawlies.distributed.connect`). The
             result is the same as in-process islands (CPU).
+        sections: Config tables by name (``{"cmaes": {"stagnation": 30}, "gait": {...}}``: the optimizer's
+            and the ``gait``, ``cpg``, ``opcodes``, ``trees``, ``run`` sections), set field by field on top of the
+            config file's for a new run; on ``resume`` they must equal the run's.
         callbacks: Called after every generation with a :class:`crawlies.optim.Progress`; a truthy
             return stops the run (resumable).
         on_start: Called once with a :class:`RunStart` after every check has passed, just before the first
@@ -175,7 +179,8 @@ def evolve(
     spec_given = creature if _is_spec(creature) else None
     overrides = _overrides(creature, task=task, controller=controller, optimizer=optimizer, population=population,
                            generations=generations, seed=seed, device=device, seconds=seconds, islands=islands,
-                           migration_interval=migration_interval, migrants=migrants)
+                           migration_interval=migration_interval, migrants=migrants,
+                           sections=sections)
     cfg, spec, problem, rundir = _prepare(spec_given, overrides, out=out, resume=resume, config=config, ray=ray)
     checkpoint, resumed_from, skipped = None, None, ()
     trace_lines: list[str] = []  # trace.jsonl's lines when the run starts (a resumed run's, from its checkpoint)
@@ -230,7 +235,7 @@ def check_config(
 
 def _overrides(creature, *, task=None, controller=None, optimizer=None, population=None, generations=None,
                seed=None, device=None, seconds=None, islands=None, migration_interval=None,
-               migrants=None) -> dict[str, Any]:
+               migrants=None, sections=None) -> dict[str, Any]:
     """``evolve``'s keywords as configuration overrides (``None``: from the config file or the default)."""
     return {
         "creature": creature.name if _is_spec(creature) else None if creature is None else str(creature),
@@ -243,6 +248,7 @@ def _overrides(creature, *, task=None, controller=None, optimizer=None, populati
         "device": device,
         "seconds": seconds,
         "islands": {"count": islands, "migration_interval": migration_interval, "migrants": migrants},
+        "sections": sections,
     }
 
 

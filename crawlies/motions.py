@@ -62,6 +62,21 @@ def default_optimizer(controller: str) -> str:
     return "cmaes" if controller in VECTOR_CONTROLLERS else "ga"
 
 
+#: How natural gaits are evolved by default, as config sections: CMA-ES restarts (IPOP) a search whose best has
+#: not risen by 0.05 m in 30 generations (without it CMA-ES settled on a shuffle on two of quadruped-3d's three
+#: benchmark seeds), and the gait controller's stride clock may run slowly through stance and quickly through
+#: swing (benchmarks/gait/warp).
+GAIT_SECTIONS = {"cmaes": {"stagnation": 30, "stagnation_tolerance": 0.05}, "gait": {"stance_warp": True}}
+
+
+def gait_sections(controller: str, optimizer: str) -> dict[str, dict[str, object]]:
+    """The config sections natural gaits of ``controller`` are evolved with by ``optimizer`` (``evolve(sections=...)``):
+    those of :data:`GAIT_SECTIONS` that apply."""
+    gradient = optimizer in ("grad", "hybrid") or optimizer.startswith("nlopt:LD_")  # the warp has no adjoint
+    wanted = {optimizer} | ({controller} if not gradient else set())
+    return {name: dict(table) for name, table in GAIT_SECTIONS.items() if name in wanted}
+
+
 def parse_motions(text: str | Sequence[str]) -> tuple[str, ...]:
     """``"walk,jump"`` (or a sequence) as motion names, checked; ``ValueError`` naming the allowed ones."""
     names = [m for m in (text.split(",") if isinstance(text, str) else text) if m]
@@ -135,7 +150,7 @@ def _motion(creature, out: Path, motion: str, *, controller, optimizer, populati
         result = evolve(out=run_dir, resume=True, generations=generations, device=device, callbacks=callbacks)
     else:
         result = evolve(creature, task=MOTION_TASKS[motion], controller=controller, optimizer=optimizer,
-                        population=population,
+                        sections=gait_sections(controller, optimizer), population=population,
                         generations=generations, seed=seed, seconds=seconds, device=device, out=run_dir,
                         callbacks=callbacks)
     traj, period = load_gait(str(run_dir), device=device, loop=motion in LOOPING)

@@ -133,6 +133,9 @@ class EvolveConfig:
         section = asdict(self.optimizer_config)
         for path in _shared_paths(type(self.optimizer_config)).values():
             _pop_path(section, path)
+        for name, legacy in getattr(type(self.optimizer_config), "LEGACY_VALUES", {}).items():
+            if section.get(name) == legacy:  # fields added later: old runs' tables (and digests) stay as they were
+                del section[name]
         table[self.optimizer] = _toml_ready(section)
         for name in ("opcodes", "trees", "cpg", "run"):
             table[name] = _toml_ready(asdict(getattr(self, name)))
@@ -144,6 +147,8 @@ class EvolveConfig:
                 del gait["contact_feedback"], gait["max_feedback"], gait["feedback_limit"]
             elif not self.gait.feedback_limit:  # and those of feedback runs from before the limit existed
                 del gait["feedback_limit"]
+            if not self.gait.stance_warp:  # and those of every run from before the warp existed
+                del gait["stance_warp"], gait["max_warp"]
             table["gait"] = _toml_ready(gait)
         table["sim"] = _toml_ready(self.sim.to_dict())
         return table
@@ -201,6 +206,10 @@ def _allowed_keys(optimizers: Mapping[str, Any]) -> list[str]:
     return [*TOP_LEVEL_DEFAULTS, *sorted(optimizers), *SECTIONS]
 
 
+#: The sections besides the optimizers' that ``build_config(overrides={"sections": ...})`` may set.
+SECTION_OVERRIDES = ("opcodes", "trees", "cpg", "gait", "run")
+
+
 def build_config(
     table: Mapping[str, Any] | None = None,
     overrides: Mapping[str, Any] | None = None,
@@ -221,7 +230,16 @@ def build_config(
     unknown = sorted(set(table) - set(allowed))
     if unknown:
         raise ValueError(f"{source}: unknown key(s) {unknown}; allowed: {allowed}")
-    top = _resolve_top_level(table, overrides or {}, source)
+    overrides = dict(overrides or {})
+    sections = overrides.pop("sections", None) or {}
+    for name, given in sections.items():  # tables given as arguments: field by field over the config file's
+        section = table.get(name, {})
+        if name not in SECTION_OVERRIDES + tuple(OPTIMIZERS) or not isinstance(section, Mapping) \
+                or not isinstance(given, Mapping):
+            raise ValueError(f"{source}: sections: expected tables among {SECTION_OVERRIDES} or an optimizer's, "
+                             f"got [{name}] = {given!r}")
+        table[name] = {**section, **given}
+    top = _resolve_top_level(table, overrides, source)
     return EvolveConfig(
         creature=top["creature"],
         task=top["task"],
@@ -302,6 +320,10 @@ def _resolve_sections(table: Mapping[str, Any], top: Mapping[str, Any], source: 
         raise ValueError(f"{source}: [gait] contact_feedback: a leg held by its foot's contact is not differentiable, "
                          f"so optimizer {top['optimizer']!r} cannot evolve it; use ga, cmaes or a derivative-free "
                          "nlopt algorithm (LN_*, GN_*)")
+    if top["controller"] == "gait" and out["gait"].stance_warp and gradient_based:
+        raise ValueError(f"{source}: [gait] stance_warp: the warped stride clock has no adjoint yet, so optimizer "
+                         f"{top['optimizer']!r} cannot evolve it; use ga, cmaes or a derivative-free nlopt algorithm "
+                         "(LN_*, GN_*)")
     sim_table = table.get("sim", {})
     if not isinstance(sim_table, dict):
         raise ValueError(f"{source}: [sim]: expected a table, got {sim_table!r}")
@@ -397,6 +419,15 @@ def resume_config(stored: EvolveConfig, overrides: Mapping[str, Any], *, source:
     changes: dict[str, Any] = {}
     for key, value in overrides.items():
         if value is None:
+            continue
+        if key == "sections":
+            for section, table in value.items():
+                held = stored.optimizer_config if section == stored.optimizer else getattr(stored, section, None)
+                for name, given in table.items():
+                    current = getattr(held, name, None)
+                    if given != current:
+                        raise ValueError(f"{source}: [{section}] {name}: the run was started with {current!r}, got "
+                                         f"{given!r} (only {', '.join(RESUMABLE_CHANGES)} may change on --resume)")
             continue
         current = getattr(stored, key)
         if key == "islands":

@@ -48,6 +48,10 @@ class Control:
     cpg_leg_phase: wp.array(dtype=wp.float32)
     cpg_feedback_limit: wp.array(dtype=wp.float32)  # most σ N as a share of 2π f (0: no limit), per channel
     cpg_feedback_on: int
+    # cpg phase warp: per global channel k and ω; the phase θ runs θ − k sin(θ − ω) (cpg_warp_on = 0: none)
+    cpg_warp: wp.array(dtype=wp.float32)
+    cpg_warp_phase: wp.array(dtype=wp.float32)  # [rad]
+    cpg_warp_on: int
     # opcodes: slots of world w are op_world_start[w]:op_world_start[w+1]; command tables are
     # (slot, channel) row-major starting at op_table_start[w]
     op_world_start: wp.array(dtype=wp.int32)
@@ -251,7 +255,17 @@ def table_command(c: Control, w: int, j: int, nch: int, t: float):
 
 @wp.func
 def cpg_command(c: Control, g: int, t: float):
-    return c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g])
+    arg = TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g]
+    if c.cpg_warp_on != 0:
+        arg = cpg_warped(c, g, arg)
+    return c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(arg)
+
+
+@wp.func
+def cpg_warped(c: Control, g: int, arg: float):
+    """Channel g's phase θ warped to θ − k sin(θ − ω): with 0 < k < 1 it runs (1 − k) times as fast where
+    θ − ω is near 0 and (1 + k) times as fast half a cycle later (a slow stance, a quick swing)."""
+    return arg - c.cpg_warp[g] * wp.sin(arg - c.cpg_warp_phase[g])
 
 
 @wp.func
@@ -280,7 +294,10 @@ def cpg_lag_next(c: Control, g: int, t: float, lag: float, load: float, p: SimPa
 @wp.func
 def cpg_lagged_command(c: Control, g: int, t: float, lag: float):
     """:func:`cpg_command` with the phase held back by ``lag`` [rad]."""
-    return c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g] - lag)
+    arg = TWO_PI * c.cpg_frequency[g] * t + c.cpg_phase[g] - lag
+    if c.cpg_warp_on != 0:
+        arg = cpg_warped(c, g, arg)
+    return c.cpg_offset[g] + c.cpg_amplitude[g] * wp.sin(arg)
 
 
 @wp.func
@@ -333,6 +350,8 @@ def _empty_control(device: str) -> Control:
     c.cpg_foot = zi
     c.cpg_feedback = c.cpg_leg_phase = c.cpg_feedback_limit = zf
     c.cpg_feedback_on = 0
+    c.cpg_warp = c.cpg_warp_phase = zf
+    c.cpg_warp_on = 0
     c.op_world_start = zi
     c.op_period = zf
     c.op_slot_start = zf
@@ -426,7 +445,27 @@ def compile_cpg(cm: CompiledModel, programs: Sequence[PeriodicProgram]) -> Contr
         c.cpg_foot = _i32(foot, cm.device)
         c.cpg_feedback, c.cpg_leg_phase, c.cpg_feedback_limit = (_f32(x, cm.device) for x in (gain, leg_phase, limit))
         c.cpg_feedback_on = 1
+    if any(len(getattr(prog, "warp", ())) for prog in programs):
+        c.cpg_warp, c.cpg_warp_phase = (_f32(x, cm.device) for x in _cpg_warp_arrays(cm, programs))
+        c.cpg_warp_on = 1
     return c
+
+
+def _cpg_warp_arrays(cm: CompiledModel, programs: Sequence[PeriodicProgram]):
+    """Per global channel: phase-warp strength k and centre ω [rad]; a program without a warp contributes 0 / 0."""
+    warp, centre = [], []
+    for w, (prog, spec) in enumerate(zip(programs, cm.specs, strict=True)):
+        n = spec.channel_count
+        k = np.asarray(getattr(prog, "warp", ()) or [0.0] * n, dtype=np.float64)
+        om = np.asarray(getattr(prog, "warp_phase", ()) or [0.0] * n, dtype=np.float64)
+        if not (k.shape == om.shape == (n,)):
+            raise ValueError(f"cpg: world {w}: warp and warp_phase: expected {n} channels each, got "
+                             f"{k.shape[0]} and {om.shape[0]}")
+        if not (np.all(np.abs(k) < 1.0) and np.all(np.isfinite(om))):
+            raise ValueError(f"cpg: world {w}: warp: expected strengths in (-1, 1) and finite phases")
+        warp.append(k)
+        centre.append(om)
+    return np.concatenate(warp), np.concatenate(centre)
 
 
 def _cpg_feedback_arrays(cm: CompiledModel, programs: Sequence[PeriodicProgram]):

@@ -198,7 +198,9 @@ class PeriodicProgram(DifferentiableProgram, Protocol):
     Contact feedback is optional: a program with non-empty ``feedback`` (gain per channel), ``foot`` (its leg's
     foot node, -1 for none) and ``leg_phase`` (one value per channel each) gets the lag of
     :func:`crawlies.kernels.control.cpg_lag_next`; :func:`crawlies.kernels.control.compile_cpg` reads them when
-    present (a Protocol cannot declare an optional attribute).
+    present (a Protocol cannot declare an optional attribute). So is a phase warp: non-empty ``warp`` (k, |k| < 1)
+    and ``warp_phase`` (ω [rad]) make the sine's argument θ run θ − k · sin(θ − ω)
+    (:func:`crawlies.kernels.control.cpg_warped`).
     """
 
     @property

@@ -7,7 +7,11 @@ worst finite one, so they rank last without wrecking the step-size statistics.
 
 With ``restart="ipop"`` a converged search (``cmaes``'s own ``should_stop``: flat fitness history,
 vanishing or diverging step, degenerate covariance) restarts from a new random mean with the population
-multiplied by ``population_growth`` (IPOP-CMA-ES, Auger & Hansen 2005). Default population and step-size
+multiplied by ``population_growth`` (IPOP-CMA-ES, Auger & Hansen 2005). ``cmaes``'s test only fires once the
+whole recent history is flat to 1e-12, which a search stuck on a rough plateau of a rollout objective never
+is; ``stagnation`` adds the test of a stalled search: the search's best fitness has not risen by more than
+``stagnation_tolerance`` in that many generations (Hansen's *TolStagnation* in spirit, on the best rather than
+the median). Default population and step-size
 rules are the package's, after Hansen (2016), "The CMA Evolution Strategy: A Tutorial", eq. 48.
 
 Checkpoints replay the told fitness through a fresh ``cmaes.CMA`` (see :mod:`crawlies.optim.tell_log`),
@@ -19,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,7 +58,14 @@ class CMAESConfig:
         population_growth: IPOP's population factor per restart (> 1).
         max_resampling: Draws per sample before an out-of-box one is clipped (``cmaes``'s ``n_max_resampling``).
         lr_adapt: Learning-rate adaptation (Nomura et al. 2023), for noisy or multimodal problems.
+        stagnation: Generations without progress after which a search counts as converged (0: only ``cmaes``'s
+            own test). Progress is a rise of the search's best fitness by more than ``stagnation_tolerance``.
+        stagnation_tolerance: The smallest rise of the best fitness that counts as progress [fitness units].
     """
+
+    #: Fields written to a run's config only away from these values, so that configs written before the
+    #: fields existed read and write back byte for byte (their digests are what their checkpoints hold).
+    LEGACY_VALUES: ClassVar[dict[str, float]] = {"stagnation": 0, "stagnation_tolerance": 0.01}
 
     population: int | None = None
     generations: int = 100
@@ -64,6 +75,8 @@ class CMAESConfig:
     population_growth: float = 2.0
     max_resampling: int = 100
     lr_adapt: bool = False
+    stagnation: int = 0
+    stagnation_tolerance: float = 0.01
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
@@ -79,6 +92,11 @@ class CMAESConfig:
             fail("generations", "an integer >= 0")
         if not integer("max_resampling", 1):
             fail("max_resampling", "an integer >= 1")
+        if not integer("stagnation", 0):
+            fail("stagnation", "an integer >= 0 (0: off)")
+        tol = self.stagnation_tolerance
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol < 0:
+            fail("stagnation_tolerance", "a number >= 0")
         if isinstance(self.sigma, bool) or not isinstance(self.sigma, (int, float)) or not 0 < self.sigma <= 1:
             fail("sigma", "a fraction of the box width in (0, 1]")
         if self.initial_mean not in INITIAL_MEANS:
@@ -121,6 +139,8 @@ class CMAES(Optimizer):
         self._asked: NDArray[np.float64] | None = None
         self._log: TellLog | None = None
         self._converged = False
+        self._search_best = -math.inf  # the current search's best fitness, and the generation it rose last
+        self._search_progress = 0
 
     # -- protocol ----------------------------------------------------------------------------------------------
     @property
@@ -143,6 +163,7 @@ class CMAES(Optimizer):
         self._cma = self._new_search(self.config.population)
 
     def _new_search(self, population: int | None):
+        self._search_best, self._search_progress = -math.inf, self.generation
         cmaes = _import_cmaes()
         dim = self.problem.dimension
         mean = self.rng.random(dim) if self.config.initial_mean == "random" else np.full(dim, 0.5)
@@ -172,13 +193,20 @@ class CMAES(Optimizer):
         values = minimisation_values(fitness)
         self._cma.tell([(u, float(v)) for u, v in zip(unit, values, strict=True)])
         self.generation += 1
-        if self._cma.should_stop():
+        finite = np.asarray(fitness, dtype=np.float64)[np.isfinite(fitness)]
+        if finite.size and float(finite.max()) > self._search_best + self.config.stagnation_tolerance:
+            self._search_best, self._search_progress = float(finite.max()), self.generation
+        if self._cma.should_stop() or self._stalled():
             if self.config.restart == "none":
                 self._converged = True
             else:
                 grown = math.ceil(self._cma.population_size * self.config.population_growth)
                 self._cma = self._new_search(grown)
                 self.restarts += 1
+
+    def _stalled(self) -> bool:
+        """The current search's best has not progressed in ``stagnation`` generations (never with 0)."""
+        return 0 < self.config.stagnation <= self.generation - self._search_progress
 
     # -- checkpoints -----------------------------------------------------------------------------------------
     def _state_dict(self) -> dict:

@@ -49,11 +49,16 @@ CONTROLLERS = ("opcodes", "cpg", "gait", "gait-feedback", "gait-feedback-limit",
 VARIANTS = {"gait-feedback": ("gait", "ga", "[gait]\ncontact_feedback = true\n"),
             "gait-feedback-limit": ("gait", "ga", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n"),
             "gait-cmaes": ("gait", "cmaes", ""),
-            "gait-feedback-limit-cmaes": ("gait", "cmaes", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n")}
+            "gait-feedback-limit-cmaes": ("gait", "cmaes", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n"),
+            # CMA-ES restarted (IPOP) when its best has not risen by 0.05 m in 30 generations, and with the stance
+            # warp: what crawlies motions and the demo use (crawlies.motions.GAIT_SECTIONS)
+            "gait-cmaes-restart": ("gait", "cmaes", "[cmaes]\nstagnation = 30\nstagnation_tolerance = 0.05\n"),
+            "gait-warp-restart": ("gait", "cmaes", "[cmaes]\nstagnation = 30\nstagnation_tolerance = 0.05\n\n"
+                                  "[gait]\nstance_warp = true\n")}
 FIELDS = ("creature", "task", "controller", "seed", "fitness", "body_lengths", "nudged_body_lengths",
           "heading_error_deg", "net_yaw_deg", "straightness", "stance_slip", "tilt_mean_deg", "foot_contact_share",
           "foot_down_share", "duty_min", "duty_max", "loop_error_pct", "gait", "stride_frequency", "froude",
-          "cost_of_transport", "jitter", "meets", "misses", "wall_seconds")
+          "cost_of_transport", "jitter", "meets", "misses", "wall_seconds", "rollouts")
 
 
 def targets(r: dict) -> list[str]:
@@ -125,7 +130,8 @@ def run_cell(cell: tuple[str, str, str, int, str, dict]) -> dict:
                                               "stride_frequency", "froude", "cost_of_transport", "jitter")},
            "duty_min": min(duties), "duty_max": max(duties), "duration": report.duration,
            "loop_error_pct": None if report.loop_error is None else 100.0 * report.loop_error,
-           "wall_seconds": result.wall_seconds if not resume else time.perf_counter() - t0}
+           "wall_seconds": result.wall_seconds if not resume else time.perf_counter() - t0,
+           "rollouts": result.rollouts}
     misses = targets(row)
     row.update(meets=not misses, misses=", ".join(misses))
     (run_dir / "gait.json").write_text(json.dumps(row, indent=1))

@@ -295,3 +295,58 @@ def test_direct_multistarts_depend_on_the_seed():
                                                                           algorithm="GN_DIRECT_L"),
                          seed=s, budget_rollouts=200)) for s in (0, 0, 1)]
     assert traces[0] == traces[1] != traces[2]
+
+
+# -- CMA-ES restarts on a stalled best ----------------------------------------------------------------------------
+def _plateau(x: np.ndarray) -> np.ndarray:
+    """A rough plateau: every batch's values differ (so ``cmaes``'s flat-history test never fires) by far less
+    than the stagnation tolerance, and nothing can be gained past 1e-3."""
+    return 1e-3 * np.abs(np.sin(37.0 * x)).mean(axis=1)
+
+
+def test_a_stalled_search_restarts_with_twice_the_population():
+    """With stagnation 5 the search restarts once its best has not risen by the tolerance in 5 generations, each
+    time with twice the population (IPOP); with 0 (the legacy setting) the same run never restarts."""
+    problem = CountingProblem(_plateau, 4, lower=0.0, upper=1.0)
+    opt = CMAES(CMAESConfig(population=6, generations=30, stagnation=5, stagnation_tolerance=0.01))
+    run(problem, opt, seed=0)
+    assert opt.restarts >= 2
+    assert problem.batches[:6] == [6] * 6 and problem.batches[6] == 12  # generations 0-5, then the restart
+    assert sorted(set(problem.batches)) == [6 * 2**k for k in range(opt.restarts + 1)]
+    legacy = CMAES(CMAESConfig(population=6, generations=30))
+    run(CountingProblem(_plateau, 4, lower=0.0, upper=1.0), legacy, seed=0)
+    assert legacy.restarts == 0
+
+
+def test_progress_above_the_tolerance_keeps_the_search_going():
+    """On the sphere the best keeps rising by more than the tolerance: no restart in 30 generations."""
+    opt = CMAES(CMAESConfig(population=8, generations=30, stagnation=5, stagnation_tolerance=1e-9))
+    run(SmoothFunctionProblem("sphere", 4), opt, seed=0)
+    assert opt.restarts == 0
+
+
+def test_a_restarted_search_resumes_exactly():
+    """A checkpoint taken after a stagnation restart resumes to the uninterrupted run's trace (the restart state
+    is rebuilt from the tell log)."""
+    config = CMAESConfig(population=6, generations=24, stagnation=4, stagnation_tolerance=0.01)
+    whole = run(FunctionProblem(_plateau, 3, lower=0.0, upper=1.0), CMAES(config), seed=3)
+    stopped: list[RunCheckpoint] = []
+
+    def stop_at_15(progress):
+        if progress.record.iteration == 15:
+            stopped.append(progress.checkpoint())
+            return True
+        return None
+
+    run(FunctionProblem(_plateau, 3, lower=0.0, upper=1.0), CMAES(config), seed=3, callbacks=[stop_at_15])
+    checkpoint = RunCheckpoint.from_dict(json.loads(json.dumps(stopped[0].to_dict())))
+    opt = CMAES(config)
+    resumed = run(FunctionProblem(_plateau, 3, lower=0.0, upper=1.0), opt, seed=3, resume=checkpoint)
+    assert opt.restarts >= 1 and _trace(resumed) == _trace(whole)
+
+
+@pytest.mark.parametrize(("field", "value"), [("stagnation", -1), ("stagnation", 2.5), ("stagnation", True),
+                                              ("stagnation_tolerance", -0.1), ("stagnation_tolerance", math.inf)])
+def test_bad_stagnation_settings_are_named(field, value):
+    with pytest.raises(ValueError, match=f"CMAESConfig.{field}"):
+        CMAESConfig(**{field: value})

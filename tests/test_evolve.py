@@ -904,3 +904,28 @@ def test_every_committed_runs_config_round_trips_so_old_runs_resume():
     for path in files:
         config = build_config(read_config_file(path), source=str(path), base_dir=path.parent)
         assert config.to_toml() == path.read_text(), path
+
+
+def test_sections_set_config_fields_for_a_new_run_and_must_match_on_resume(tmp_path):
+    """evolve(sections=...) sets fields of the optimizer's and the controller's tables over the defaults and
+    the resolved config records them; a field at its legacy value is left out (old configs' digests stay); on
+    resume the same sections pass and different ones are one named error; an unknown table is refused."""
+    import tomllib
+
+    from crawlies.evolve import check_config, evolve
+
+    sections = {"cmaes": {"stagnation": 30, "stagnation_tolerance": 0.05}, "gait": {"stance_warp": True}}
+    cfg = check_config("quadruped-3d", controller="gait", optimizer="cmaes", sections=sections)
+    table = tomllib.loads(cfg.to_toml())
+    assert table["cmaes"]["stagnation"] == 30 and table["cmaes"]["stagnation_tolerance"] == 0.05
+    assert table["gait"]["stance_warp"] is True
+    legacy = tomllib.loads(check_config("quadruped-3d", controller="gait", optimizer="cmaes").to_toml())
+    assert "stagnation" not in legacy["cmaes"] and "stance_warp" not in legacy["gait"]
+    out = tmp_path / "run"
+    evolve("quadruped-3d", controller="gait", optimizer="cmaes", sections=sections, population=4, generations=0,
+           seconds=0.05, device="cpu", out=out)
+    assert evolve(out=out, resume=True, sections=sections, generations=1, device="cpu").trace[-1].iteration == 1
+    with pytest.raises(ValueError, match=r"\[cmaes\] stagnation: the run was started with 30, got 10"):
+        evolve(out=out, resume=True, sections={"cmaes": {"stagnation": 10}}, device="cpu")
+    with pytest.raises(ValueError, match="sections: expected tables"):
+        check_config("quadruped-3d", sections={"sim": {"dt": 1.0}})

@@ -92,10 +92,15 @@ class ProgressLine:
         self.previous = r
         rate = f"  {rollouts / seconds:7.0f} evals/s" if seconds > 0 and (prev or r.iteration == 0) else ""
         eta = ""
-        if self.total and r.iteration > 0 and r.wall_seconds > 0:
-            left = max(0, self.total - r.iteration) * r.wall_seconds / r.iteration
+        if self.total and r.iteration > 0 and r.wall_seconds > 0 and r.rollouts > 0:
+            # at the run's rollout rate, for batches of the size coming next (CMA-ES restarts grow them)
+            batch = getattr(progress.optimizer, "next_batch_size", None) or r.rollouts / (r.iteration + 1)
+            left = max(0, self.total - r.iteration) * batch * r.wall_seconds / r.rollouts
             eta = f"  ETA {left // 60:.0f}:{left % 60:02.0f}"
-        line = f"{self.label} {r.iteration:4d}/{self.total}  best {r.best:+.4f}  median {r.median:+.4f}{rate}{eta}"
+        restarts = getattr(progress.optimizer, "restarts", 0)
+        restarted = f"  restarts {restarts}" if isinstance(restarts, int) and restarts > 0 else ""
+        line = (f"{self.label} {r.iteration:4d}/{self.total}  best {r.best:+.4f}  median {r.median:+.4f}"
+                f"{rate}{eta}{restarted}")
         self.stream.write(("\r" + line + "\x1b[K") if self.tty else line + "\n")
         self.stream.flush()
         self.shown = True

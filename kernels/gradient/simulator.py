@@ -367,6 +367,9 @@ class DiffSimulator:
         if any(len(getattr(p, "feedback", ())) for p in programs):
             raise ValueError("programs: a CPG with contact feedback is not differentiable (its phase depends on "
                              "the feet's contact); optimize it with ga, cmaes or a derivative-free nlopt algorithm")
+        if any(len(getattr(p, "warp", ())) for p in programs):
+            raise ValueError("programs: a CPG with a phase warp has no adjoint yet; optimize it with ga, cmaes or a "
+                             "derivative-free nlopt algorithm")
         control = compile_control(b.cm, list(programs), self.seconds)
         # Buffers live as long as the simulator, so their identity stands for world count, segment and shard.
         key = (id(b), adjoint, control_layout(control)) if self.graphs else None

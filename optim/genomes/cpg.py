@@ -7,6 +7,7 @@ Also the chain rule from the device arrays' gradients to the CPG's parameters an
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
@@ -19,6 +20,8 @@ from crawlies.optim.genomes.common import Perturbable
 
 #: Row order of a CPG gradient, shape (4, channel_count).
 CPG_FIELDS = ("frequency", "amplitude", "phase", "offset")
+#: The strongest phase warp a nudged program keeps (|k| < 1 keeps the warped phase increasing).
+WARP_LIMIT = 0.95
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,12 @@ class CpgProgram(Perturbable):
         feedback_limit: With feedback, the most feedback_k · N may reach, as a share of 2π f_k (0: no limit).
             Below 1 the phase always advances: a loaded leg is slowed in stance, never held for good, so
             every leg of a standing body cannot lock at once.
+        warp: Phase-warp strength k_k in (-1, 1), shape (channel_count,), or empty for none: the sine's argument
+            θ_k = 2π f_k t + phase_k − lag_k becomes θ_k − k_k · sin(θ_k − warp_phase_k), which runs 1 − k_k
+            times as fast where θ_k is near warp_phase_k and 1 + k_k times half a cycle later. The stroke keeps
+            its range and period and spends a share of about 1/2 + k/π of each cycle in its slow half (a long,
+            even stance and a quick swing).
+        warp_phase: ω_k [rad], the centre of the slow half; empty or (channel_count,).
     """
 
     frequency: tuple[float, ...]
@@ -78,6 +87,8 @@ class CpgProgram(Perturbable):
     foot: tuple[int, ...] = ()
     leg_phase: tuple[float, ...] = ()
     feedback_limit: float = 0.0
+    warp: tuple[float, ...] = ()
+    warp_phase: tuple[float, ...] = ()
     kind: str = field(default="cpg", init=False)
 
     def __post_init__(self) -> None:
@@ -92,6 +103,16 @@ class CpgProgram(Perturbable):
                 not (len(self.feedback) == len(self.foot) == len(self.leg_phase) == n):
             raise ValueError(f"cpg: feedback, foot and leg_phase: expected {n} values each, got "
                              f"{len(self.feedback)}, {len(self.foot)} and {len(self.leg_phase)}")
+        if (self.warp or self.warp_phase) and not (len(self.warp) == len(self.warp_phase) == n):
+            raise ValueError(f"cpg: warp and warp_phase: expected {n} values each, got {len(self.warp)} and "
+                             f"{len(self.warp_phase)}")
+        if not all(math.isfinite(k) and abs(k) < 1.0 for k in self.warp) or \
+                not all(math.isfinite(v) for v in self.warp_phase):
+            raise ValueError("cpg: warp: expected strengths in (-1, 1) and finite phases")
+
+    @property
+    def has_warp(self) -> bool:
+        return bool(self.warp)
 
     @property
     def has_feedback(self) -> bool:
@@ -99,7 +120,10 @@ class CpgProgram(Perturbable):
 
     def commands_at(self, t: float) -> NDArray[np.float64]:
         f, a, p, o = (np.array(v) for v in (self.frequency, self.amplitude, self.phase, self.offset))
-        return np.clip(o + a * np.sin(2.0 * np.pi * f * t + p), -1.0, 1.0)
+        arg = 2.0 * np.pi * f * t + p
+        if self.has_warp:
+            arg = arg - np.array(self.warp) * np.sin(arg - np.array(self.warp_phase))
+        return np.clip(o + a * np.sin(arg), -1.0, 1.0)
 
     @classmethod
     def from_vector(cls, x: NDArray[np.float64], channel_count: int, config: CpgConfig | None = None) -> CpgProgram:
@@ -130,16 +154,19 @@ class CpgProgram(Perturbable):
             d.update(feedback=list(self.feedback), foot=list(self.foot), leg_phase=list(self.leg_phase))
             if self.feedback_limit:
                 d["feedback_limit"] = float(self.feedback_limit)
+        if self.has_warp:  # likewise
+            d.update(warp=list(self.warp), warp_phase=list(self.warp_phase))
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> CpgProgram:
         f, a, p, o = (tuple(float(v) for v in d[k]) for k in ("frequency", "amplitude", "phase", "offset"))
+        warp = {k: tuple(float(v) for v in d[k]) for k in ("warp", "warp_phase") if k in d}
         if "feedback" not in d:
-            return cls(f, a, p, o)
+            return cls(f, a, p, o, **warp)
         return cls(f, a, p, o, feedback=tuple(float(v) for v in d["feedback"]),
                    foot=tuple(_node_index(v) for v in d["foot"]), leg_phase=tuple(float(v) for v in d["leg_phase"]),
-                   feedback_limit=float(d.get("feedback_limit", 0.0)))
+                   feedback_limit=float(d.get("feedback_limit", 0.0)), **warp)
 
     def perturbed(self, rng: np.random.Generator, sigma: float) -> CpgProgram:
         """Frequency, amplitude × (1 + N(0, sigma²)); phase and offset + N(0, sigma²) (see
@@ -155,12 +182,17 @@ class CpgProgram(Perturbable):
             tuple(float(p + sigma * v) for p, v in zip(self.phase, rng.normal(size=n), strict=True)),
             tuple(float(o + sigma * v) for o, v in zip(self.offset, rng.normal(size=n), strict=True)),
         )
-        if not self.has_feedback:  # the open-loop program's draws, unchanged
-            return nudged
-        return replace(nudged, feedback=tuple(nudge(k) for k in self.feedback), foot=self.foot,
-                       feedback_limit=self.feedback_limit,
-                       leg_phase=tuple(float(p + sigma * v) for p, v in
-                                       zip(self.leg_phase, rng.normal(size=n), strict=True)))
+        if self.has_feedback:  # (the open-loop program's draws come first, unchanged)
+            nudged = replace(nudged, feedback=tuple(nudge(k) for k in self.feedback), foot=self.foot,
+                             feedback_limit=self.feedback_limit,
+                             leg_phase=tuple(float(p + sigma * v) for p, v in
+                                             zip(self.leg_phase, rng.normal(size=n), strict=True)))
+        if self.has_warp:
+            nudged = replace(nudged, warp=tuple(float(np.clip(k + sigma * v, -WARP_LIMIT, WARP_LIMIT)) for k, v in
+                                                zip(self.warp, rng.normal(size=n), strict=True)),
+                             warp_phase=tuple(float(p + sigma * v) for p, v in
+                                              zip(self.warp_phase, rng.normal(size=n), strict=True)))
+        return nudged
 
     def parameter_gradient(
         self, device_gradient: Mapping[str, NDArray[np.float64]], creature: CreatureSpec

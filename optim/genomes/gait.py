@@ -13,7 +13,12 @@ diagonal legs half a cycle apart. The gait genome says exactly that and no more:
   and offset;
 - with ``contact_feedback``, two more: a feedback gain and the stroke's lift-off phase. Each leg's channels
   are then held back while its foot is loaded near lift-off (:class:`~crawlies.optim.genomes.cpg.CpgProgram`'s
-  Tegotae rule), so a foot stays planted until the body has moved over it.
+  Tegotae rule), so a foot stays planted until the body has moved over it;
+- with ``stance_warp``, two more: a **stance share** and the stance's centre in the stride. Every leg's clock
+  then runs slowly through one half of its stride and quickly through the other (the CPG's phase warp,
+  θ − k sin(θ − ω), with the same k for every leg and ω at the same point of each leg's stride), so one
+  stroke can have a long, even stance and a quick swing where a plain sine spends half of every stride on
+  each.
 
 It decodes to a :class:`~crawlies.optim.genomes.cpg.CpgProgram` with one shared frequency, channel *j*
 of leg *ℓ* in role *r* being ``u_j(t) = clip(o_r + a_r · sin(2π f t + φ_r + θ_ℓ), −1, 1)``: the stance
@@ -53,6 +58,9 @@ class GaitConfig:
             is held against a stride of f Hz from a gain of about 8π f.
         feedback_limit: The most a leg's feedback may slow its phase, as a share of 2π f (0: no limit, legs
             can be held in stance for good; below 1 every leg keeps stepping).
+        stance_warp: Warp every leg's stride clock (two more genes: the warp's strength, up to ``max_warp``, and
+            the stride phase it is slowest at). Not differentiable yet: the gradient path refuses such programs.
+        max_warp: Largest warp strength k in (0, 1); the slow half then takes about 1/2 + k/π of each stride.
     """
 
     min_frequency: float = 0.5
@@ -62,6 +70,8 @@ class GaitConfig:
     contact_feedback: bool = False
     max_feedback: float = 80.0
     feedback_limit: float = 0.0
+    stance_warp: bool = False
+    max_warp: float = 0.8
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.min_frequency) and math.isfinite(self.max_frequency)
@@ -70,11 +80,14 @@ class GaitConfig:
                              f"got {self.min_frequency!r}, {self.max_frequency!r}")
         if not (math.isfinite(self.max_amplitude) and 0 < self.max_amplitude <= 2):
             raise ValueError(f"gait.max_amplitude: expected a number in (0, 2], got {self.max_amplitude!r}")
-        for name in ("symmetric", "contact_feedback"):
+        for name in ("symmetric", "contact_feedback", "stance_warp"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"gait.{name}: expected true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.feedback_limit, int | float) and 0.0 <= self.feedback_limit < 1.0):
             raise ValueError(f"gait.feedback_limit: expected a share in [0, 1), got {self.feedback_limit!r}")
+        if isinstance(self.max_warp, bool) or not (isinstance(self.max_warp, int | float)
+                                                   and 0.0 < self.max_warp <= 0.95):
+            raise ValueError(f"gait.max_warp: expected a strength in (0, 0.95], got {self.max_warp!r}")
         if not (math.isfinite(self.max_feedback) and 0 < self.max_feedback <= 1000):
             raise ValueError(f"gait.max_feedback: expected a number in (0, 1000], got {self.max_feedback!r}")
 
@@ -83,9 +96,10 @@ class GaitConfig:
 class GaitLayout:
     """How a gait genome of one creature maps onto its CPG channels: ``cpg = matrix · x + bias``.
 
-    ``cpg`` stacks the CPG program's per-channel frequency, amplitude, phase and offset and, with contact
-    feedback, its feedback gain and leg phase (shape (fields · channel_count,), fields 4 or 6); ``x`` is the
-    genome in the unit box (shape (dimension,)).
+    ``cpg`` stacks the CPG program's per-channel frequency, amplitude, phase and offset, then with contact
+    feedback its feedback gain and leg phase, and with a stance warp its warp strength and centre (shape
+    (fields · channel_count,), fields 4, 6 or 8: :attr:`field_names`); ``x`` is the genome in the unit box
+    (shape (dimension,)).
 
     Attributes:
         legs: The creature's legs.
@@ -101,14 +115,19 @@ class GaitLayout:
     bias: NDArray[np.float64]
     feet: tuple[int, ...] = ()
     feedback_limit: float = 0.0
+    warp: bool = False
 
     @property
     def dimension(self) -> int:
         return len(self.names)
 
     @property
+    def field_names(self) -> tuple[str, ...]:
+        return field_names(bool(self.feet), self.warp)
+
+    @property
     def fields(self) -> int:
-        return 6 if self.feet else 4
+        return len(self.field_names)
 
     @property
     def channel_count(self) -> int:
@@ -119,43 +138,55 @@ class GaitLayout:
         x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
         if x.shape != (self.dimension,):
             raise ValueError(f"gait: genome shape: expected ({self.dimension},), got {x.shape}")
-        rows = [tuple(float(v) for v in row) for row in (self.matrix @ x + self.bias).reshape(self.fields, -1)]
-        f, a, p, o = rows[:4]
-        if not self.feet:
-            return CpgProgram(f, a, p, o)
-        return CpgProgram(f, a, p, o, feedback=rows[4], foot=self.feet, leg_phase=rows[5],
-                          feedback_limit=self.feedback_limit)
+        rows = dict(zip(self.field_names, ([float(v) for v in row] for row in
+                                           (self.matrix @ x + self.bias).reshape(self.fields, -1)), strict=True))
+        extra: dict = {}
+        if self.feet:
+            extra.update(feedback=tuple(rows["feedback"]), foot=self.feet, leg_phase=tuple(rows["leg_phase"]),
+                         feedback_limit=self.feedback_limit)
+        if self.warp:
+            extra.update(warp=tuple(rows["warp"]), warp_phase=tuple(rows["warp_phase"]))
+        return CpgProgram(*(tuple(rows[k]) for k in ("frequency", "amplitude", "phase", "offset")), **extra)
 
     def vector_gradient(self, grad: NDArray[np.float64]) -> NDArray[np.float64]:
         """d fitness / d genome from d fitness / d (frequency, amplitude, phase, offset), shape (4, channels)."""
         return self.matrix[: 4 * self.channel_count].T @ np.asarray(grad, dtype=np.float64).reshape(-1)
 
 
+def field_names(feedback: bool, warp: bool) -> tuple[str, ...]:
+    """The CPG fields a gait layout stacks, in order (:class:`GaitLayout`)."""
+    return (("frequency", "amplitude", "phase", "offset") + (("feedback", "leg_phase") if feedback else ())
+            + (("warp", "warp_phase") if warp else ()))
+
+
 class _Builder:
     """Accumulates genome entries and their columns of the layout matrix."""
 
-    def __init__(self, channel_count: int, fields: int) -> None:
+    def __init__(self, channel_count: int, names: tuple[str, ...]) -> None:
         self.c = channel_count
+        self.field = {name: i for i, name in enumerate(names)}
         self.columns: list[NDArray[np.float64]] = []
         self.names: list[str] = []
-        self.bias = np.zeros(fields * channel_count)
+        self.bias = np.zeros(len(names) * channel_count)
 
     def entry(self, name: str, targets: list[tuple[int, int]], scale: float) -> None:
-        """A genome entry that adds ``scale`` × x to each (field, channel) target (field 0-3: f, a, p, o; 4, 5:
-        feedback gain, leg phase)."""
+        """A genome entry that adds ``scale`` × x to each (field, channel) target (field 0-3: f, a, p, o; the
+        others' indices in ``self.field``)."""
         column = np.zeros(self.bias.shape[0])
         for fld, channel in targets:
             column[fld * self.c + channel] += scale
         self.columns.append(column)
         self.names.append(name)
 
-    def stroke(self, name: str, channels: list[int], *, amplitude: float | None) -> None:
-        """Amplitude (unless ``None``: fixed at 1), phase and offset entries shared by ``channels``."""
+    def stroke(self, name: str, channels: list[int], *, amplitude: float | None, warped: bool = False) -> None:
+        """Amplitude (unless ``None``: fixed at 1), phase and offset entries shared by ``channels``; a ``warped``
+        stroke's phase moves its warp centre too, so the warp stays at one point of the leg's stride."""
         if amplitude is not None:
             self.entry(f"{name} amplitude", [(1, j) for j in channels], amplitude)
         else:
             self.bias[[self.c + j for j in channels]] = 1.0
-        self.entry(f"{name} phase", [(2, j) for j in channels], 2.0 * math.pi)
+        phase_fields = (2, self.field["warp_phase"]) if warped else (2,)
+        self.entry(f"{name} phase", [(k, j) for j in channels for k in phase_fields], 2.0 * math.pi)
         self.entry(f"{name} offset", [(3, j) for j in channels], 2.0)
         self.bias[[3 * self.c + j for j in channels]] = -1.0
 
@@ -165,15 +196,15 @@ def gait_layout(spec: CreatureSpec, config: GaitConfig | None = None) -> GaitLay
     config = config or GaitConfig()
     legs = require_legs(spec, advice="the gait controller drives legs: use opcodes, trees or cpg")
     claw_channel0 = spec.channel_count - len(spec.claws)
-    feedback = config.contact_feedback
-    b = _Builder(spec.channel_count, 6 if feedback else 4)
+    feedback, warp = config.contact_feedback, config.stance_warp
+    b = _Builder(spec.channel_count, field_names(feedback, warp))
     b.entry("frequency", [(0, j) for j in range(spec.channel_count)], config.max_frequency - config.min_frequency)
     b.bias[: spec.channel_count] = config.min_frequency
     channels_of = [list(leg.muscles) + [claw_channel0 + k for k in leg.claws] for leg in legs]
     pairs = mirror_pairs(legs) if config.symmetric else []
     paired = {i for pair in pairs for i in pair}
     # A leg's phase moves its channels' phases and, with feedback, its leg phase (fields 2 and 5) alike.
-    phase_fields = (2, 5) if feedback else (2,)
+    phase_fields = (2, b.field["leg_phase"]) if feedback else (2,)
     for p, (left, right) in enumerate(pairs):
         b.entry(f"pair {p} phase", [(k, j) for j in channels_of[left] + channels_of[right] for k in phase_fields],
                 2.0 * math.pi)
@@ -184,10 +215,10 @@ def gait_layout(spec: CreatureSpec, config: GaitConfig | None = None) -> GaitLay
             b.entry(f"leg {i} phase", [(k, j) for j in channels for k in phase_fields], 2.0 * math.pi)
     for r in range(max(len(leg.muscles) for leg in legs)):
         b.stroke(f"role {r}", [leg.muscles[r] for leg in legs if r < len(leg.muscles)],
-                 amplitude=config.max_amplitude)
+                 amplitude=config.max_amplitude, warped=warp)
     for r in range(max(len(leg.claws) for leg in legs)):
         b.stroke(f"claw role {r}", [claw_channel0 + leg.claws[r] for leg in legs if r < len(leg.claws)],
-                 amplitude=None)
+                 amplitude=None, warped=warp)
     in_legs = {j for channels in channels_of for j in channels}
     for j in range(spec.channel_count):
         if j not in in_legs:
@@ -195,9 +226,13 @@ def gait_layout(spec: CreatureSpec, config: GaitConfig | None = None) -> GaitLay
     feet: tuple[int, ...] = ()
     if feedback:
         leg_channels = sorted(in_legs)
-        b.entry("feedback gain", [(4, j) for j in leg_channels], config.max_feedback)
-        b.entry("lift-off phase", [(5, j) for j in leg_channels], 2.0 * math.pi)
+        b.entry("feedback gain", [(b.field["feedback"], j) for j in leg_channels], config.max_feedback)
+        b.entry("lift-off phase", [(b.field["leg_phase"], j) for j in leg_channels], 2.0 * math.pi)
         foot_of = {j: leg.foot for leg, channels in zip(legs, channels_of, strict=True) for j in channels}
         feet = tuple(foot_of.get(j, -1) for j in range(spec.channel_count))
+    if warp:  # one strength for every leg's channels, centred at one point of each leg's stride
+        leg_channels = sorted(in_legs)
+        b.entry("stance share", [(b.field["warp"], j) for j in leg_channels], config.max_warp)
+        b.entry("stance centre", [(b.field["warp_phase"], j) for j in leg_channels], 2.0 * math.pi)
     return GaitLayout(legs, tuple(b.names), np.stack(b.columns, axis=1), b.bias, feet,
-                      config.feedback_limit if feedback else 0.0)
+                      config.feedback_limit if feedback else 0.0, warp)
