@@ -62,19 +62,23 @@ def default_optimizer(controller: str) -> str:
     return "cmaes" if controller in VECTOR_CONTROLLERS else "ga"
 
 
-#: How natural gaits are evolved by default, as config sections: CMA-ES restarts (IPOP) a search whose best has
-#: not risen by 0.05 m in 30 generations (without it CMA-ES settled on a shuffle on two of quadruped-3d's three
-#: benchmark seeds), and the gait controller's stride clock may run slowly through stance and quickly through
-#: swing (benchmarks/gait/warp).
-GAIT_SECTIONS = {"cmaes": {"stagnation": 30, "stagnation_tolerance": 0.05}, "gait": {"stance_warp": True}}
+#: How ``crawlies motions`` evolves natural gaits beyond the defaults, as config sections: CMA-ES restarts (IPOP)
+#: a search whose best has not risen by 0.05 m in 30 generations. Without it CMA-ES settled on a shuffle on two
+#: of quadruped-3d's three benchmark seeds (fitness −9.6 and −9.25 m; with it +2.0 and +2.9 m, slip 0.16 and
+#: 0.12: benchmarks/gait/warp/README.md). The gait controller's stance warp stays an option (``[gait]
+#: stance_warp``): it made hexapod-3d step but did not help quadruped-3d at this budget.
+GAIT_SECTIONS = {"cmaes": {"stagnation": 30, "stagnation_tolerance": 0.05}}
+#: Runs shorter than this get no restarts: a restarted search needs generations to converge again (the demo's 80
+#: generations ended at −20.2 m with a restart at generation 31, against +0.9 m without).
+RESTART_MIN_GENERATIONS = 200
 
 
-def gait_sections(controller: str, optimizer: str) -> dict[str, dict[str, object]]:
-    """The config sections natural gaits of ``controller`` are evolved with by ``optimizer`` (``evolve(sections=...)``):
-    those of :data:`GAIT_SECTIONS` that apply."""
-    gradient = optimizer in ("grad", "hybrid") or optimizer.startswith("nlopt:LD_")  # the warp has no adjoint
-    wanted = {optimizer} | ({controller} if not gradient else set())
-    return {name: dict(table) for name, table in GAIT_SECTIONS.items() if name in wanted}
+def gait_sections(optimizer: str, generations: int) -> dict[str, dict[str, object]]:
+    """The config sections ``crawlies motions`` evolves natural gaits with, for ``optimizer`` over ``generations``
+    (``evolve(sections=...)``): those of :data:`GAIT_SECTIONS` that apply."""
+    if generations < RESTART_MIN_GENERATIONS:
+        return {}
+    return {name: dict(table) for name, table in GAIT_SECTIONS.items() if name == optimizer}
 
 
 def parse_motions(text: str | Sequence[str]) -> tuple[str, ...]:
@@ -144,13 +148,15 @@ def _motion(creature, out: Path, motion: str, *, controller, optimizer, populati
     from crawlies.creatures.loop import find_loop
     from crawlies.evolve import evolve
     from crawlies.render import render_trajectory
+    from crawlies.run_config import TOP_LEVEL_DEFAULTS
 
     run_dir = out / "runs" / motion
     if (run_dir / "config.toml").exists():
         result = evolve(out=run_dir, resume=True, generations=generations, device=device, callbacks=callbacks)
     else:
         result = evolve(creature, task=MOTION_TASKS[motion], controller=controller, optimizer=optimizer,
-                        sections=gait_sections(controller, optimizer), population=population,
+                        sections=gait_sections(optimizer, generations or TOP_LEVEL_DEFAULTS["generations"]),
+                        population=population,
                         generations=generations, seed=seed, seconds=seconds, device=device, out=run_dir,
                         callbacks=callbacks)
     traj, period = load_gait(str(run_dir), device=device, loop=motion in LOOPING)

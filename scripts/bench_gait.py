@@ -50,8 +50,8 @@ VARIANTS = {"gait-feedback": ("gait", "ga", "[gait]\ncontact_feedback = true\n")
             "gait-feedback-limit": ("gait", "ga", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n"),
             "gait-cmaes": ("gait", "cmaes", ""),
             "gait-feedback-limit-cmaes": ("gait", "cmaes", "[gait]\ncontact_feedback = true\nfeedback_limit = 0.8\n"),
-            # CMA-ES restarted (IPOP) when its best has not risen by 0.05 m in 30 generations, and with the stance
-            # warp: what crawlies motions and the demo use (crawlies.motions.GAIT_SECTIONS)
+            # CMA-ES restarted (IPOP) when its best has not risen by 0.05 m in 30 generations (what crawlies
+            # motions uses, crawlies.motions.GAIT_SECTIONS), and that with the gait controller's stance warp
             "gait-cmaes-restart": ("gait", "cmaes", "[cmaes]\nstagnation = 30\nstagnation_tolerance = 0.05\n"),
             "gait-warp-restart": ("gait", "cmaes", "[cmaes]\nstagnation = 30\nstagnation_tolerance = 0.05\n\n"
                                   "[gait]\nstance_warp = true\n")}
@@ -148,13 +148,21 @@ TARGET_NAMES = ("heading", "yaw", "straightness", "slip", "tilt", "foot contacts
                 "distance", "turn", "speed")
 
 
+def _present(rows: list[dict]) -> tuple[list[str], list[str]]:
+    """The controllers (:data:`CONTROLLERS`, then the other variants) and the tasks that ``rows`` hold, in order."""
+    held = {r["controller"] for r in rows}, {r["task"] for r in rows}
+    return ([c for c in dict.fromkeys((*CONTROLLERS, *VARIANTS)) if c in held[0]],
+            [t for t in TASKS if t in held[1]])
+
+
 def _medians(rows: list[dict]) -> str:
     """One row per task × controller: run count, median metrics, then misses per target."""
     head = ("| task | controller | runs | BL | slip | heading° | tilt° | feet-only | foot down | "
             + " | ".join(TARGET_NAMES) + " |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    for t in TASKS:
-        for c in CONTROLLERS:
+    controllers, tasks = _present(rows)
+    for t in tasks:
+        for c in controllers:
             group = [r for r in rows if r["task"] == t and r["controller"] == c]
             if not group:
                 continue
@@ -187,19 +195,21 @@ def summary(rows: list[dict], *, command: str, budget: dict, commit: str | None 
             f"{_fmt(r['tilt_mean_deg'], '.0f')} | {_fmt(100 * r['foot_contact_share'], '.0f')} % | "
             f"{_fmt(100 * r['foot_down_share'], '.0f')} % | {r['duty_min']:.2f}–{r['duty_max']:.2f} | "
             f"{_fmt(r['loop_error_pct'], '.2f')} | {r['gait']} | {r['misses'] or '**all met**'} |")
-    met = {(t, c): sum(1 for r in rows if r["task"] == t and r["controller"] == c and r["meets"]) for t in TASKS
-           for c in CONTROLLERS}
-    counts = {(t, c): sum(1 for r in rows if r["task"] == t and r["controller"] == c) for t in TASKS
-              for c in CONTROLLERS}
-    tally = ["| task | " + " | ".join(CONTROLLERS) + " |", "|---|" + "---|" * len(CONTROLLERS)]
-    for t in TASKS:
-        tally.append(f"| {t} | " + " | ".join(f"{met[t, c]} / {counts[t, c]}" for c in CONTROLLERS) + " |")
+    cmaes = ", ".join(name for name, (_, optimizer, _) in VARIANTS.items() if optimizer == "cmaes")
+    controllers, tasks = _present(rows)
+    met = {(t, c): sum(1 for r in rows if r["task"] == t and r["controller"] == c and r["meets"]) for t in tasks
+           for c in controllers}
+    counts = {(t, c): sum(1 for r in rows if r["task"] == t and r["controller"] == c) for t in tasks
+              for c in controllers}
+    tally = ["| task | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
+    for t in tasks:
+        tally.append(f"| {t} | " + " | ".join(f"{met[t, c]} / {counts[t, c]}" for c in controllers) + " |")
     tally += ["", "Medians over the runs of each task and controller, and how many runs miss each target:", "",
               _medians(rows)]
     measured = measured or (f"Measured {datetime.date.today()} on {platform.processor() or 'cpu'} ({os.cpu_count()} "
                             f"cores, {platform.system()}, Python {platform.python_version()}), device cpu")
     return (f"# Gait quality of evolved motion\n\n{measured}, commit {commit}; budget "
-            f"{budget or 'the defaults (64 x 250 x 10 s; the GA, or CMA-ES for the -cmaes controllers)'}; "
+            f"{budget or 'the defaults (64 x 250 x 10 s; the GA, or CMA-ES for ' + cmaes + ')'}; "
             f"command:\n\n    {command}\n\n"
             "Runs that meet every target of their task: walks, the natural walk's (heading ≤ 15°, |yaw| ≤ 20°, "
             "straightness ≥ 0.9, slip ≤ 0.15, tilt ≤ 10°, ≥ 90 % of contacts by feet, a foot down in ≥ 90 % of "

@@ -98,3 +98,19 @@ def test_parse_motions():
         parse_motions("walk,walk")
     with pytest.raises(ValueError):
         parse_motions("")
+
+
+def test_motions_restart_stalled_cmaes_searches_of_default_length_only():
+    """crawlies motions adds CMA-ES's stagnation restart for runs of the default 250 generations (not for short
+    ones, where a restart leaves no time to converge again, nor for other optimizers); the sections it passes are
+    ones evolve accepts and records."""
+    import tomllib
+
+    from crawlies.evolve import check_config
+    from crawlies.motions import GAIT_SECTIONS, RESTART_MIN_GENERATIONS, gait_sections
+
+    assert gait_sections("cmaes", 250) == {"cmaes": GAIT_SECTIONS["cmaes"]}
+    assert gait_sections("cmaes", RESTART_MIN_GENERATIONS - 1) == {} and gait_sections("ga", 250) == {}
+    cfg = check_config("quadruped-3d", controller="gait", optimizer="cmaes", task="natural-walk",
+                       sections=gait_sections("cmaes", 250))
+    assert tomllib.loads(cfg.to_toml())["cmaes"]["stagnation"] == 30

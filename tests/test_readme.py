@@ -143,13 +143,18 @@ def test_the_natural_gait_tallies_follow_from_the_committed_gait_runs():
                              span([100 * v for v in medians("walk-loop", "foot_contact_share")], "{:.0f}"))
     heading = _number(r"the median heading error is ([\d–]+)°")
     assert heading.group(1) == span(medians("natural-walk", "heading_error_deg"), "{:.0f}")
-    cmaes = [r for r in _rows(BENCHMARKS / "gait" / "cmaes" / "results.csv")]
-    walks = [r for r in cmaes if r["task"] == "natural-walk"]
-    met = _number(r"natural walks\n  meet every target in (\d+) of (\d+) runs, with a median slip of ([\d.]+);")
-    assert met.groups() == (str(sum(r["meets"] == "True" for r in walks)), str(len(walks)),
-                            f"{np.median([float(r['stance_slip']) for r in walks]):.2f}")
-    turns = [abs(float(r["net_yaw_deg"])) for r in cmaes if r["task"].startswith("turn-")]
-    assert _number(r"turn yaws ([\d–]+)° the\n  commanded way").group(1) == span(turns, "{:.0f}")
+    claims = re.findall(r"natural walks\n  meet every target in (\d+) of (\d+) runs, with a median slip of ([\d.]+)",
+                        README.read_text())
+    assert len(claims) == 2
+    for claim, folder in zip(claims, ("cmaes", "warp"), strict=True):
+        walks = [r for r in _rows(BENCHMARKS / "gait" / folder / "results.csv") if r["task"] == "natural-walk"]
+        assert claim == (str(sum(r["meets"] == "True" for r in walks)), str(len(walks)),
+                         f"{np.median([float(r['stance_slip']) for r in walks]):.2f}")
+    warped = _rows(BENCHMARKS / "gait" / "warp" / "results.csv")
+    turns = [r for r in warped if r["task"].startswith("turn-")]
+    yaws = [abs(float(r["net_yaw_deg"])) for r in turns]
+    turned = _number(r"yaws ([\d–]+)° the\n  commanded way and (\d+) of (\d+) meet every target")
+    assert turned.groups() == (span(yaws, "{:.0f}"), str(sum(r["meets"] == "True" for r in turns)), str(len(turns)))
 
 
 def test_the_distance_tallies_follow_from_the_committed_evolve_runs():

@@ -111,7 +111,7 @@ def _run(args) -> int:
     from crawlies.creatures.limits import InputLimitError
     from crawlies.evolve import evolve
     from crawlies.kernels.tasks import LOOP_TASKS
-    from crawlies.motions import default_optimizer, gait_sections
+    from crawlies.motions import default_optimizer
     from crawlies.render import render_trajectory
     from crawlies.replays import replay
 
@@ -139,7 +139,7 @@ def _run(args) -> int:
         else:
             result = evolve(
                 creature, task=task, controller=controller, optimizer=optimizer,
-                sections=gait_sections(controller, optimizer), population=args.population or preset.population,
+                population=args.population or preset.population,
                 generations=generations, seed=args.seed, seconds=args.seconds or preset.seconds,
                 device=args.device, out=out, callbacks=[progress],
             )
