@@ -167,20 +167,23 @@ def test_the_gradient_path_refuses_contact_feedback():
         sim.gradient([program])
 
 
+@pytest.mark.parametrize("option", [("contact_feedback", "not differentiable"), ("stance_warp", "no adjoint")])
 @pytest.mark.parametrize("optimizer", ["grad", "hybrid", "nlopt:LD_MMA"])
-def test_a_gradient_optimizer_with_contact_feedback_is_refused_before_the_run(optimizer, tmp_path, capsys):
-    """`crawlies evolve --controller gait` with `[gait] contact_feedback = true` and a gradient-based optimizer is
-    one error line naming the section, before anything is written; cmaes is accepted."""
+def test_a_gradient_optimizer_with_contact_feedback_is_refused_before_the_run(optimizer, option, tmp_path, capsys):
+    """`crawlies evolve --controller gait` with `[gait] contact_feedback = true` (or `stance_warp = true`, which has
+    no adjoint yet) and a gradient-based optimizer is one error line naming the section, before anything is
+    written; cmaes is accepted."""
     from crawlies.cli import main
 
+    name, reason = option
     config = tmp_path / "feedback.toml"
-    config.write_text("[gait]\ncontact_feedback = true\n")
+    config.write_text(f"[gait]\n{name} = true\n")
     out = tmp_path / "run"
     argv = ["evolve", "--creature", "quadruped-3d", "--controller", "gait", "--config", str(config), "--out",
             str(out), "--dry-run"]
     assert main([*argv, "--optimizer", optimizer]) == 2
     err = capsys.readouterr().err
-    assert "[gait] contact_feedback" in err and "not differentiable" in err and err.count("\n") == 1
+    assert f"[gait] {name}" in err and reason in err and err.count("\n") == 1
     assert not out.exists()
     assert main([*argv, "--optimizer", "cmaes"]) == 0
 

@@ -159,25 +159,19 @@ def test_the_gradient_path_refuses_a_warp():
         sim.gradient([program])
 
 
-@pytest.mark.parametrize("optimizer", ["grad", "nlopt:LD_MMA"])
-def test_a_gradient_optimizer_with_a_warp_is_refused_and_the_config_records_it(optimizer, tmp_path, capsys):
-    """One error line naming the section before anything is written; with cmaes the resolved config has the
-    warp (and a config without it has no warp keys, so older runs' digests stay as they were)."""
+def test_the_resolved_config_records_the_warp_only_when_it_is_on(capsys):
+    """With the option the resolved config has the warp; without it no warp keys, so older runs' digests stay as
+    they were. (A gradient optimizer with the warp is refused: tests/test_contact_feedback.py.)"""
     import tomllib
 
     from crawlies.cli import main
 
-    config = tmp_path / "warp.toml"
-    config.write_text("[gait]\nstance_warp = true\n")
-    out = tmp_path / "run"
-    argv = ["evolve", "--creature", "quadruped-3d", "--controller", "gait", "--config", str(config), "--out",
-            str(out), "--dry-run"]
-    assert main([*argv, "--optimizer", optimizer]) == 2
-    err = capsys.readouterr().err
-    assert "[gait] stance_warp" in err and "no adjoint" in err and err.count("\n") == 1
-    assert not out.exists()
-    assert main([*argv, "--optimizer", "cmaes"]) == 0
-    gait = tomllib.loads(capsys.readouterr().out)["gait"]
-    assert gait["stance_warp"] is True and gait["max_warp"] == 0.8
-    assert main(["evolve", "--creature", "quadruped-3d", "--controller", "gait", "--dry-run"]) == 0
+    argv = ["evolve", "--creature", "quadruped-3d", "--controller", "gait", "--optimizer", "cmaes", "--dry-run"]
+    assert main(argv) == 0
     assert "stance_warp" not in tomllib.loads(capsys.readouterr().out)["gait"]
+    sections = {"gait": {"stance_warp": True}}
+    from crawlies.evolve import check_config
+
+    gait = tomllib.loads(check_config("quadruped-3d", controller="gait", optimizer="cmaes",
+                                      sections=sections).to_toml())["gait"]
+    assert gait["stance_warp"] is True and gait["max_warp"] == 0.8
