@@ -161,12 +161,12 @@ class CpgProgram(Perturbable):
     @classmethod
     def from_dict(cls, d: dict) -> CpgProgram:
         f, a, p, o = (tuple(float(v) for v in d[k]) for k in ("frequency", "amplitude", "phase", "offset"))
-        warp = {k: tuple(float(v) for v in d[k]) for k in ("warp", "warp_phase") if k in d}
+        warp, warp_phase = (tuple(float(v) for v in d.get(k, ())) for k in ("warp", "warp_phase"))
         if "feedback" not in d:
-            return cls(f, a, p, o, **warp)
+            return cls(f, a, p, o, warp=warp, warp_phase=warp_phase)
         return cls(f, a, p, o, feedback=tuple(float(v) for v in d["feedback"]),
                    foot=tuple(_node_index(v) for v in d["foot"]), leg_phase=tuple(float(v) for v in d["leg_phase"]),
-                   feedback_limit=float(d.get("feedback_limit", 0.0)), **warp)
+                   feedback_limit=float(d.get("feedback_limit", 0.0)), warp=warp, warp_phase=warp_phase)
 
     def perturbed(self, rng: np.random.Generator, sigma: float) -> CpgProgram:
         """Frequency, amplitude × (1 + N(0, sigma²)); phase and offset + N(0, sigma²) (see

@@ -138,15 +138,12 @@ class GaitLayout:
         x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
         if x.shape != (self.dimension,):
             raise ValueError(f"gait: genome shape: expected ({self.dimension},), got {x.shape}")
-        rows = dict(zip(self.field_names, ([float(v) for v in row] for row in
-                                           (self.matrix @ x + self.bias).reshape(self.fields, -1)), strict=True))
-        extra: dict = {}
-        if self.feet:
-            extra.update(feedback=tuple(rows["feedback"]), foot=self.feet, leg_phase=tuple(rows["leg_phase"]),
-                         feedback_limit=self.feedback_limit)
-        if self.warp:
-            extra.update(warp=tuple(rows["warp"]), warp_phase=tuple(rows["warp_phase"]))
-        return CpgProgram(*(tuple(rows[k]) for k in ("frequency", "amplitude", "phase", "offset")), **extra)
+        values = (self.matrix @ x + self.bias).reshape(self.fields, -1)
+        rows = {name: tuple(float(v) for v in row) for name, row in zip(self.field_names, values, strict=True)}
+        return CpgProgram(rows["frequency"], rows["amplitude"], rows["phase"], rows["offset"],
+                          feedback=rows.get("feedback", ()), foot=self.feet, leg_phase=rows.get("leg_phase", ()),
+                          feedback_limit=self.feedback_limit, warp=rows.get("warp", ()),
+                          warp_phase=rows.get("warp_phase", ()))
 
     def vector_gradient(self, grad: NDArray[np.float64]) -> NDArray[np.float64]:
         """d fitness / d genome from d fitness / d (frequency, amplitude, phase, offset), shape (4, channels)."""
