@@ -69,7 +69,7 @@ def default_optimizer(controller: str) -> str:
 #: stance_warp``): it made hexapod-3d step but did not help quadruped-3d at this budget.
 GAIT_SECTIONS = {"cmaes": {"stagnation": 30, "stagnation_tolerance": 0.05}}
 #: Runs shorter than this get no restarts: a restarted search needs generations to converge again (the demo's 80
-#: generations ended at −20.2 m with a restart at generation 31, against +0.9 m without).
+#: generations ended at −20.2 m with a restart after generation 36, against +0.9 m without).
 RESTART_MIN_GENERATIONS = 200
 
 

@@ -422,7 +422,11 @@ def resume_config(stored: EvolveConfig, overrides: Mapping[str, Any], *, source:
             continue
         if key == "sections":
             for section, table in value.items():
-                held = stored.optimizer_config if section == stored.optimizer else getattr(stored, section, None)
+                held = stored.optimizer_config if section == stored.optimizer else \
+                    getattr(stored, section) if section in SECTION_OVERRIDES else None
+                if held is None:
+                    raise ValueError(f"{source}: sections: [{section}] is not a section of this run (its optimizer's "
+                                     f"[{stored.optimizer}] or one of {SECTION_OVERRIDES})")
                 for name, given in table.items():
                     current = getattr(held, name, None)
                     if given != current:

@@ -93,19 +93,27 @@ def test_every_backend_runs_contact_feedback_like_fused(name, device, monkeypatc
     layout = gait_layout(spec, GaitConfig(contact_feedback=True))
     rng = np.random.default_rng(2)
     programs = [layout.program(rng.random(layout.dimension)) for _ in range(3)]
-    cm = compile_model([spec] * 3, device)
-    control = compile_control(cm, programs, 0.5)
-    params = sim_params(SimOptions())
-    want = fused.rollout(fused.prepare(cm), control, params, new_state(cm), 500)
-    chosen = backend(name)
-    got = chosen.rollout(chosen.prepare(cm), control, params, new_state(cm), 500)
+    want = backend_like_fused(name, device, [spec] * 3, programs, ("node_q", "channel_lag", "world_work"))
     assert np.abs(want.channel_lag.numpy()).max() > 0.01  # the feedback acted
-    for field in ("node_q", "channel_lag", "world_work"):
+
+
+def backend_like_fused(name: str, device: str, specs, programs, fields: tuple[str, ...], steps: int = 500):
+    """Roll ``programs`` out on backend ``name`` and on the fused one and check ``fields`` of the final states
+    agree: bit for bit on the CPU (per-step, unrolled), to summation-order tolerance for the tiled backend (its
+    blocks emulated on the CPU) and on CUDA. Returns the fused state."""
+    cm = compile_model(list(specs), device)
+    control = compile_control(cm, programs, steps * SimOptions().dt)
+    params = sim_params(SimOptions())
+    want = fused.rollout(fused.prepare(cm), control, params, new_state(cm), steps)
+    chosen = backend(name)
+    got = chosen.rollout(chosen.prepare(cm), control, params, new_state(cm), steps)
+    for field in fields:
         if name == "tiled" or device != "cpu":
             np.testing.assert_allclose(getattr(got, field).numpy(), getattr(want, field).numpy(), atol=2e-3,
                                        err_msg=field)
         else:
             np.testing.assert_array_equal(getattr(got, field).numpy(), getattr(want, field).numpy(), err_msg=field)
+    return want
 
 
 def test_the_gait_genome_with_feedback():

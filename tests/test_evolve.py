@@ -927,5 +927,7 @@ def test_sections_set_config_fields_for_a_new_run_and_must_match_on_resume(tmp_p
     assert evolve(out=out, resume=True, sections=sections, generations=1, device="cpu").trace[-1].iteration == 1
     with pytest.raises(ValueError, match=r"\[cmaes\] stagnation: the run was started with 30, got 10"):
         evolve(out=out, resume=True, sections={"cmaes": {"stagnation": 10}}, device="cpu")
+    with pytest.raises(ValueError, match=r"sections: \[ga\] is not a section of this run"):
+        evolve(out=out, resume=True, sections={"ga": {"generations": 10}}, device="cpu")
     with pytest.raises(ValueError, match="sections: expected tables"):
         check_config("quadruped-3d", sections={"sim": {"dt": 1.0}})

@@ -11,9 +11,10 @@ import math
 import numpy as np
 import pytest
 import warp as wp
+from test_contact_feedback import backend_like_fused
 
 from crawlies.creatures.format import load_creature
-from crawlies.kernels.backends import backend, fused
+from crawlies.kernels.backends import fused
 from crawlies.kernels.backends.contract import new_state
 from crawlies.kernels.control import compile_control
 from crawlies.kernels.model import compile_model
@@ -69,18 +70,7 @@ def test_every_backend_runs_the_warp_like_fused(name, device, monkeypatch):
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     spec = load_creature("hexapod-3d")
     _, programs = _warped_programs(spec, 3, seed=5)
-    cm = compile_model([spec] * 3, device)
-    control = compile_control(cm, programs, 0.5)
-    params = sim_params(SimOptions())
-    want = fused.rollout(fused.prepare(cm), control, params, new_state(cm), 500)
-    chosen = backend(name)
-    got = chosen.rollout(chosen.prepare(cm), control, params, new_state(cm), 500)
-    for field in ("node_q", "world_work"):
-        if name == "tiled" or device != "cpu":
-            np.testing.assert_allclose(getattr(got, field).numpy(), getattr(want, field).numpy(), atol=2e-3,
-                                       err_msg=field)
-        else:
-            np.testing.assert_array_equal(getattr(got, field).numpy(), getattr(want, field).numpy(), err_msg=field)
+    backend_like_fused(name, device, [spec] * 3, programs, ("node_q", "world_work"))
 
 
 def test_the_warp_keeps_the_period_and_slows_the_clock_by_one_minus_k():
